@@ -1,0 +1,121 @@
+//! The REST API: a thin translation from HTTP to [`Engine`] calls.
+
+pub mod error;
+pub mod frames;
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use axum::extract::{MatchedPath, Request, State};
+use axum::http::{header, StatusCode};
+use axum::middleware::{self, Next};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{get, post};
+use axum::{Json, Router};
+use serde::Serialize;
+use utoipa::OpenApi;
+
+use crate::engine::{Engine, EngineError, ModelInfo};
+use crate::metrics::Metrics;
+use error::{ApiError, ErrorBody};
+
+/// What every handler shares.
+#[derive(Clone)]
+pub struct AppState {
+    pub engine: Arc<Engine>,
+    pub metrics: Arc<Metrics>,
+}
+
+#[derive(OpenApi)]
+#[openapi(
+    info(
+        title = "posebridge",
+        description = "Camera frames in; body keypoints out."
+    ),
+    paths(frames::post_frames, healthz, readyz, list_models),
+    components(schemas(ErrorBody, Status, ModelsResponse))
+)]
+pub struct ApiDoc;
+
+/// The router with every route and the metrics middleware.
+pub fn app(state: AppState) -> Router {
+    Router::new()
+        .route("/v1/frames", post(frames::post_frames))
+        .route("/v1/models", get(list_models))
+        .route("/healthz", get(healthz))
+        .route("/readyz", get(readyz))
+        .route("/metrics", get(metrics))
+        .route("/openapi.json", get(|| async { Json(ApiDoc::openapi()) }))
+        .merge(utoipa_swagger_ui::SwaggerUi::new("/docs").url("/openapi.json", ApiDoc::openapi()))
+        .layer(middleware::from_fn_with_state(state.clone(), track))
+        // The frames handler enforces its own, configurable limit with a JSON 413.
+        .layer(axum::extract::DefaultBodyLimit::disable())
+        .with_state(state)
+}
+
+/// Counts and times every request by matched route (bounded labels) and status.
+async fn track(State(state): State<AppState>, request: Request, next: Next) -> Response {
+    let route = request
+        .extensions()
+        .get::<MatchedPath>()
+        .map(|p| p.as_str().to_string());
+    let started = Instant::now();
+    let response = next.run(request).await;
+    let route = route.unwrap_or_else(|| "unmatched".to_string());
+    let status = response.status().as_u16().to_string();
+    state
+        .metrics
+        .http_requests
+        .with_label_values(&[&route, &status])
+        .inc();
+    state
+        .metrics
+        .http_duration
+        .with_label_values(&[&route, &status])
+        .observe(started.elapsed().as_secs_f64());
+    response
+}
+
+/// A liveness or readiness answer.
+#[derive(Serialize, utoipa::ToSchema)]
+pub struct Status {
+    pub status: &'static str,
+}
+
+/// Live: the process serves HTTP.
+#[utoipa::path(get, path = "/healthz", responses((status = 200, body = Status)), tag = "health")]
+pub async fn healthz() -> Json<Status> {
+    Json(Status { status: "ok" })
+}
+
+/// Ready: the models are loaded and warmed.
+#[utoipa::path(get, path = "/readyz", responses((status = 200, body = Status), (status = 503, body = ErrorBody)), tag = "health")]
+pub async fn readyz(State(state): State<AppState>) -> Result<Json<Status>, ApiError> {
+    if state.engine.is_ready() {
+        Ok(Json(Status { status: "ready" }))
+    } else {
+        Err(EngineError::NotReady.into())
+    }
+}
+
+/// The models served.
+#[derive(Serialize, utoipa::ToSchema)]
+pub struct ModelsResponse {
+    pub models: Vec<ModelInfo>,
+}
+
+/// The models served, with their provenance and checksums.
+#[utoipa::path(get, path = "/v1/models", responses((status = 200, body = ModelsResponse)), tag = "models")]
+pub async fn list_models(State(state): State<AppState>) -> Json<ModelsResponse> {
+    Json(ModelsResponse {
+        models: state.engine.models().to_vec(),
+    })
+}
+
+async fn metrics(State(state): State<AppState>) -> impl IntoResponse {
+    (
+        StatusCode::OK,
+        [(header::CONTENT_TYPE, "text/plain; version=0.0.4")],
+        state.metrics.render(),
+    )
+}

@@ -1,0 +1,3 @@
+//! Transports. Only this module imports axum (and, later, tonic).
+
+pub mod http;

@@ -1,0 +1,335 @@
+//! The service configuration: one typed struct with defaults that run out of the box,
+//! optionally read from a TOML file, overridden by command-line flags and environment
+//! variables, and validated in one place.
+
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use serde::{Deserialize, Serialize};
+
+use crate::runtime::session::ExecutionProvider;
+
+/// Everything the service can be configured with.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Config {
+    pub server: ServerConfig,
+    pub runtime: RuntimeConfig,
+    pub batching: BatchingConfig,
+    pub pose: PoseConfig,
+    pub logging: LoggingConfig,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ServerConfig {
+    /// REST listener.
+    pub http_addr: SocketAddr,
+    /// Largest request body accepted, in bytes.
+    pub max_body_bytes: usize,
+    /// How long a request may wait for inference before it is dropped, in milliseconds.
+    pub request_timeout_ms: u64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RuntimeConfig {
+    /// Path of `libonnxruntime.so`; found automatically when unset.
+    pub ort_library: Option<PathBuf>,
+    /// Directory holding the ONNX models and `manifest.json`; found automatically when unset.
+    pub models_dir: Option<PathBuf>,
+    pub execution_provider: ExecutionProvider,
+    /// Sessions (worker threads) per model.
+    pub workers: usize,
+    /// Intra-op threads per session.
+    pub intra_threads: usize,
+    /// Whether idle intra-op threads spin.
+    pub spinning: bool,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct BatchingConfig {
+    pub max_batch: usize,
+    /// 0 = greedy: batch whatever accumulated while the workers were busy.
+    pub max_queue_delay_ms: u64,
+    pub queue_capacity: usize,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PoseConfig {
+    pub min_detection_confidence: f32,
+    pub min_presence_confidence: f32,
+    pub max_people: usize,
+    /// Frames with more pixels are refused before decoding.
+    pub max_pixels: u64,
+}
+
+/// Log line format.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum LogFormat {
+    #[default]
+    Text,
+    Json,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LoggingConfig {
+    pub format: LogFormat,
+    /// A `tracing` filter, e.g. `info,posebridge=debug`; `RUST_LOG` overrides it.
+    pub filter: String,
+}
+
+impl Default for ServerConfig {
+    fn default() -> Self {
+        Self {
+            http_addr: SocketAddr::from(([0, 0, 0, 0], 8080)),
+            max_body_bytes: 16 << 20,
+            request_timeout_ms: 2_000,
+        }
+    }
+}
+
+impl Default for RuntimeConfig {
+    fn default() -> Self {
+        Self {
+            ort_library: None,
+            models_dir: None,
+            execution_provider: ExecutionProvider::Cpu,
+            workers: 2,
+            intra_threads: 1,
+            spinning: false,
+        }
+    }
+}
+
+impl Default for BatchingConfig {
+    fn default() -> Self {
+        Self {
+            max_batch: 4,
+            max_queue_delay_ms: 0,
+            queue_capacity: 64,
+        }
+    }
+}
+
+impl Default for PoseConfig {
+    fn default() -> Self {
+        Self {
+            min_detection_confidence: 0.5,
+            min_presence_confidence: 0.5,
+            max_people: 1,
+            max_pixels: 16_000_000,
+        }
+    }
+}
+
+impl Default for LoggingConfig {
+    fn default() -> Self {
+        Self {
+            format: LogFormat::Text,
+            filter: "info,ort=warn".to_string(),
+        }
+    }
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Self {
+            server: ServerConfig::default(),
+            runtime: RuntimeConfig::default(),
+            batching: BatchingConfig::default(),
+            pose: PoseConfig::default(),
+            logging: LoggingConfig::default(),
+        }
+    }
+}
+
+/// A configuration that cannot be used, naming the field.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum ConfigError {
+    #[error("config file {path}: {message}")]
+    File { path: PathBuf, message: String },
+    #[error("{field} = {value}: {reason}")]
+    Invalid {
+        field: &'static str,
+        value: String,
+        reason: &'static str,
+    },
+}
+
+fn check<T: std::fmt::Display>(
+    ok: bool,
+    field: &'static str,
+    value: T,
+    reason: &'static str,
+) -> Result<(), ConfigError> {
+    if ok {
+        Ok(())
+    } else {
+        Err(ConfigError::Invalid {
+            field,
+            value: value.to_string(),
+            reason,
+        })
+    }
+}
+
+impl Config {
+    /// Reads a TOML file; missing sections and fields take their defaults.
+    pub fn from_file(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::File {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })?;
+        toml::from_str(&text).map_err(|e| ConfigError::File {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })
+    }
+
+    /// Checks every bound; the first violation is returned.
+    ///
+    /// ```
+    /// use posebridge::config::{Config, ConfigError};
+    /// assert!(Config::default().validate().is_ok());
+    /// let mut c = Config::default();
+    /// c.batching.max_batch = 0;
+    /// assert!(matches!(c.validate(), Err(ConfigError::Invalid { field: "batching.max_batch", .. })));
+    /// c.batching.max_batch = 64; // the upper bound is allowed
+    /// assert!(c.validate().is_ok());
+    /// ```
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let s = &self.server;
+        check(
+            s.max_body_bytes >= 1024,
+            "server.max_body_bytes",
+            s.max_body_bytes,
+            "must be at least 1024",
+        )?;
+        check(
+            (1..=600_000).contains(&s.request_timeout_ms),
+            "server.request_timeout_ms",
+            s.request_timeout_ms,
+            "must be 1..=600000",
+        )?;
+        let r = &self.runtime;
+        check(
+            (1..=64).contains(&r.workers),
+            "runtime.workers",
+            r.workers,
+            "must be 1..=64",
+        )?;
+        check(
+            (1..=256).contains(&r.intra_threads),
+            "runtime.intra_threads",
+            r.intra_threads,
+            "must be 1..=256",
+        )?;
+        let b = &self.batching;
+        check(
+            (1..=64).contains(&b.max_batch),
+            "batching.max_batch",
+            b.max_batch,
+            "must be 1..=64",
+        )?;
+        check(
+            b.max_queue_delay_ms <= 1_000,
+            "batching.max_queue_delay_ms",
+            b.max_queue_delay_ms,
+            "must be 0..=1000",
+        )?;
+        check(
+            (1..=100_000).contains(&b.queue_capacity),
+            "batching.queue_capacity",
+            b.queue_capacity,
+            "must be 1..=100000",
+        )?;
+        let p = &self.pose;
+        let unit = |v: f32| (0.0..=1.0).contains(&v);
+        check(
+            unit(p.min_detection_confidence),
+            "pose.min_detection_confidence",
+            p.min_detection_confidence,
+            "must be in [0, 1]",
+        )?;
+        check(
+            unit(p.min_presence_confidence),
+            "pose.min_presence_confidence",
+            p.min_presence_confidence,
+            "must be in [0, 1]",
+        )?;
+        check(
+            (1..=16).contains(&p.max_people),
+            "pose.max_people",
+            p.max_people,
+            "must be 1..=16",
+        )?;
+        check(
+            (1..=200_000_000).contains(&p.max_pixels),
+            "pose.max_pixels",
+            p.max_pixels,
+            "must be 1..=200000000",
+        )?;
+        Ok(())
+    }
+
+    /// The inference deadline for a request arriving now.
+    pub fn request_timeout(&self) -> Duration {
+        Duration::from_millis(self.server.request_timeout_ms)
+    }
+
+    /// The models directory: configured, else `./models`, else next to the binary, else the
+    /// source tree's `models/`.
+    pub fn models_dir(&self) -> PathBuf {
+        if let Some(dir) = &self.runtime.models_dir {
+            return dir.clone();
+        }
+        let mut candidates = vec![PathBuf::from("models")];
+        if let Some(exe_dir) = std::env::current_exe()
+            .ok()
+            .and_then(|p| p.parent().map(Path::to_path_buf))
+        {
+            candidates.push(exe_dir.join("models"));
+            candidates.push(exe_dir.join("../share/posebridge/models"));
+        }
+        candidates.push(Path::new(env!("CARGO_MANIFEST_DIR")).join("models"));
+        candidates
+            .iter()
+            .find(|d| d.join("manifest.json").is_file())
+            .cloned()
+            .unwrap_or_else(|| candidates.remove(0))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn toml_overrides_defaults_and_rejects_unknown_fields() {
+        let c: Config = toml::from_str("[batching]\nmax_batch = 8\n").unwrap();
+        assert_eq!(c.batching.max_batch, 8);
+        assert_eq!(
+            c.batching.queue_capacity,
+            BatchingConfig::default().queue_capacity
+        );
+        assert!(toml::from_str::<Config>("[batching]\nmax_bach = 8\n").is_err());
+    }
+
+    #[test]
+    fn bounds_name_their_field() {
+        let mut c = Config::default();
+        c.pose.min_detection_confidence = f32::NAN;
+        let err = c.validate().unwrap_err();
+        assert!(
+            err.to_string()
+                .starts_with("pose.min_detection_confidence = NaN"),
+            "{err}"
+        );
+    }
+}

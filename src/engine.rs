@@ -1,0 +1,357 @@
+//! The transport-neutral core: loads the models, runs a frame through the pipeline, and
+//! reports errors as one enum that the HTTP (and gRPC) layers map to their status codes.
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use ort::environment::Environment;
+use serde::Serialize;
+
+use crate::batch::{BatchConfig, BatchError, Batcher};
+use crate::config::Config;
+use crate::metrics::Metrics;
+use crate::pose::landmarks::PoseLandmarks;
+use crate::pose::pipeline::{
+    PoseError, PoseOptions, PosePipeline, DETECTOR_OUTPUTS, LANDMARK_OUTPUTS,
+};
+use crate::pose::topology::LANDMARK_NAMES;
+use crate::runtime::manifest::{Manifest, ModelEntry};
+use crate::runtime::session::{Model, SessionOptions};
+use crate::runtime::{library, RuntimeError};
+use crate::vision::image::{decode, DecodeError, FrameFormat, RgbImage};
+use crate::vision::rect::NormRect;
+
+/// The detector model's manifest name.
+pub const POSE_DETECTOR: &str = "pose_detection";
+/// The landmark model's manifest name (`model_complexity=1`).
+pub const POSE_LANDMARKS: &str = "pose_landmark_full";
+
+/// An image keypoint: x, y in pixels; z on the scale of x (MediaPipe's z × image width),
+/// negative towards the camera.
+#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+pub struct Keypoint {
+    pub name: &'static str,
+    pub x: f32,
+    pub y: f32,
+    pub z: f32,
+    pub visibility: f32,
+    pub presence: f32,
+}
+
+/// A world keypoint in metres, origin between the hips, y down (BlazePose world axes).
+#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+pub struct WorldKeypoint {
+    pub name: &'static str,
+    pub x: f32,
+    pub y: f32,
+    pub z: f32,
+}
+
+/// One person.
+#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+pub struct Person {
+    /// The landmark model's pose flag.
+    pub score: f32,
+    /// The region the landmarks were computed in (normalised, rotation in radians).
+    pub roi: NormRect,
+    pub keypoints: Vec<Keypoint>,
+    pub world_keypoints: Vec<WorldKeypoint>,
+}
+
+/// Milliseconds spent per stage of one frame.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, utoipa::ToSchema)]
+pub struct StageTimings {
+    pub decode: f64,
+    pub detect: f64,
+    pub landmarks: f64,
+    /// Time spent queued for the models (not included in detect or landmarks).
+    pub queue: f64,
+    pub total: f64,
+}
+
+/// The result for one frame.
+#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+pub struct FrameAnalysis {
+    pub width: u32,
+    pub height: u32,
+    pub people: Vec<Person>,
+    pub timings_ms: StageTimings,
+}
+
+/// A model as `GET /v1/models` lists it.
+#[derive(Clone, Debug, Serialize, utoipa::ToSchema)]
+pub struct ModelInfo {
+    pub name: String,
+    #[schema(value_type = String)]
+    pub path: PathBuf,
+    pub workers: usize,
+    #[serde(flatten)]
+    pub entry: ModelEntry,
+}
+
+/// Why a request could not be served. Every transport maps each variant to a status.
+#[derive(Debug, thiserror::Error)]
+pub enum EngineError {
+    #[error(transparent)]
+    Decode(#[from] DecodeError),
+    #[error("overloaded: {model} queue is full ({capacity} waiting); retry later")]
+    Overloaded { model: String, capacity: usize },
+    #[error("deadline exceeded: {model} could not start within the request timeout (waited {waited_ms:.1} ms)")]
+    DeadlineExceeded { model: String, waited_ms: f64 },
+    #[error("not ready: models are still loading or warming up")]
+    NotReady,
+    #[error("internal error: {message}")]
+    Internal { message: String },
+}
+
+impl From<PoseError> for EngineError {
+    fn from(e: PoseError) -> Self {
+        match e {
+            PoseError::Batch(b) => b.into(),
+            PoseError::Output(message) => EngineError::Internal { message },
+        }
+    }
+}
+
+impl From<BatchError> for EngineError {
+    fn from(e: BatchError) -> Self {
+        match e {
+            BatchError::Overloaded { model, capacity } => {
+                EngineError::Overloaded { model, capacity }
+            }
+            BatchError::DeadlineExceeded { model, waited_ms } => {
+                EngineError::DeadlineExceeded { model, waited_ms }
+            }
+            e @ (BatchError::Backend { .. }
+            | BatchError::InputSize { .. }
+            | BatchError::Stopped { .. }) => EngineError::Internal {
+                message: e.to_string(),
+            },
+        }
+    }
+}
+
+impl EngineError {
+    /// A stable, machine-readable name for the error, sent as `kind`.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            EngineError::Decode(DecodeError::TooManyPixels { .. }) => "too_many_pixels",
+            EngineError::Decode(DecodeError::Empty { .. }) => "empty_image",
+            EngineError::Decode(DecodeError::Undecodable { .. }) => "undecodable",
+            EngineError::Overloaded { .. } => "overloaded",
+            EngineError::DeadlineExceeded { .. } => "deadline",
+            EngineError::NotReady => "not_ready",
+            EngineError::Internal { .. } => "internal",
+        }
+    }
+}
+
+/// The loaded service core.
+pub struct Engine {
+    config: Config,
+    pose: PosePipeline,
+    models: Vec<ModelInfo>,
+    metrics: Arc<Metrics>,
+    ready: AtomicBool,
+}
+
+fn spawn_batcher(
+    env: &Environment,
+    config: &Config,
+    dir: &std::path::Path,
+    manifest: &Manifest,
+    name: &str,
+    roles: &[&str],
+    metrics: &Arc<Metrics>,
+) -> Result<(Batcher, ModelInfo), RuntimeError> {
+    let r = &config.runtime;
+    let options = SessionOptions {
+        intra_threads: r.intra_threads,
+        spinning: r.spinning,
+        provider: r.execution_provider,
+    };
+    let sessions = (0..r.workers)
+        .map(|_| Model::load(env, dir, manifest, name, roles, &options))
+        .collect::<Result<Vec<_>, _>>()?;
+    let b = &config.batching;
+    let batch = BatchConfig {
+        max_batch: b.max_batch,
+        max_queue_delay: Duration::from_millis(b.max_queue_delay_ms),
+        queue_capacity: b.queue_capacity,
+    };
+    let info = ModelInfo {
+        name: name.to_string(),
+        path: dir.join(&manifest.entry(name)?.file),
+        workers: r.workers,
+        entry: manifest.entry(name)?.clone(),
+    };
+    Ok((Batcher::spawn(name, sessions, batch, metrics.clone()), info))
+}
+
+impl Engine {
+    /// Loads ONNX Runtime and the models (checksums verified) and starts the batchers.
+    /// The engine is not ready until [`Engine::warm_up`] has run.
+    pub fn load(config: &Config, metrics: Arc<Metrics>) -> Result<Self, RuntimeError> {
+        let (lib, env) = library::init(config.runtime.ort_library.as_deref())?;
+        tracing::info!(library = %lib.display(), "ONNX Runtime loaded");
+        let dir = config.models_dir();
+        let manifest = Manifest::load(&dir)?;
+        let (detect, det_info) = spawn_batcher(
+            &env,
+            config,
+            &dir,
+            &manifest,
+            POSE_DETECTOR,
+            DETECTOR_OUTPUTS,
+            &metrics,
+        )?;
+        let (landmarks, lm_info) = spawn_batcher(
+            &env,
+            config,
+            &dir,
+            &manifest,
+            POSE_LANDMARKS,
+            LANDMARK_OUTPUTS,
+            &metrics,
+        )?;
+        let p = &config.pose;
+        let options = PoseOptions {
+            min_detection_confidence: p.min_detection_confidence,
+            min_presence_confidence: p.min_presence_confidence,
+            max_people: p.max_people,
+        };
+        Ok(Self {
+            config: config.clone(),
+            pose: PosePipeline::new(detect, landmarks, options),
+            models: vec![det_info, lm_info],
+            metrics,
+            ready: AtomicBool::new(false),
+        })
+    }
+
+    /// Runs one frame through every model on every worker so that the first real
+    /// request does not pay for lazy initialisation, then marks the engine ready.
+    pub async fn warm_up(&self) -> Result<(), EngineError> {
+        // A mid-grey frame: the detector finds nobody, so the landmark model is warmed
+        // directly through its batcher.
+        let image = Arc::new(RgbImage {
+            width: 256,
+            height: 256,
+            pixels: vec![128; 256 * 256 * 3],
+        });
+        let deadline = Instant::now() + Duration::from_secs(60);
+        for _ in 0..self.config.runtime.workers {
+            self.pose.estimate(image.clone(), deadline).await?;
+            for b in self.pose.batchers() {
+                b.infer(vec![0.0; b.item_len()], deadline).await?;
+            }
+        }
+        self.ready.store(true, Ordering::Release);
+        self.metrics.ready.set(1);
+        Ok(())
+    }
+
+    /// Whether the models are loaded and warm.
+    pub fn is_ready(&self) -> bool {
+        self.ready.load(Ordering::Acquire)
+    }
+
+    /// The models served.
+    pub fn models(&self) -> &[ModelInfo] {
+        &self.models
+    }
+
+    /// The configuration the engine runs with.
+    pub fn config(&self) -> &Config {
+        &self.config
+    }
+
+    /// Decodes a frame and returns every person's keypoints.
+    pub async fn analyze_frame(
+        &self,
+        bytes: bytes::Bytes,
+        format: FrameFormat,
+    ) -> Result<FrameAnalysis, EngineError> {
+        if !self.is_ready() {
+            self.metrics
+                .rejections
+                .with_label_values(&["not_ready"])
+                .inc();
+            return Err(EngineError::NotReady);
+        }
+        let started = Instant::now();
+        let deadline = started + self.config.request_timeout();
+        let max_pixels = self.config.pose.max_pixels;
+        let image = tokio::task::spawn_blocking(move || decode(&bytes, format, max_pixels))
+            .await
+            .map_err(|e| EngineError::Internal {
+                message: format!("decode task failed: {e}"),
+            })??;
+        let image = Arc::new(image);
+        let decode_time = started.elapsed();
+        let (people, t) = self.pose.estimate(image.clone(), deadline).await?;
+        let total = started.elapsed();
+        let ms = |d: Duration| d.as_secs_f64() * 1e3;
+        let timings = StageTimings {
+            decode: ms(decode_time),
+            detect: ms(t.detect),
+            landmarks: ms(t.landmarks),
+            queue: ms(t.queue),
+            total: ms(total),
+        };
+        for (stage, d) in [
+            ("decode", decode_time),
+            ("detect", t.detect),
+            ("landmarks", t.landmarks),
+            ("total", total),
+        ] {
+            self.metrics
+                .stage_duration
+                .with_label_values(&[stage])
+                .observe(d.as_secs_f64());
+        }
+        Ok(FrameAnalysis {
+            width: image.width,
+            height: image.height,
+            people: people
+                .iter()
+                .map(|p| person(p, image.width, image.height))
+                .collect(),
+            timings_ms: timings,
+        })
+    }
+}
+
+fn person(p: &PoseLandmarks, width: u32, height: u32) -> Person {
+    let (w, h) = (width as f32, height as f32);
+    Person {
+        score: p.score,
+        roi: p.roi,
+        keypoints: p
+            .landmarks
+            .iter()
+            .zip(LANDMARK_NAMES)
+            .map(|(l, name)| Keypoint {
+                name,
+                x: l.x * w,
+                y: l.y * h,
+                z: l.z * w,
+                visibility: l.visibility,
+                presence: l.presence,
+            })
+            .collect(),
+        world_keypoints: p
+            .world
+            .iter()
+            .zip(LANDMARK_NAMES)
+            .map(|(v, name)| WorldKeypoint {
+                name,
+                x: v[0],
+                y: v[1],
+                z: v[2],
+            })
+            .collect(),
+    }
+}

@@ -1,0 +1,228 @@
+//! The `posebridge` binary: `serve`, `pose <image>`, `bench`.
+
+mod bench;
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use anyhow::Context;
+use clap::{Args, Parser, Subcommand};
+use posebridge::api::http::{app, AppState};
+use posebridge::config::{Config, LogFormat};
+use posebridge::engine::{Engine, POSE_DETECTOR, POSE_LANDMARKS};
+use posebridge::metrics::Metrics;
+use posebridge::runtime::session::ExecutionProvider;
+use posebridge::vision::image::FrameFormat;
+
+#[derive(Parser)]
+#[command(
+    name = "posebridge",
+    version,
+    about = "Camera frames in; body keypoints and robot commands out."
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Serve the REST API.
+    Serve(ServeArgs),
+    /// Print the keypoints of one image as JSON.
+    Pose {
+        image: PathBuf,
+        #[command(flatten)]
+        common: CommonArgs,
+    },
+    /// Time the pipeline against the bare ONNX sessions on the same frames.
+    Bench(bench::BenchArgs),
+}
+
+/// Settings every command shares. Each flag overrides the config file.
+#[derive(Args, Clone, Debug, Default)]
+pub struct CommonArgs {
+    /// A TOML config file; defaults apply without one.
+    #[arg(long, env = "POSEBRIDGE_CONFIG")]
+    config: Option<PathBuf>,
+    /// Directory holding the ONNX models and manifest.json.
+    #[arg(long, env = "POSEBRIDGE_MODELS_DIR")]
+    models_dir: Option<PathBuf>,
+    /// Path of libonnxruntime.so.
+    #[arg(long, env = "POSEBRIDGE_ORT_LIB")]
+    ort_lib: Option<PathBuf>,
+    /// Sessions (worker threads) per model.
+    #[arg(long, env = "POSEBRIDGE_WORKERS")]
+    workers: Option<usize>,
+    /// Intra-op threads per session.
+    #[arg(long, env = "POSEBRIDGE_INTRA_THREADS")]
+    intra_threads: Option<usize>,
+    /// Execution provider.
+    #[arg(long, env = "POSEBRIDGE_EXECUTION_PROVIDER", value_enum)]
+    execution_provider: Option<ExecutionProvider>,
+    /// Largest batch one model run takes.
+    #[arg(long, env = "POSEBRIDGE_MAX_BATCH")]
+    max_batch: Option<usize>,
+    /// How long the oldest queued item may wait for a batch to fill (0 = greedy).
+    #[arg(long, env = "POSEBRIDGE_MAX_QUEUE_DELAY_MS")]
+    max_queue_delay_ms: Option<u64>,
+    /// Items a model's queue holds before requests are refused.
+    #[arg(long, env = "POSEBRIDGE_QUEUE_CAPACITY")]
+    queue_capacity: Option<usize>,
+    /// Log format.
+    #[arg(long, env = "POSEBRIDGE_LOG_FORMAT", value_enum)]
+    log_format: Option<LogFormat>,
+}
+
+#[derive(Args)]
+struct ServeArgs {
+    /// REST listen address.
+    #[arg(long, env = "POSEBRIDGE_HTTP_ADDR")]
+    http_addr: Option<SocketAddr>,
+    #[command(flatten)]
+    common: CommonArgs,
+}
+
+impl CommonArgs {
+    /// The file (or defaults), with every given flag applied, validated.
+    pub fn config(&self) -> anyhow::Result<Config> {
+        let mut c = match &self.config {
+            Some(path) => Config::from_file(path)?,
+            None => Config::default(),
+        };
+        let r = &mut c.runtime;
+        if self.models_dir.is_some() {
+            r.models_dir.clone_from(&self.models_dir);
+        }
+        if self.ort_lib.is_some() {
+            r.ort_library.clone_from(&self.ort_lib);
+        }
+        set(&mut r.workers, self.workers);
+        set(&mut r.intra_threads, self.intra_threads);
+        set(&mut r.execution_provider, self.execution_provider);
+        set(&mut c.batching.max_batch, self.max_batch);
+        set(&mut c.batching.max_queue_delay_ms, self.max_queue_delay_ms);
+        set(&mut c.batching.queue_capacity, self.queue_capacity);
+        set(&mut c.logging.format, self.log_format);
+        c.validate()?;
+        Ok(c)
+    }
+}
+
+fn set<T>(field: &mut T, value: Option<T>) {
+    if let Some(v) = value {
+        *field = v;
+    }
+}
+
+fn init_logging(config: &Config) {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(&config.logging.filter));
+    let builder = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr);
+    match config.logging.format {
+        LogFormat::Text => builder.init(),
+        LogFormat::Json => builder.json().init(),
+    }
+}
+
+fn load_engine(config: &Config) -> anyhow::Result<(Arc<Engine>, Arc<Metrics>)> {
+    let metrics = Arc::new(Metrics::new(&[POSE_DETECTOR, POSE_LANDMARKS]));
+    let engine = Engine::load(config, metrics.clone())?;
+    Ok((Arc::new(engine), metrics))
+}
+
+async fn shutdown_signal() {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    #[cfg(unix)]
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    #[cfg(not(unix))]
+    let term = std::future::pending::<()>();
+    tokio::select! { _ = ctrl_c => {}, _ = term => {} }
+    tracing::info!("shutdown signal received; draining");
+}
+
+async fn serve(args: ServeArgs) -> anyhow::Result<()> {
+    let mut config = args.common.config()?;
+    set(&mut config.server.http_addr, args.http_addr);
+    init_logging(&config);
+    tracing::info!(config = %serde_json::to_string(&config)?, "starting posebridge {}", env!("CARGO_PKG_VERSION"));
+    let (engine, metrics) = load_engine(&config)?;
+    let listener = tokio::net::TcpListener::bind(config.server.http_addr)
+        .await
+        .with_context(|| format!("binding {}", config.server.http_addr))?;
+    tracing::info!(addr = %listener.local_addr()?, "HTTP listening");
+    let warm = engine.clone();
+    tokio::spawn(async move {
+        let started = std::time::Instant::now();
+        match warm.warm_up().await {
+            Ok(()) => tracing::info!(
+                ms = started.elapsed().as_millis() as u64,
+                "models warm; ready"
+            ),
+            Err(e) => tracing::error!(error = %e, "warm-up failed; staying not ready"),
+        }
+    });
+    axum::serve(listener, app(AppState { engine, metrics }))
+        .with_graceful_shutdown(shutdown_signal())
+        .await?;
+    Ok(())
+}
+
+async fn pose(image: PathBuf, common: CommonArgs) -> anyhow::Result<()> {
+    let config = common.config()?;
+    init_logging(&config);
+    let bytes = std::fs::read(&image).with_context(|| format!("reading {}", image.display()))?;
+    let format = match image
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(str::to_ascii_lowercase)
+        .as_deref()
+    {
+        Some("png") => FrameFormat::Png,
+        Some("jpg" | "jpeg") => FrameFormat::Jpeg,
+        _ => anyhow::bail!("{}: expected a .jpg, .jpeg or .png file", image.display()),
+    };
+    let (engine, _) = load_engine(&config)?;
+    engine.warm_up().await?;
+    let analysis = engine.analyze_frame(bytes.into(), format).await?;
+    println!("{}", serde_json::to_string_pretty(&analysis)?);
+    Ok(())
+}
+
+fn main() {
+    let cli = Cli::parse();
+    let runtime = match tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+    {
+        Ok(rt) => rt,
+        Err(e) => {
+            eprintln!("posebridge: cannot start the async runtime: {e}");
+            std::process::exit(1);
+        }
+    };
+    let result = runtime.block_on(async move {
+        match cli.command {
+            Command::Serve(args) => serve(args).await,
+            Command::Pose { image, common } => pose(image, common).await,
+            Command::Bench(args) => bench::run(args).await,
+        }
+    });
+    if let Err(e) = result {
+        // One clear line, never a panic, e.g. when ONNX Runtime or a model is missing.
+        eprintln!("posebridge: {e:#}");
+        std::process::exit(1);
+    }
+}

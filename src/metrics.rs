@@ -1,0 +1,202 @@
+//! The Prometheus registry. Every series is created at start-up (label values that are
+//! known up front are pre-initialised), so dashboards and alerts see them before the
+//! first request.
+
+use prometheus::{
+    Encoder, HistogramOpts, HistogramVec, IntCounterVec, IntGauge, IntGaugeVec, Opts, Registry,
+    TextEncoder,
+};
+
+/// Latency buckets in seconds, from sub-millisecond to a few seconds.
+const LATENCY_BUCKETS: &[f64] = &[
+    0.0005, 0.001, 0.0025, 0.005, 0.0075, 0.01, 0.015, 0.02, 0.03, 0.05, 0.075, 0.1, 0.25, 0.5,
+    1.0, 2.5, 5.0,
+];
+const BATCH_BUCKETS: &[f64] = &[1.0, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0, 32.0];
+
+/// Rejection reasons, pre-initialised.
+pub const REJECTION_REASONS: &[&str] = &[
+    "queue_full",
+    "deadline",
+    "cancelled",
+    "inference_error",
+    "not_ready",
+];
+/// Pipeline stages timed per request.
+pub const STAGES: &[&str] = &["decode", "detect", "landmarks", "total"];
+/// HTTP routes (matched paths), pre-initialised with status 200.
+pub const ROUTES: &[&str] = &[
+    "/v1/frames",
+    "/v1/models",
+    "/healthz",
+    "/readyz",
+    "/metrics",
+];
+
+/// All series of the service.
+pub struct Metrics {
+    pub registry: Registry,
+    pub http_requests: IntCounterVec,
+    pub http_duration: HistogramVec,
+    pub stage_duration: HistogramVec,
+    pub inference_duration: HistogramVec,
+    pub batch_size: HistogramVec,
+    pub queue_depth: IntGaugeVec,
+    pub queue_wait: HistogramVec,
+    pub rejections: IntCounterVec,
+    pub ready: IntGauge,
+    pub build_info: IntGaugeVec,
+}
+
+fn histogram(name: &str, help: &str, labels: &[&str], buckets: &[f64]) -> HistogramVec {
+    HistogramVec::new(
+        HistogramOpts::new(name, help).buckets(buckets.to_vec()),
+        labels,
+    )
+    .expect("valid histogram")
+}
+
+impl Metrics {
+    /// Creates and registers every series; `models` pre-initialises the per-model ones.
+    pub fn new(models: &[&str]) -> Self {
+        let registry = Registry::new();
+        let m = Self {
+            http_requests: IntCounterVec::new(
+                Opts::new(
+                    "posebridge_http_requests_total",
+                    "HTTP requests by matched route and status.",
+                ),
+                &["route", "status"],
+            )
+            .expect("valid counter"),
+            http_duration: histogram(
+                "posebridge_http_request_duration_seconds",
+                "HTTP request duration by matched route and status.",
+                &["route", "status"],
+                LATENCY_BUCKETS,
+            ),
+            stage_duration: histogram(
+                "posebridge_stage_duration_seconds",
+                "Duration of each pipeline stage per request.",
+                &["stage"],
+                LATENCY_BUCKETS,
+            ),
+            inference_duration: histogram(
+                "posebridge_inference_duration_seconds",
+                "Duration of one batched model run.",
+                &["model"],
+                LATENCY_BUCKETS,
+            ),
+            batch_size: histogram(
+                "posebridge_batch_size",
+                "Items per model run.",
+                &["model"],
+                BATCH_BUCKETS,
+            ),
+            queue_depth: IntGaugeVec::new(
+                Opts::new(
+                    "posebridge_queue_depth",
+                    "Items waiting in a model's batch queue.",
+                ),
+                &["model"],
+            )
+            .expect("valid gauge"),
+            queue_wait: histogram(
+                "posebridge_queue_wait_seconds",
+                "Time an item waited in a model's queue before its batch ran.",
+                &["model"],
+                LATENCY_BUCKETS,
+            ),
+            rejections: IntCounterVec::new(
+                Opts::new(
+                    "posebridge_rejections_total",
+                    "Work refused or dropped, by reason.",
+                ),
+                &["reason"],
+            )
+            .expect("valid counter"),
+            ready: IntGauge::new(
+                "posebridge_ready",
+                "1 once the models are loaded and warmed.",
+            )
+            .expect("valid gauge"),
+            build_info: IntGaugeVec::new(
+                Opts::new(
+                    "posebridge_build_info",
+                    "Build information; the value is always 1.",
+                ),
+                &["version"],
+            )
+            .expect("valid gauge"),
+            registry,
+        };
+        let collectors: Vec<Box<dyn prometheus::core::Collector>> = vec![
+            Box::new(m.http_requests.clone()),
+            Box::new(m.http_duration.clone()),
+            Box::new(m.stage_duration.clone()),
+            Box::new(m.inference_duration.clone()),
+            Box::new(m.batch_size.clone()),
+            Box::new(m.queue_depth.clone()),
+            Box::new(m.queue_wait.clone()),
+            Box::new(m.rejections.clone()),
+            Box::new(m.ready.clone()),
+            Box::new(m.build_info.clone()),
+        ];
+        for c in collectors {
+            m.registry.register(c).expect("unique metric names");
+        }
+        #[cfg(target_os = "linux")]
+        m.registry
+            .register(Box::new(
+                prometheus::process_collector::ProcessCollector::for_self(),
+            ))
+            .expect("process collector registers once");
+        for model in models {
+            m.inference_duration.with_label_values(&[model]);
+            m.batch_size.with_label_values(&[model]);
+            m.queue_depth.with_label_values(&[model]);
+            m.queue_wait.with_label_values(&[model]);
+        }
+        for reason in REJECTION_REASONS {
+            m.rejections.with_label_values(&[reason]);
+        }
+        for stage in STAGES {
+            m.stage_duration.with_label_values(&[stage]);
+        }
+        for route in ROUTES {
+            m.http_requests.with_label_values(&[route, "200"]);
+            m.http_duration.with_label_values(&[route, "200"]);
+        }
+        m.build_info
+            .with_label_values(&[env!("CARGO_PKG_VERSION")])
+            .set(1);
+        m
+    }
+
+    /// The registry in Prometheus text exposition format.
+    pub fn render(&self) -> String {
+        let mut out = Vec::new();
+        TextEncoder::new()
+            .encode(&self.registry.gather(), &mut out)
+            .expect("text encoding cannot fail");
+        String::from_utf8(out).expect("the text format is UTF-8")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn series_exist_before_any_request() {
+        let text = Metrics::new(&["pose_detection"]).render();
+        for needle in [
+            "posebridge_queue_depth{model=\"pose_detection\"} 0",
+            "posebridge_rejections_total{reason=\"queue_full\"} 0",
+            "posebridge_stage_duration_seconds_bucket{stage=\"detect\",le=\"0.005\"} 0",
+            "posebridge_build_info{version=",
+        ] {
+            assert!(text.contains(needle), "missing {needle}");
+        }
+    }
+}

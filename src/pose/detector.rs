@@ -1,0 +1,152 @@
+//! The BlazePose detector stage (`pose_detection_cpu.pbtxt`) and the detection → ROI step
+//! (`pose_detection_to_roi.pbtxt`).
+
+use crate::vision::anchors::{self, Anchor, AnchorOptions};
+use crate::vision::detection::{self, DecodeOptions, Detection};
+use crate::vision::image::RgbImage;
+use crate::vision::rect::{normalize_radians, NormRect, Padding, RectTransform};
+use crate::vision::warp::{warp_into, Border, ValueRange};
+
+/// The detector's square input side.
+pub const INPUT_SIZE: usize = 224;
+const NUM_BOXES: usize = 2254;
+const NMS_IOU: f32 = 0.3;
+/// kp0 → kp1 should point up: 90° in MediaPipe's convention.
+const TARGET_ANGLE: f32 = std::f32::consts::FRAC_PI_2;
+const ROI_TRANSFORM: RectTransform = RectTransform {
+    scale_x: 1.25,
+    scale_y: 1.25,
+    shift_x: 0.0,
+    shift_y: 0.0,
+    square_long: true,
+};
+
+/// Anchors and decode options of the pose detector.
+pub struct PoseDetector {
+    anchors: Vec<Anchor>,
+    decode: DecodeOptions,
+}
+
+impl PoseDetector {
+    /// `min_score` is MediaPipe's `min_detection_confidence` (Python default 0.5).
+    pub fn new(min_score: f32) -> Self {
+        let anchors = anchors::generate(&AnchorOptions {
+            input_width: INPUT_SIZE as u32,
+            input_height: INPUT_SIZE as u32,
+            min_scale: 0.1484375,
+            max_scale: 0.75,
+            anchor_offset_x: 0.5,
+            anchor_offset_y: 0.5,
+            strides: vec![8, 16, 32, 32, 32],
+            aspect_ratios: vec![1.0],
+            interpolated_scale_aspect_ratio: 1.0,
+            fixed_anchor_size: true,
+        });
+        debug_assert_eq!(anchors.len(), NUM_BOXES);
+        let decode = DecodeOptions {
+            num_coords: 12,
+            box_coord_offset: 0,
+            keypoint_coord_offset: 4,
+            num_keypoints: 4,
+            num_values_per_keypoint: 2,
+            scale: INPUT_SIZE as f32,
+            score_clipping_thresh: 100.0,
+            min_score,
+        };
+        Self { anchors, decode }
+    }
+
+    /// The whole frame letterboxed onto 224×224 in [-1, 1], black (−1) bars.
+    pub fn preprocess(&self, image: &RgbImage) -> (Vec<f32>, Padding) {
+        let mut roi = NormRect::FULL_IMAGE.to_pixels(image.width, image.height);
+        let padding = roi.pad_to_aspect(INPUT_SIZE as u32, INPUT_SIZE as u32);
+        let mut tensor = vec![0.0; INPUT_SIZE * INPUT_SIZE * 3];
+        warp_into(
+            image,
+            &roi,
+            INPUT_SIZE,
+            INPUT_SIZE,
+            Border::Zero,
+            ValueRange { lo: -1.0, hi: 1.0 },
+            &mut tensor,
+        );
+        (tensor, padding)
+    }
+
+    /// Decoded, suppressed detections in image-normalised coordinates, best first.
+    pub fn postprocess(
+        &self,
+        raw_boxes: &[f32],
+        raw_scores: &[f32],
+        padding: &Padding,
+    ) -> Vec<Detection> {
+        let decoded = detection::decode(raw_boxes, raw_scores, &self.anchors, &self.decode);
+        let mut kept = detection::weighted_nms(decoded, NMS_IOU);
+        for d in &mut kept {
+            detection::remove_letterbox(d, padding);
+        }
+        kept
+    }
+}
+
+/// The landmark ROI of a detection: centred on the mid-hip (kp0), side twice the distance
+/// to kp1, rotated so kp0→kp1 points up, then ×1.25 and squared on the long side.
+/// Distances and angles are taken in pixels.
+pub fn detection_to_roi(d: &Detection, width: u32, height: u32) -> NormRect {
+    let (w, h) = (width as f32, height as f32);
+    let [x0, y0] = [d.keypoints[0][0] * w, d.keypoints[0][1] * h];
+    let [x1, y1] = [d.keypoints[1][0] * w, d.keypoints[1][1] * h];
+    let size = ((x1 - x0).powi(2) + (y1 - y0).powi(2)).sqrt() * 2.0;
+    let rotation = normalize_radians(TARGET_ANGLE - (-(y1 - y0)).atan2(x1 - x0));
+    let raw = NormRect {
+        x_center: x0 / w,
+        y_center: y0 / h,
+        width: size / w,
+        height: size / h,
+        rotation,
+    };
+    raw.transform(width, height, &ROI_TRANSFORM)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn upright_person_gets_an_unrotated_square_roi() {
+        // Hip at the centre of a 200×100 image, the scale point 20 px straight above it.
+        let d = Detection {
+            score: 0.9,
+            xmin: 0.0,
+            ymin: 0.0,
+            width: 0.0,
+            height: 0.0,
+            keypoints: vec![[0.5, 0.5], [0.5, 0.3], [0.0, 0.0], [0.0, 0.0]],
+        };
+        let roi = detection_to_roi(&d, 200, 100);
+        assert!(roi.rotation.abs() < 1e-6);
+        // side = 2·20 px ×1.25 = 50 px.
+        assert!(
+            (roi.width * 200.0 - 50.0).abs() < 1e-4 && (roi.height * 100.0 - 50.0).abs() < 1e-4
+        );
+    }
+
+    #[test]
+    fn lying_person_is_rotated() {
+        let d = Detection {
+            score: 0.9,
+            xmin: 0.0,
+            ymin: 0.0,
+            width: 0.0,
+            height: 0.0,
+            // The scale point to the right of the hip: the body points right.
+            keypoints: vec![[0.5, 0.5], [0.7, 0.5], [0.0, 0.0], [0.0, 0.0]],
+        };
+        let roi = detection_to_roi(&d, 100, 100);
+        assert!(
+            (roi.rotation - std::f32::consts::FRAC_PI_2).abs() < 1e-6,
+            "{}",
+            roi.rotation
+        );
+    }
+}

@@ -1,0 +1,140 @@
+//! Runs the two BlazePose models through their batchers for one frame.
+
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use crate::batch::{BatchError, Batcher, ItemResult};
+use crate::vision::image::RgbImage;
+
+use super::detector::{detection_to_roi, PoseDetector};
+use super::landmarks::{self, PoseLandmarks, RawLandmarks};
+
+/// Detector outputs, in the order the batcher returns them.
+pub const DETECTOR_OUTPUTS: &[&str] = &["boxes", "scores"];
+/// Landmark-model outputs read, in order; segmentation is never computed.
+pub const LANDMARK_OUTPUTS: &[&str] = &["landmarks", "pose_flag", "heatmap", "world_landmarks"];
+
+/// Thresholds of the pipeline (MediaPipe's Python API names in the comments).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PoseOptions {
+    /// `min_detection_confidence`.
+    pub min_detection_confidence: f32,
+    /// `min_tracking_confidence`: the pose-flag threshold.
+    pub min_presence_confidence: f32,
+    /// People reported per frame, best detections first.
+    pub max_people: usize,
+}
+
+/// Time spent per stage for one frame (compute includes pre/post-processing).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct PoseTimings {
+    pub detect: Duration,
+    pub landmarks: Duration,
+    /// Time the frame's items spent queued for a model, summed over stages.
+    pub queue: Duration,
+}
+
+/// Why a frame got no pose result.
+#[derive(Debug, thiserror::Error)]
+pub enum PoseError {
+    #[error(transparent)]
+    Batch(#[from] BatchError),
+    #[error("model output malformed: {0}")]
+    Output(String),
+}
+
+/// The detector and landmark models behind their batchers.
+pub struct PosePipeline {
+    detector: Arc<PoseDetector>,
+    detect: Batcher,
+    landmarks: Batcher,
+    options: PoseOptions,
+}
+
+async fn blocking<T: Send + 'static>(
+    f: impl FnOnce() -> T + Send + 'static,
+) -> Result<T, PoseError> {
+    tokio::task::spawn_blocking(f)
+        .await
+        .map_err(|e| PoseError::Output(format!("pre-processing task failed: {e}")))
+}
+
+fn output(item: &ItemResult, i: usize, model: &str) -> Result<Vec<f32>, PoseError> {
+    item.outputs
+        .get(i)
+        .cloned()
+        .ok_or_else(|| PoseError::Output(format!("{model}: output {i} missing")))
+}
+
+impl PosePipeline {
+    pub fn new(detect: Batcher, landmarks: Batcher, options: PoseOptions) -> Self {
+        Self {
+            detector: Arc::new(PoseDetector::new(options.min_detection_confidence)),
+            detect,
+            landmarks,
+            options,
+        }
+    }
+
+    /// The batchers, detector first.
+    pub fn batchers(&self) -> [&Batcher; 2] {
+        [&self.detect, &self.landmarks]
+    }
+
+    /// Every person found in `image` (at most `max_people`), best first; none is not an error.
+    pub async fn estimate(
+        &self,
+        image: Arc<RgbImage>,
+        deadline: Instant,
+    ) -> Result<(Vec<PoseLandmarks>, PoseTimings), PoseError> {
+        let mut timings = PoseTimings::default();
+        let started = Instant::now();
+        let (detector, img) = (self.detector.clone(), image.clone());
+        let (tensor, padding) = blocking(move || detector.preprocess(&img)).await?;
+        let item = self.detect.infer(tensor, deadline).await?;
+        timings.queue += item.queue_wait;
+        let (boxes, scores) = (output(&item, 0, "detector")?, output(&item, 1, "detector")?);
+        let detections = self.detector.postprocess(&boxes, &scores, &padding);
+        timings.detect = started.elapsed() - item.queue_wait;
+
+        let started = Instant::now();
+        let rois: Vec<_> = detections
+            .iter()
+            .take(self.options.max_people)
+            .map(|d| detection_to_roi(d, image.width, image.height))
+            .collect();
+        let runs = rois.into_iter().map(|roi| {
+            let img = image.clone();
+            async move {
+                let (tensor, padding) = blocking(move || landmarks::preprocess(&img, &roi)).await?;
+                let item = self.landmarks.infer(tensor, deadline).await?;
+                let (lms, flag, heat, world) = (
+                    output(&item, 0, "landmarks")?,
+                    output(&item, 1, "landmarks")?,
+                    output(&item, 2, "landmarks")?,
+                    output(&item, 3, "landmarks")?,
+                );
+                let raw = RawLandmarks {
+                    landmarks: &lms,
+                    flag: flag.first().copied().unwrap_or(0.0),
+                    heatmap: &heat,
+                    world: &world,
+                };
+                Ok::<_, PoseError>((
+                    landmarks::decode(&raw, &roi, &padding, self.options.min_presence_confidence),
+                    item.queue_wait,
+                ))
+            }
+        });
+        let mut people = Vec::new();
+        let mut queued = Duration::ZERO;
+        for result in futures::future::join_all(runs).await {
+            let (person, wait) = result?;
+            queued = queued.max(wait);
+            people.extend(person);
+        }
+        timings.queue += queued;
+        timings.landmarks = started.elapsed().saturating_sub(queued);
+        Ok((people, timings))
+    }
+}

@@ -1,0 +1,112 @@
+//! Locating `libonnxruntime.so` (loaded at run time through `ort`'s `load-dynamic`).
+//!
+//! Search order: an explicit path (config or `--ort-lib`), `POSEBRIDGE_ORT_LIB`,
+//! `ORT_DYLIB_PATH`, the project-local install made by `make setup`
+//! (`.local/onnxruntime/lib` under the working directory or the source tree), and the
+//! binary's own directory and `../lib` (the container layout).
+
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+use ort::environment::Environment;
+
+use super::RuntimeError;
+
+/// The ONNX Runtime release whose C API the `ort` crate is built against.
+pub const ORT_VERSION: &str = "1.31.1";
+/// The environment variable naming the library explicitly.
+pub const LIB_ENV: &str = "POSEBRIDGE_ORT_LIB";
+
+fn lib_names() -> [String; 2] {
+    [
+        format!("libonnxruntime.so.{ORT_VERSION}"),
+        "libonnxruntime.so".to_string(),
+    ]
+}
+
+/// Every path tried, in order.
+pub fn candidates(explicit: Option<&Path>) -> Vec<PathBuf> {
+    let mut out: Vec<PathBuf> = explicit.map(Path::to_path_buf).into_iter().collect();
+    for var in [LIB_ENV, "ORT_DYLIB_PATH"] {
+        if let Some(v) = std::env::var_os(var).filter(|v| !v.is_empty()) {
+            out.push(PathBuf::from(v));
+        }
+    }
+    let mut dirs = Vec::new();
+    if let Ok(cwd) = std::env::current_dir() {
+        dirs.push(cwd.join(".local/onnxruntime/lib"));
+    }
+    dirs.push(Path::new(env!("CARGO_MANIFEST_DIR")).join(".local/onnxruntime/lib"));
+    if let Some(exe_dir) = std::env::current_exe()
+        .ok()
+        .and_then(|p| p.parent().map(Path::to_path_buf))
+    {
+        dirs.push(exe_dir.join("../lib"));
+        dirs.push(exe_dir);
+    }
+    for dir in dirs {
+        for name in lib_names() {
+            out.push(dir.join(name));
+        }
+    }
+    out
+}
+
+/// The first existing candidate.
+pub fn find(explicit: Option<&Path>) -> Result<PathBuf, RuntimeError> {
+    let tried = candidates(explicit);
+    tried
+        .iter()
+        .find(|p| p.is_file())
+        .cloned()
+        .ok_or_else(|| RuntimeError::LibraryNotFound {
+            version: ORT_VERSION,
+            env: LIB_ENV,
+            searched: tried
+                .iter()
+                .map(|p| p.display().to_string())
+                .collect::<Vec<_>>()
+                .join(", "),
+        })
+}
+
+static LOADED: OnceLock<Result<(PathBuf, Environment), String>> = OnceLock::new();
+
+/// Loads ONNX Runtime once per process and returns the path it came from and the
+/// process-wide environment sessions are built in. Later calls return the first outcome,
+/// whatever path they name.
+pub fn init(explicit: Option<&Path>) -> Result<(PathBuf, Environment), RuntimeError> {
+    let outcome = LOADED.get_or_init(|| {
+        let path = find(explicit).map_err(|e| e.to_string())?;
+        let builder = ort::init_from(&path)
+            .map_err(|e| format!("could not load ONNX Runtime from {}: {e}", path.display()))?;
+        let env = builder.with_name("posebridge").build().map_err(|e| {
+            format!(
+                "could not create the ONNX Runtime environment from {}: {e}",
+                path.display()
+            )
+        })?;
+        Ok((path, env))
+    });
+    outcome.clone().map_err(|message| match find(explicit) {
+        Err(not_found) => not_found,
+        Ok(path) => RuntimeError::LibraryLoad { path, message },
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn missing_library_names_the_fix() {
+        let err = find(Some(Path::new("/nonexistent/libonnxruntime.so"))).map(|_| ());
+        // On a machine with `make setup` done a later candidate is found; otherwise the
+        // error must say how to install it.
+        if let Err(e) = err {
+            let msg = e.to_string();
+            assert!(msg.contains("make setup") && msg.contains(LIB_ENV), "{msg}");
+        }
+        assert_eq!(candidates(Some(Path::new("/x")))[0], PathBuf::from("/x"));
+    }
+}

@@ -1,0 +1,202 @@
+//! One ONNX Runtime session for one model, run synchronously on the caller's thread.
+
+use std::path::Path;
+
+use ort::environment::Environment;
+use ort::session::{builder::GraphOptimizationLevel, RunOptions, Session};
+use ort::value::TensorRef;
+use serde::{Deserialize, Serialize};
+
+use super::manifest::Manifest;
+use super::RuntimeError;
+
+/// Where a session executes.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum ExecutionProvider {
+    /// ONNX Runtime's CPU kernels.
+    #[default]
+    Cpu,
+    /// NVIDIA CUDA; needs the GPU build of the ONNX Runtime library. Session creation
+    /// fails if the library cannot provide it, rather than silently falling back.
+    Cuda,
+}
+
+/// How sessions are built.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct SessionOptions {
+    pub intra_threads: usize,
+    /// Whether idle intra-op threads spin; off by default because several sessions on
+    /// few cores steal each other's time while spinning.
+    pub spinning: bool,
+    pub provider: ExecutionProvider,
+}
+
+impl Default for SessionOptions {
+    fn default() -> Self {
+        Self {
+            intra_threads: 1,
+            spinning: false,
+            provider: ExecutionProvider::Cpu,
+        }
+    }
+}
+
+/// One output of one run, for the whole batch.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Output {
+    pub shape: Vec<usize>,
+    pub data: Vec<f32>,
+}
+
+impl Output {
+    /// The slice belonging to batch item `i`.
+    pub fn item(&self, i: usize) -> &[f32] {
+        let per = self.data.len() / self.shape.first().copied().unwrap_or(1).max(1);
+        &self.data[i * per..(i + 1) * per]
+    }
+}
+
+/// A loaded model: an image-in (NHWC f32) session and the outputs the pipeline reads.
+pub struct Model {
+    name: String,
+    session: Session,
+    input_name: String,
+    /// Height, width, channels of one item.
+    item_shape: [usize; 3],
+    outputs: Vec<String>,
+    run_options: RunOptions<ort::session::HasSelectedOutputs>,
+}
+
+impl Model {
+    /// Loads `name` from `dir` after checking its checksum, keeping the outputs playing
+    /// `roles` (in that order); other outputs are never computed.
+    pub fn load(
+        env: &Environment,
+        dir: &Path,
+        manifest: &Manifest,
+        name: &str,
+        roles: &[&str],
+        options: &SessionOptions,
+    ) -> Result<Self, RuntimeError> {
+        let session_err = |e: &dyn std::fmt::Display| RuntimeError::Session {
+            model: name.to_string(),
+            message: e.to_string(),
+        };
+        let entry = manifest.entry(name)?;
+        let (_, bytes) = manifest.read_verified(dir, name)?;
+        let mut outputs = Vec::new();
+        for role in roles {
+            let out = entry
+                .output(role)
+                .ok_or_else(|| session_err(&format!("manifest has no output with role {role}")))?;
+            outputs.push(out.to_string());
+        }
+        let input = entry
+            .inputs
+            .first()
+            .ok_or_else(|| session_err(&"manifest lists no input"))?;
+        let dims: Vec<usize> = input
+            .shape
+            .iter()
+            .skip(1)
+            .filter_map(|d| d.as_u64().map(|v| v as usize))
+            .collect();
+        let item_shape: [usize; 3] = dims
+            .try_into()
+            .map_err(|_| session_err(&"input is not [batch, h, w, c]"))?;
+
+        let mut builder = Session::builder(env)
+            .map_err(|e| session_err(&e))?
+            .with_optimization_level(GraphOptimizationLevel::Level3)
+            .map_err(|e| session_err(&e))?
+            .with_intra_threads(options.intra_threads.max(1))
+            .map_err(|e| session_err(&e))?
+            .with_intra_op_spinning(options.spinning)
+            .map_err(|e| session_err(&e))?;
+        if options.provider == ExecutionProvider::Cuda {
+            builder = builder
+                .with_execution_providers([ort::ep::CUDA::default().build().error_on_failure()])
+                .map_err(|e| session_err(&e))?;
+        }
+        let session = builder
+            .commit_from_memory(&bytes)
+            .map_err(|e| session_err(&e))?;
+        let mut selector = ort::session::OutputSelector::no_default();
+        for out in &outputs {
+            selector = selector.with(out.clone());
+        }
+        let run_options = RunOptions::new()
+            .map_err(|e| session_err(&e))?
+            .with_outputs(selector);
+        Ok(Self {
+            name: name.to_string(),
+            session,
+            input_name: input.name.clone(),
+            item_shape,
+            outputs,
+            run_options,
+        })
+    }
+
+    /// The model's name in the manifest.
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// Values in one input item (h·w·c).
+    pub fn item_len(&self) -> usize {
+        self.item_shape.iter().product()
+    }
+
+    /// Runs a batch: `input` holds `n` items back to back. Returns the selected outputs in
+    /// the order of the roles given to [`Model::load`].
+    pub fn run(&mut self, input: &[f32]) -> Result<Vec<Output>, RuntimeError> {
+        let per_item = self.item_len();
+        if input.is_empty() || input.len() % per_item != 0 {
+            return Err(RuntimeError::InputShape {
+                model: self.name.clone(),
+                got: input.len(),
+                per_item,
+            });
+        }
+        let n = input.len() / per_item;
+        let [h, w, c] = self.item_shape;
+        let session_err = |e: ort::Error| RuntimeError::Session {
+            model: self.name.clone(),
+            message: e.to_string(),
+        };
+        let tensor = TensorRef::from_array_view(([n, h, w, c], input)).map_err(session_err)?;
+        let outputs = self
+            .session
+            .run_with_options(
+                ort::inputs![self.input_name.as_str() => tensor],
+                &self.run_options,
+            )
+            .map_err(|e| RuntimeError::Session {
+                model: self.name.clone(),
+                message: e.to_string(),
+            })?;
+        let mut result = Vec::with_capacity(self.outputs.len());
+        for name in &self.outputs {
+            let value = outputs
+                .get(name.as_str())
+                .ok_or_else(|| RuntimeError::Session {
+                    model: self.name.clone(),
+                    message: format!("output {name} missing from the run"),
+                })?;
+            let (shape, data) =
+                value
+                    .try_extract_tensor::<f32>()
+                    .map_err(|e| RuntimeError::Session {
+                        model: self.name.clone(),
+                        message: e.to_string(),
+                    })?;
+            result.push(Output {
+                shape: shape.iter().map(|&d| d.max(0) as usize).collect(),
+                data: data.to_vec(),
+            });
+        }
+        Ok(result)
+    }
+}

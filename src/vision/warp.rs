@@ -1,0 +1,241 @@
+//! Corner-mapped warp of a rotated ROI into a model input tensor.
+//!
+//! MediaPipe's `ImageToTensorCalculator` (OpenCV path) does not resize and paste: it maps
+//! the four corners of the (padded, rotated) ROI onto the four corners of the tensor and
+//! samples with `warpPerspective(INTER_LINEAR)` into an 8-bit image, which is then scaled
+//! to the model's value range. This module reproduces that, including OpenCV's 1/32-pixel
+//! coordinate quantisation and 15-bit fixed-point bilinear weights, because the landmark
+//! model is sensitive to sub-pixel ROI shifts.
+
+use super::image::RgbImage;
+use super::rect::RotatedRect;
+
+/// What samples outside the image read.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Border {
+    /// Black (0) in pixel space; the pose detector's letterbox.
+    Zero,
+    /// The nearest edge pixel; the landmark models' crops.
+    Replicate,
+}
+
+/// The model's input value range: pixel `p` in [0, 255] becomes `lo + p·(hi−lo)/255`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ValueRange {
+    pub lo: f32,
+    pub hi: f32,
+}
+
+const INTER_BITS: i32 = 5;
+const INTER_TAB_SIZE: i32 = 1 << INTER_BITS;
+const COEF_BITS: i32 = 15;
+const COEF_SCALE: i32 = 1 << COEF_BITS;
+
+/// OpenCV's 2×2 bilinear weights for one of the 32×32 sub-pixel cells, in 15-bit
+/// fixed point, corrected so they sum to exactly `COEF_SCALE`.
+fn bilinear_weights(ax: i32, ay: i32) -> [i32; 4] {
+    let fx = ax as f32 / INTER_TAB_SIZE as f32;
+    let fy = ay as f32 / INTER_TAB_SIZE as f32;
+    let v = [
+        (1.0 - fy) * (1.0 - fx),
+        (1.0 - fy) * fx,
+        fy * (1.0 - fx),
+        fy * fx,
+    ];
+    let mut w = v.map(|x| (x * COEF_SCALE as f32).round_ties_even() as i32);
+    let diff = w.iter().sum::<i32>() - COEF_SCALE;
+    if diff != 0 {
+        let (mut min_i, mut max_i) = (0, 0);
+        for i in 1..4 {
+            if w[i] < w[min_i] {
+                min_i = i;
+            } else if w[i] > w[max_i] {
+                max_i = i;
+            }
+        }
+        if diff < 0 {
+            w[max_i] -= diff;
+        } else {
+            w[min_i] -= diff;
+        }
+    }
+    w
+}
+
+/// Warps `roi` of `image` into `dst` (`out_w`×`out_h`×3, HWC, RGB), scaled to `range`.
+///
+/// `dst` must hold exactly `out_w * out_h * 3` values.
+pub fn warp_into(
+    image: &RgbImage,
+    roi: &RotatedRect,
+    out_w: usize,
+    out_h: usize,
+    border: Border,
+    range: ValueRange,
+    dst: &mut [f32],
+) {
+    assert_eq!(dst.len(), out_w * out_h * 3, "tensor buffer size");
+    // Destination corners (0,h) (0,0) (w,0) (w,h) receive the ROI's boxPoints in order, so
+    // the inverse map is affine: src = top_left + u·ex + v·ey.
+    let [bl, tl, tr, _] = roi.corners();
+    let ex = [
+        (tr[0] - tl[0]) / out_w as f64,
+        (tr[1] - tl[1]) / out_w as f64,
+    ];
+    let ey = [
+        (bl[0] - tl[0]) / out_h as f64,
+        (bl[1] - tl[1]) / out_h as f64,
+    ];
+    let scale = (range.hi - range.lo) / 255.0;
+    let (iw, ih) = (image.width as i32, image.height as i32);
+    let px = &image.pixels;
+    let fetch = |x: i32, y: i32| -> Option<[u8; 3]> {
+        let (x, y) = match border {
+            Border::Zero if x < 0 || y < 0 || x >= iw || y >= ih => return None,
+            Border::Zero => (x, y),
+            Border::Replicate => (x.clamp(0, iw - 1), y.clamp(0, ih - 1)),
+        };
+        let i = (y as usize * image.width as usize + x as usize) * 3;
+        Some([px[i], px[i + 1], px[i + 2]])
+    };
+    for v in 0..out_h {
+        for u in 0..out_w {
+            let sx = tl[0] + u as f64 * ex[0] + v as f64 * ey[0];
+            let sy = tl[1] + u as f64 * ex[1] + v as f64 * ey[1];
+            let fx = (sx * INTER_TAB_SIZE as f64).round_ties_even() as i32;
+            let fy = (sy * INTER_TAB_SIZE as f64).round_ties_even() as i32;
+            let (x0, y0) = (fx >> INTER_BITS, fy >> INTER_BITS);
+            let w = bilinear_weights(fx & (INTER_TAB_SIZE - 1), fy & (INTER_TAB_SIZE - 1));
+            let out = &mut dst[(v * out_w + u) * 3..][..3];
+            let outside =
+                border == Border::Zero && (x0 >= iw || x0 + 1 < 0 || y0 >= ih || y0 + 1 < 0);
+            let mut rgb = [0i32; 3];
+            if !outside {
+                let taps = [
+                    fetch(x0, y0),
+                    fetch(x0 + 1, y0),
+                    fetch(x0, y0 + 1),
+                    fetch(x0 + 1, y0 + 1),
+                ];
+                for (tap, weight) in taps.iter().zip(w) {
+                    if let Some(p) = tap {
+                        for c in 0..3 {
+                            rgb[c] += p[c] as i32 * weight;
+                        }
+                    }
+                }
+            }
+            for c in 0..3 {
+                let value = ((rgb[c] + (1 << (COEF_BITS - 1))) >> COEF_BITS).clamp(0, 255);
+                out[c] = range.lo + value as f32 * scale;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn gradient(w: u32, h: u32) -> RgbImage {
+        let mut pixels = Vec::with_capacity((w * h * 3) as usize);
+        for y in 0..h {
+            for x in 0..w {
+                pixels.extend_from_slice(&[(x * 10) as u8, (y * 10) as u8, 7]);
+            }
+        }
+        RgbImage {
+            width: w,
+            height: h,
+            pixels,
+        }
+    }
+
+    #[test]
+    fn weights_sum_to_one_everywhere() {
+        for ax in 0..32 {
+            for ay in 0..32 {
+                assert_eq!(bilinear_weights(ax, ay).iter().sum::<i32>(), COEF_SCALE);
+            }
+        }
+    }
+
+    #[test]
+    fn identity_roi_copies_pixels() {
+        let img = gradient(8, 6);
+        let roi = RotatedRect {
+            cx: 4.0,
+            cy: 3.0,
+            width: 8.0,
+            height: 6.0,
+            rotation: 0.0,
+        };
+        let mut dst = vec![0.0; 8 * 6 * 3];
+        warp_into(
+            &img,
+            &roi,
+            8,
+            6,
+            Border::Replicate,
+            ValueRange { lo: 0.0, hi: 255.0 },
+            &mut dst,
+        );
+        let back: Vec<u8> = dst.iter().map(|v| v.round() as u8).collect();
+        assert_eq!(back, img.pixels);
+    }
+
+    #[test]
+    fn zero_border_outside_and_range_scaling() {
+        let img = gradient(4, 4);
+        // A ROI twice the image: the right and bottom halves fall outside.
+        let roi = RotatedRect {
+            cx: 4.0,
+            cy: 4.0,
+            width: 8.0,
+            height: 8.0,
+            rotation: 0.0,
+        };
+        let mut dst = vec![0.0; 8 * 8 * 3];
+        warp_into(
+            &img,
+            &roi,
+            8,
+            8,
+            Border::Zero,
+            ValueRange { lo: -1.0, hi: 1.0 },
+            &mut dst,
+        );
+        assert_eq!(
+            dst[(7 * 8 + 7) * 3],
+            -1.0,
+            "outside reads black, -1 after scaling"
+        );
+        assert!((dst[(1 * 8 + 1) * 3] - (-1.0 + 10.0 * 2.0 / 255.0)).abs() < 1e-6);
+    }
+
+    #[test]
+    fn half_turn_flips_the_image() {
+        let img = gradient(4, 4);
+        let roi = RotatedRect {
+            cx: 2.0,
+            cy: 2.0,
+            width: 4.0,
+            height: 4.0,
+            rotation: std::f32::consts::PI,
+        };
+        let mut dst = vec![0.0; 4 * 4 * 3];
+        warp_into(
+            &img,
+            &roi,
+            4,
+            4,
+            Border::Replicate,
+            ValueRange { lo: 0.0, hi: 255.0 },
+            &mut dst,
+        );
+        // Corner-mapped: tensor (0,0) samples the ROI's rotated top-left corner (4,4),
+        // which replicates to pixel (3,3).
+        assert_eq!(dst[0].round(), 30.0);
+        assert_eq!(dst[1].round(), 30.0);
+    }
+}
