@@ -36,13 +36,6 @@ impl FrameFormat {
             _ => None,
         }
     }
-
-    fn image_format(self) -> ImageFormat {
-        match self {
-            Self::Jpeg => ImageFormat::Jpeg,
-            Self::Png => ImageFormat::Png,
-        }
-    }
 }
 
 /// Why a frame could not be decoded.
@@ -73,23 +66,13 @@ pub enum DecodeError {
 /// assert!(matches!(decode(b"nope", FrameFormat::Jpeg, 10), Err(DecodeError::Undecodable { .. })));
 /// ```
 pub fn decode(bytes: &[u8], format: FrameFormat, max_pixels: u64) -> Result<RgbImage, DecodeError> {
-    let name = match format {
-        FrameFormat::Jpeg => "JPEG",
-        FrameFormat::Png => "PNG",
-    };
-    let undecodable = |e: image::ImageError| DecodeError::Undecodable {
-        format: name,
-        message: e.to_string(),
-    };
-    let reader = || {
-        let mut r = ImageReader::with_format(Cursor::new(bytes), format.image_format());
-        let mut limits = Limits::default();
-        // RGBA at 16 bits is the largest layout a decoder may allocate: 8 bytes a pixel.
-        limits.max_alloc = Some(max_pixels.saturating_mul(8).max(1 << 20));
-        r.limits(limits);
-        r
-    };
-    let (width, height) = reader().into_dimensions().map_err(undecodable)?;
+    match format {
+        FrameFormat::Jpeg => decode_jpeg(bytes, max_pixels),
+        FrameFormat::Png => decode_png(bytes, max_pixels),
+    }
+}
+
+fn check_size(width: u32, height: u32, max_pixels: u64) -> Result<(), DecodeError> {
     let pixels = width as u64 * height as u64;
     if pixels > max_pixels {
         return Err(DecodeError::TooManyPixels {
@@ -102,6 +85,65 @@ pub fn decode(bytes: &[u8], format: FrameFormat, max_pixels: u64) -> Result<RgbI
     if pixels == 0 {
         return Err(DecodeError::Empty { width, height });
     }
+    Ok(())
+}
+
+/// JPEG through libjpeg-turbo's decoder (islow IDCT, fancy upsampling): the pixels PIL and
+/// OpenCV produce, which is what MediaPipe's own users feed it. A pure-Rust decoder
+/// differs by up to 4 grey levels, which moved MediaPipe's own landmarks by 2 % of the
+/// image on a bust.
+fn decode_jpeg(bytes: &[u8], max_pixels: u64) -> Result<RgbImage, DecodeError> {
+    let undecodable = |message: String| DecodeError::Undecodable {
+        format: "JPEG",
+        message,
+    };
+    // libjpeg reports fatal errors by unwinding through the wrapper; catch them here.
+    let outcome = std::panic::catch_unwind(|| -> Result<RgbImage, DecodeError> {
+        let header = mozjpeg::Decompress::new_mem(bytes).map_err(|e| undecodable(e.to_string()))?;
+        let (width, height) = (header.width() as u32, header.height() as u32);
+        check_size(width, height, max_pixels)?;
+        let mut started = header.rgb().map_err(|e| undecodable(e.to_string()))?;
+        let pixels = started
+            .read_scanlines::<u8>()
+            .map_err(|e| undecodable(e.to_string()))?;
+        started.finish().map_err(|e| undecodable(e.to_string()))?;
+        if pixels.len() != width as usize * height as usize * 3 {
+            return Err(undecodable(format!(
+                "decoder returned {} bytes for {width}x{height}",
+                pixels.len()
+            )));
+        }
+        Ok(RgbImage {
+            width,
+            height,
+            pixels,
+        })
+    });
+    outcome.unwrap_or_else(|payload| {
+        let message = payload
+            .downcast_ref::<String>()
+            .cloned()
+            .or_else(|| payload.downcast_ref::<&str>().map(|s| s.to_string()))
+            .unwrap_or_else(|| "libjpeg error".to_string());
+        Err(undecodable(message))
+    })
+}
+
+fn decode_png(bytes: &[u8], max_pixels: u64) -> Result<RgbImage, DecodeError> {
+    let undecodable = |e: image::ImageError| DecodeError::Undecodable {
+        format: "PNG",
+        message: e.to_string(),
+    };
+    let reader = || {
+        let mut r = ImageReader::with_format(Cursor::new(bytes), ImageFormat::Png);
+        let mut limits = Limits::default();
+        // RGBA at 16 bits is the largest layout the decoder may allocate: 8 bytes a pixel.
+        limits.max_alloc = Some(max_pixels.saturating_mul(8).max(1 << 20));
+        r.limits(limits);
+        r
+    };
+    let (width, height) = reader().into_dimensions().map_err(undecodable)?;
+    check_size(width, height, max_pixels)?;
     let decoded = reader().decode().map_err(undecodable)?.into_rgb8();
     Ok(RgbImage {
         width,
@@ -137,6 +179,28 @@ mod tests {
                 limit: 9_999
             })
         );
+    }
+
+    #[test]
+    fn jpeg_limits_and_garbage() {
+        let img = image::RgbImage::from_pixel(40, 30, image::Rgb([200, 100, 50]));
+        let mut jpg = Cursor::new(Vec::new());
+        img.write_to(&mut jpg, ImageFormat::Jpeg).unwrap();
+        let jpg = jpg.into_inner();
+        let ok = decode(&jpg, FrameFormat::Jpeg, 1200).unwrap();
+        assert_eq!((ok.width, ok.height, ok.pixels.len()), (40, 30, 3600));
+        assert!(matches!(
+            decode(&jpg, FrameFormat::Jpeg, 1199),
+            Err(DecodeError::TooManyPixels { .. })
+        ));
+        assert!(matches!(
+            decode(&jpg[..20], FrameFormat::Jpeg, 1200),
+            Err(DecodeError::Undecodable { .. })
+        ));
+        assert!(matches!(
+            decode(&encode_png(4, 4), FrameFormat::Jpeg, 1200),
+            Err(DecodeError::Undecodable { .. })
+        ));
     }
 
     #[test]
