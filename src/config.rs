@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 use crate::runtime::session::ExecutionProvider;
 
 /// Everything the service can be configured with.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Config {
     pub server: ServerConfig,
@@ -133,18 +133,6 @@ impl Default for LoggingConfig {
         Self {
             format: LogFormat::Text,
             filter: "info,ort=warn".to_string(),
-        }
-    }
-}
-
-impl Default for Config {
-    fn default() -> Self {
-        Self {
-            server: ServerConfig::default(),
-            runtime: RuntimeConfig::default(),
-            batching: BatchingConfig::default(),
-            pose: PoseConfig::default(),
-            logging: LoggingConfig::default(),
         }
     }
 }

@@ -77,7 +77,9 @@ pub fn decode(
     padding: &Padding,
     min_presence: f32,
 ) -> Option<PoseLandmarks> {
-    if !(raw.flag >= min_presence)
+    // NaN flags fail `>=` and count as no person.
+    let present = raw.flag >= min_presence;
+    if !present
         || raw.landmarks.len() != MODEL_LANDMARKS * 5
         || raw.heatmap.len() != HEATMAP_SIZE * HEATMAP_SIZE * MODEL_LANDMARKS
         || raw.world.len() != MODEL_LANDMARKS * 3

@@ -1,9 +1,10 @@
 //! Locating `libonnxruntime.so` (loaded at run time through `ort`'s `load-dynamic`).
 //!
-//! Search order: an explicit path (config or `--ort-lib`), `POSEBRIDGE_ORT_LIB`,
-//! `ORT_DYLIB_PATH`, the project-local install made by `make setup`
-//! (`.local/onnxruntime/lib` under the working directory or the source tree), and the
-//! binary's own directory and `../lib` (the container layout).
+//! An explicit path (config or `--ort-lib`, else `POSEBRIDGE_ORT_LIB`, else
+//! `ORT_DYLIB_PATH`) is the only candidate when given: a wrong explicit path is an error,
+//! not a silent fallback. Otherwise the search is the project-local install made by
+//! `make setup` (`.local/onnxruntime/lib` under the working directory or the source
+//! tree), then the binary's own directory and `../lib` (the container layout).
 
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
@@ -26,12 +27,17 @@ fn lib_names() -> [String; 2] {
 
 /// Every path tried, in order.
 pub fn candidates(explicit: Option<&Path>) -> Vec<PathBuf> {
-    let mut out: Vec<PathBuf> = explicit.map(Path::to_path_buf).into_iter().collect();
-    for var in [LIB_ENV, "ORT_DYLIB_PATH"] {
-        if let Some(v) = std::env::var_os(var).filter(|v| !v.is_empty()) {
-            out.push(PathBuf::from(v));
-        }
+    let named = explicit.map(Path::to_path_buf).or_else(|| {
+        [LIB_ENV, "ORT_DYLIB_PATH"].iter().find_map(|var| {
+            std::env::var_os(var)
+                .filter(|v| !v.is_empty())
+                .map(PathBuf::from)
+        })
+    });
+    if let Some(path) = named {
+        return vec![path];
     }
+    let mut out = Vec::new();
     let mut dirs = Vec::new();
     if let Ok(cwd) = std::env::current_dir() {
         dirs.push(cwd.join(".local/onnxruntime/lib"));
@@ -99,14 +105,13 @@ mod tests {
     use super::*;
 
     #[test]
-    fn missing_library_names_the_fix() {
-        let err = find(Some(Path::new("/nonexistent/libonnxruntime.so"))).map(|_| ());
-        // On a machine with `make setup` done a later candidate is found; otherwise the
-        // error must say how to install it.
-        if let Err(e) = err {
-            let msg = e.to_string();
-            assert!(msg.contains("make setup") && msg.contains(LIB_ENV), "{msg}");
-        }
-        assert_eq!(candidates(Some(Path::new("/x")))[0], PathBuf::from("/x"));
+    fn a_missing_explicit_library_is_an_error_that_names_the_fix() {
+        let err = find(Some(Path::new("/nonexistent/libonnxruntime.so"))).unwrap_err();
+        let msg = err.to_string();
+        assert!(
+            msg.contains("make setup") && msg.contains(LIB_ENV) && msg.contains("/nonexistent"),
+            "{msg}"
+        );
+        assert_eq!(candidates(Some(Path::new("/x"))), vec![PathBuf::from("/x")]);
     }
 }

@@ -55,7 +55,8 @@ pub fn decode(
         let clip = o.score_clipping_thresh;
         let score = sigmoid(raw_scores[i].clamp(-clip, clip));
         // NaN scores fail this comparison and are dropped with the low ones.
-        if !(score >= o.min_score) {
+        let keep = score >= o.min_score;
+        if !keep {
             continue;
         }
         let raw = &raw_boxes[i * o.num_coords..(i + 1) * o.num_coords];

@@ -210,7 +210,7 @@ mod tests {
             -1.0,
             "outside reads black, -1 after scaling"
         );
-        assert!((dst[(1 * 8 + 1) * 3] - (-1.0 + 10.0 * 2.0 / 255.0)).abs() < 1e-6);
+        assert!((dst[(8 + 1) * 3] - (-1.0 + 10.0 * 2.0 / 255.0)).abs() < 1e-6);
     }
 
     #[test]

@@ -45,7 +45,7 @@ pub fn app(state: AppState) -> Router {
         .route("/healthz", get(healthz))
         .route("/readyz", get(readyz))
         .route("/metrics", get(metrics))
-        .route("/openapi.json", get(|| async { Json(ApiDoc::openapi()) }))
+        // Serves the document at /openapi.json and the UI at /docs.
         .merge(utoipa_swagger_ui::SwaggerUi::new("/docs").url("/openapi.json", ApiDoc::openapi()))
         .layer(middleware::from_fn_with_state(state.clone(), track))
         // The frames handler enforces its own, configurable limit with a JSON 413.

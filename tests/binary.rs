@@ -1,0 +1,137 @@
+//! The `posebridge` binary itself: serving on the embedded defaults, graceful shutdown on
+//! SIGTERM, the `pose` command, and the one-line error when ONNX Runtime is missing.
+
+use std::io::{BufRead, BufReader};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+const BIN: &str = env!("CARGO_BIN_EXE_posebridge");
+
+#[test]
+fn missing_onnx_runtime_is_one_clear_line_and_exit_1() {
+    let out = Command::new(BIN)
+        .args(["serve", "--http-addr", "127.0.0.1:0"])
+        .env("POSEBRIDGE_ORT_LIB", "/nonexistent/libonnxruntime.so")
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let last = stderr.lines().last().unwrap_or("");
+    assert!(
+        last.starts_with("posebridge: ONNX Runtime 1.31.1 shared library not found"),
+        "{stderr}"
+    );
+    assert!(
+        last.contains("make setup") && last.contains("POSEBRIDGE_ORT_LIB"),
+        "{stderr}"
+    );
+    assert!(!stderr.contains("panicked"), "{stderr}");
+}
+
+#[test]
+fn invalid_config_names_the_field() {
+    let out = Command::new(BIN)
+        .args(["serve", "--max-batch", "0"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("batching.max_batch = 0"), "{stderr}");
+}
+
+#[test]
+fn pose_command_prints_keypoints() {
+    let image = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/pose/astronaut.png"
+    );
+    let out = Command::new(BIN)
+        .args(["pose", image, "--workers", "1"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(json["people"][0]["keypoints"][13]["name"], "left_elbow");
+}
+
+#[test]
+fn serve_on_defaults_then_drain_on_sigterm() {
+    let mut child = Command::new(BIN)
+        .args([
+            "serve",
+            "--http-addr",
+            "127.0.0.1:0",
+            "--workers",
+            "1",
+            "--log-format",
+            "json",
+        ])
+        .env("RUST_LOG", "info")
+        .stderr(Stdio::piped())
+        .stdout(Stdio::null())
+        .spawn()
+        .unwrap();
+    let stderr = child.stderr.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            let _ = tx.send(line);
+        }
+    });
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let (mut addr, mut ready) = (None, false);
+    while !(ready && addr.is_some()) {
+        let line = rx
+            .recv_timeout(deadline.saturating_duration_since(Instant::now()))
+            .expect("server starts");
+        // ONNX Runtime may print its own (non-JSON) lines; only ours are parsed.
+        let Ok(v) = serde_json::from_str::<serde_json::Value>(&line) else {
+            continue;
+        };
+        if v["fields"]["message"] == "HTTP listening" {
+            addr = v["fields"]["addr"].as_str().map(str::to_string);
+        }
+        ready |= v["fields"]["message"]
+            .as_str()
+            .is_some_and(|m| m.contains("ready"));
+    }
+    let addr = addr.unwrap();
+    let health = http_get(&addr, "/readyz");
+    assert!(health.starts_with("HTTP/1.1 200"), "{health}");
+
+    let status = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let started = Instant::now();
+    loop {
+        if let Some(code) = child.try_wait().unwrap() {
+            assert!(code.success(), "exit after SIGTERM: {code:?}");
+            break;
+        }
+        assert!(
+            started.elapsed() < Duration::from_secs(10),
+            "server did not stop on SIGTERM"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// A minimal HTTP/1.1 GET, so this test needs no client runtime.
+fn http_get(addr: &str, path: &str) -> String {
+    use std::io::{Read, Write};
+    let mut s = std::net::TcpStream::connect(addr).unwrap();
+    write!(
+        s,
+        "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
+    )
+    .unwrap();
+    let mut out = String::new();
+    s.read_to_string(&mut out).unwrap();
+    out
+}

@@ -1,0 +1,62 @@
+//! Shared test helpers: a real server on a loopback port-0 socket.
+#![allow(dead_code)]
+
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use posebridge::api::http::{app, AppState};
+use posebridge::config::Config;
+use posebridge::engine::{Engine, POSE_DETECTOR, POSE_LANDMARKS};
+use posebridge::metrics::Metrics;
+
+pub fn fixtures() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/pose")
+}
+
+pub fn fixture(name: &str) -> Vec<u8> {
+    std::fs::read(fixtures().join(name)).unwrap_or_else(|e| panic!("{name}: {e}"))
+}
+
+/// A small config for tests: one worker per model keeps model loading cheap.
+pub fn test_config() -> Config {
+    let mut c = Config::default();
+    c.runtime.workers = 1;
+    c
+}
+
+pub struct Server {
+    pub addr: SocketAddr,
+    pub engine: Arc<Engine>,
+    pub metrics: Arc<Metrics>,
+}
+
+impl Server {
+    pub fn url(&self, path: &str) -> String {
+        format!("http://{}{}", self.addr, path)
+    }
+}
+
+/// Loads the real models and serves the real router on 127.0.0.1:0. `warm` controls
+/// whether the engine is warmed (ready) before the server is returned.
+pub async fn serve(config: Config, warm: bool) -> Server {
+    let metrics = Arc::new(Metrics::new(&[POSE_DETECTOR, POSE_LANDMARKS]));
+    let engine = Arc::new(
+        Engine::load(&config, metrics.clone()).expect("engine loads (run `make setup` first)"),
+    );
+    if warm {
+        engine.warm_up().await.expect("warm-up");
+    }
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap();
+    let router = app(AppState {
+        engine: engine.clone(),
+        metrics: metrics.clone(),
+    });
+    tokio::spawn(async move { axum::serve(listener, router).await.unwrap() });
+    Server {
+        addr,
+        engine,
+        metrics,
+    }
+}

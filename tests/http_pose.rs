@@ -1,0 +1,170 @@
+//! `POST /v1/frames` against MediaPipe 0.10.14's own keypoints, over a real socket.
+
+mod common;
+
+use serde_json::Value;
+
+/// Bounds from the issue: mean 2D error ≤ 0.5 % of the long side, visibility within
+/// 0.05, world keypoints within 2 cm.
+const MAX_MEAN_2D_PERCENT: f64 = 0.5;
+const MAX_VISIBILITY_DIFF: f64 = 0.05;
+const MAX_WORLD_CM: f64 = 2.0;
+
+fn f(v: &Value, key: &str) -> f64 {
+    v[key]
+        .as_f64()
+        .unwrap_or_else(|| panic!("{key} missing in {v}"))
+}
+
+struct Errors {
+    mean_2d_percent: f64,
+    max_2d_percent: f64,
+    max_visibility: f64,
+    mean_world_cm: f64,
+    max_world_cm: f64,
+}
+
+fn compare(expected: &Value, got: &Value) -> Errors {
+    let long = f(expected, "width").max(f(expected, "height"));
+    let (ek, gk) = (
+        &expected["people"][0]["keypoints"],
+        &got["people"][0]["keypoints"],
+    );
+    let (ew, gw) = (
+        &expected["people"][0]["world_keypoints"],
+        &got["people"][0]["world_keypoints"],
+    );
+    let mut e = Errors {
+        mean_2d_percent: 0.0,
+        max_2d_percent: 0.0,
+        max_visibility: 0.0,
+        mean_world_cm: 0.0,
+        max_world_cm: 0.0,
+    };
+    for i in 0..33 {
+        assert_eq!(ek[i]["name"], gk[i]["name"]);
+        let d2 =
+            (f(&ek[i], "x") - f(&gk[i], "x")).hypot(f(&ek[i], "y") - f(&gk[i], "y")) / long * 100.0;
+        let dv = (f(&ek[i], "visibility") - f(&gk[i], "visibility")).abs();
+        let dw = ["x", "y", "z"]
+            .iter()
+            .map(|k| (f(&ew[i], k) - f(&gw[i], k)).powi(2))
+            .sum::<f64>()
+            .sqrt()
+            * 100.0;
+        e.mean_2d_percent += d2 / 33.0;
+        e.max_2d_percent = e.max_2d_percent.max(d2);
+        e.max_visibility = e.max_visibility.max(dv);
+        e.mean_world_cm += dw / 33.0;
+        e.max_world_cm = e.max_world_cm.max(dw);
+    }
+    e
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn keypoints_match_mediapipe_on_every_fixture() {
+    let server = common::serve(common::test_config(), true).await;
+    let expected: Value = serde_json::from_slice(&common::fixture("expected.json")).unwrap();
+    let client = reqwest::Client::new();
+    println!("| fixture | size | mean 2D error (% long side) | max 2D | max visibility diff | mean world (cm) | max world (cm) |");
+    println!("|---|---|---|---|---|---|---|");
+    for (name, want) in expected["fixtures"].as_object().unwrap() {
+        let media_type = if name.ends_with(".png") {
+            "image/png"
+        } else {
+            "image/jpeg"
+        };
+        let response = client
+            .post(server.url("/v1/frames"))
+            .header("content-type", media_type)
+            .body(common::fixture(name))
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(response.status(), 200, "{name}");
+        let timing = response.headers()["server-timing"]
+            .to_str()
+            .unwrap()
+            .to_string();
+        assert!(
+            timing.contains("detect;dur=") && timing.contains("total;dur="),
+            "{timing}"
+        );
+        let got: Value = response.json().await.unwrap();
+        assert_eq!(got["width"], want["width"], "{name}");
+        assert_eq!(got["height"], want["height"], "{name}");
+        let people = want["people"].as_array().unwrap().len();
+        assert_eq!(
+            got["people"].as_array().unwrap().len(),
+            people,
+            "{name}: people found"
+        );
+        if people == 0 {
+            println!(
+                "| {name} | {}x{} | nobody (as MediaPipe) | | | | |",
+                want["width"], want["height"]
+            );
+            continue;
+        }
+        assert_eq!(got["people"][0]["keypoints"].as_array().unwrap().len(), 33);
+        let e = compare(want, &got);
+        println!(
+            "| {name} | {}x{} | {:.3} | {:.3} | {:.4} | {:.3} | {:.3} |",
+            want["width"],
+            want["height"],
+            e.mean_2d_percent,
+            e.max_2d_percent,
+            e.max_visibility,
+            e.mean_world_cm,
+            e.max_world_cm
+        );
+        assert!(
+            e.mean_2d_percent <= MAX_MEAN_2D_PERCENT,
+            "{name}: mean 2D {:.3}%",
+            e.mean_2d_percent
+        );
+        assert!(
+            e.max_visibility <= MAX_VISIBILITY_DIFF,
+            "{name}: visibility {:.4}",
+            e.max_visibility
+        );
+        assert!(
+            e.max_world_cm <= MAX_WORLD_CM,
+            "{name}: world {:.3} cm",
+            e.max_world_cm
+        );
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn multipart_upload_gives_the_same_keypoints_as_a_raw_body() {
+    let server = common::serve(common::test_config(), true).await;
+    let client = reqwest::Client::new();
+    let bytes = common::fixture("astronaut.jpg");
+    let raw: Value = client
+        .post(server.url("/v1/frames"))
+        .header("content-type", "image/jpeg")
+        .body(bytes.clone())
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    let part = reqwest::multipart::Part::bytes(bytes)
+        .file_name("frame.jpg")
+        .mime_str("image/jpeg")
+        .unwrap();
+    let form = reqwest::multipart::Form::new()
+        .text("note", "ignored")
+        .part("image", part);
+    let response = client
+        .post(server.url("/v1/frames"))
+        .multipart(form)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(response.status(), 200);
+    let multipart: Value = response.json().await.unwrap();
+    assert_eq!(raw["people"], multipart["people"]);
+}
