@@ -42,10 +42,25 @@ pub struct RuntimeConfig {
     pub execution_provider: ExecutionProvider,
     /// Sessions (worker threads) per model.
     pub workers: usize,
-    /// Intra-op threads per session.
+    /// One intra-op pool for the process, or one per session.
+    pub thread_pool: ThreadPool,
+    /// Intra-op threads: of the global pool, or of each session.
     pub intra_threads: usize,
-    /// Whether idle intra-op threads spin.
+    /// Whether idle intra-op threads spin. With the global pool this is the lowest
+    /// latency; with per-session pools it is the slowest (see docs/performance.md).
     pub spinning: bool,
+}
+
+/// Where sessions' intra-op threads come from.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum ThreadPool {
+    /// One pool shared by every session: it may spin between runs without starving a
+    /// sibling session's pool. Set once per process, by the first engine loaded.
+    #[default]
+    Global,
+    /// A pool per session.
+    PerSession,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -101,8 +116,9 @@ impl Default for RuntimeConfig {
             models_dir: None,
             execution_provider: ExecutionProvider::Cpu,
             workers: 2,
-            intra_threads: 1,
-            spinning: false,
+            thread_pool: ThreadPool::Global,
+            intra_threads: 2,
+            spinning: true,
         }
     }
 }
@@ -264,6 +280,15 @@ impl Config {
             "must be 1..=200000000",
         )?;
         Ok(())
+    }
+
+    /// The global pool to create, if the config asks for one.
+    pub fn global_pool(&self) -> Option<crate::runtime::library::GlobalPool> {
+        let r = &self.runtime;
+        (r.thread_pool == ThreadPool::Global).then_some(crate::runtime::library::GlobalPool {
+            intra_threads: r.intra_threads,
+            spinning: r.spinning,
+        })
     }
 
     /// The inference deadline for a request arriving now.

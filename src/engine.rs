@@ -194,7 +194,8 @@ impl Engine {
     /// Loads ONNX Runtime and the models (checksums verified) and starts the batchers.
     /// The engine is not ready until [`Engine::warm_up`] has run.
     pub fn load(config: &Config, metrics: Arc<Metrics>) -> Result<Self, RuntimeError> {
-        let (lib, env) = library::init(config.runtime.ort_library.as_deref())?;
+        let (lib, env) =
+            library::init(config.runtime.ort_library.as_deref(), config.global_pool())?;
         tracing::info!(library = %lib.display(), "ONNX Runtime loaded");
         let dir = config.models_dir();
         let manifest = Manifest::load(&dir)?;

@@ -9,7 +9,7 @@ use std::sync::Arc;
 use anyhow::Context;
 use clap::{Args, Parser, Subcommand};
 use posebridge::api::http::{app, AppState};
-use posebridge::config::{Config, LogFormat};
+use posebridge::config::{Config, LogFormat, ThreadPool};
 use posebridge::engine::{Engine, POSE_DETECTOR, POSE_LANDMARKS};
 use posebridge::metrics::Metrics;
 use posebridge::runtime::session::ExecutionProvider;
@@ -55,9 +55,15 @@ pub struct CommonArgs {
     /// Sessions (worker threads) per model.
     #[arg(long, env = "POSEBRIDGE_WORKERS")]
     workers: Option<usize>,
-    /// Intra-op threads per session.
+    /// Intra-op threads (of the global pool, or per session).
     #[arg(long, env = "POSEBRIDGE_INTRA_THREADS")]
     intra_threads: Option<usize>,
+    /// One intra-op pool for the process, or one per session.
+    #[arg(long, env = "POSEBRIDGE_THREAD_POOL", value_enum)]
+    thread_pool: Option<ThreadPool>,
+    /// Whether idle intra-op threads spin.
+    #[arg(long, env = "POSEBRIDGE_SPINNING")]
+    spinning: Option<bool>,
     /// Execution provider.
     #[arg(long, env = "POSEBRIDGE_EXECUTION_PROVIDER", value_enum)]
     execution_provider: Option<ExecutionProvider>,
@@ -100,6 +106,8 @@ impl CommonArgs {
         }
         set(&mut r.workers, self.workers);
         set(&mut r.intra_threads, self.intra_threads);
+        set(&mut r.thread_pool, self.thread_pool);
+        set(&mut r.spinning, self.spinning);
         set(&mut r.execution_provider, self.execution_provider);
         set(&mut c.batching.max_batch, self.max_batch);
         set(&mut c.batching.max_queue_delay_ms, self.max_queue_delay_ms);
@@ -128,7 +136,7 @@ fn init_logging(config: &Config) {
     }
 }
 
-fn load_engine(config: &Config) -> anyhow::Result<(Arc<Engine>, Arc<Metrics>)> {
+pub fn load_engine(config: &Config) -> anyhow::Result<(Arc<Engine>, Arc<Metrics>)> {
     let metrics = Arc::new(Metrics::new(&[POSE_DETECTOR, POSE_LANDMARKS]));
     let engine = Engine::load(config, metrics.clone())?;
     Ok((Arc::new(engine), metrics))

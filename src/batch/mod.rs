@@ -316,6 +316,18 @@ impl Worker {
             .observe(n as f64);
         match result {
             Ok(outputs) => {
+                if n == 1 {
+                    // A batch of one owns the whole output: hand it over without a copy.
+                    let (entry, waited) = live.pop().expect("one live entry");
+                    let outputs = outputs.into_iter().map(|o| o.data).collect();
+                    let _ = entry.reply.send(Ok(ItemResult {
+                        outputs,
+                        queue_wait: waited,
+                        compute,
+                        batch_size: 1,
+                    }));
+                    return;
+                }
                 for (i, (entry, waited)) in live.into_iter().enumerate() {
                     let item = ItemResult {
                         outputs: outputs.iter().map(|o| o.item(i).to_vec()).collect(),

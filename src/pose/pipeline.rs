@@ -59,10 +59,11 @@ async fn blocking<T: Send + 'static>(
         .map_err(|e| PoseError::Output(format!("pre-processing task failed: {e}")))
 }
 
-fn output(item: &ItemResult, i: usize, model: &str) -> Result<Vec<f32>, PoseError> {
+/// Takes output `i` out of `item` (no copy).
+fn output(item: &mut ItemResult, i: usize, model: &str) -> Result<Vec<f32>, PoseError> {
     item.outputs
-        .get(i)
-        .cloned()
+        .get_mut(i)
+        .map(std::mem::take)
         .ok_or_else(|| PoseError::Output(format!("{model}: output {i} missing")))
 }
 
@@ -91,9 +92,12 @@ impl PosePipeline {
         let started = Instant::now();
         let (detector, img) = (self.detector.clone(), image.clone());
         let (tensor, padding) = blocking(move || detector.preprocess(&img)).await?;
-        let item = self.detect.infer(tensor, deadline).await?;
+        let mut item = self.detect.infer(tensor, deadline).await?;
         timings.queue += item.queue_wait;
-        let (boxes, scores) = (output(&item, 0, "detector")?, output(&item, 1, "detector")?);
+        let (boxes, scores) = (
+            output(&mut item, 0, "detector")?,
+            output(&mut item, 1, "detector")?,
+        );
         let detections = self.detector.postprocess(&boxes, &scores, &padding);
         timings.detect = started.elapsed() - item.queue_wait;
 
@@ -107,12 +111,12 @@ impl PosePipeline {
             let img = image.clone();
             async move {
                 let (tensor, padding) = blocking(move || landmarks::preprocess(&img, &roi)).await?;
-                let item = self.landmarks.infer(tensor, deadline).await?;
+                let mut item = self.landmarks.infer(tensor, deadline).await?;
                 let (lms, flag, heat, world) = (
-                    output(&item, 0, "landmarks")?,
-                    output(&item, 1, "landmarks")?,
-                    output(&item, 2, "landmarks")?,
-                    output(&item, 3, "landmarks")?,
+                    output(&mut item, 0, "landmarks")?,
+                    output(&mut item, 1, "landmarks")?,
+                    output(&mut item, 2, "landmarks")?,
+                    output(&mut item, 3, "landmarks")?,
                 );
                 let raw = RawLandmarks {
                     landmarks: &lms,

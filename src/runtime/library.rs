@@ -78,15 +78,33 @@ pub fn find(explicit: Option<&Path>) -> Result<PathBuf, RuntimeError> {
 
 static LOADED: OnceLock<Result<(PathBuf, Environment), String>> = OnceLock::new();
 
+/// A thread pool shared by every session of the process.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct GlobalPool {
+    pub intra_threads: usize,
+    pub spinning: bool,
+}
+
 /// Loads ONNX Runtime once per process and returns the path it came from and the
-/// process-wide environment sessions are built in. Later calls return the first outcome,
-/// whatever path they name.
-pub fn init(explicit: Option<&Path>) -> Result<(PathBuf, Environment), RuntimeError> {
+/// process-wide environment sessions are built in; with `pool`, every session shares one
+/// intra-op thread pool. Later calls return the first outcome, whatever they ask for.
+pub fn init(
+    explicit: Option<&Path>,
+    pool: Option<GlobalPool>,
+) -> Result<(PathBuf, Environment), RuntimeError> {
     let outcome = LOADED.get_or_init(|| {
         let path = find(explicit).map_err(|e| e.to_string())?;
         let builder = ort::init_from(&path)
             .map_err(|e| format!("could not load ONNX Runtime from {}: {e}", path.display()))?;
-        let env = builder.with_name("posebridge").build().map_err(|e| {
+        let mut builder = builder.with_name("posebridge");
+        if let Some(pool) = pool {
+            let options = ort::environment::GlobalThreadPoolOptions::default()
+                .with_intra_threads(pool.intra_threads)
+                .and_then(|o| o.with_spin_control(pool.spinning))
+                .map_err(|e| format!("global thread pool options: {e}"))?;
+            builder = builder.with_global_thread_pool(options);
+        }
+        let env = builder.build().map_err(|e| {
             format!(
                 "could not create the ONNX Runtime environment from {}: {e}",
                 path.display()

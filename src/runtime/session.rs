@@ -108,7 +108,7 @@ impl Model {
 
         let mut builder = Session::builder(env)
             .map_err(|e| session_err(&e))?
-            .with_optimization_level(GraphOptimizationLevel::Level3)
+            .with_optimization_level(GraphOptimizationLevel::All)
             .map_err(|e| session_err(&e))?
             .with_intra_threads(options.intra_threads.max(1))
             .map_err(|e| session_err(&e))?

@@ -62,6 +62,31 @@ fn bilinear_weights(ax: i32, ay: i32) -> [i32; 4] {
     w
 }
 
+/// Rounds to the nearest integer, ties to even, like OpenCV's `cvRound` (`lrint`), for
+/// |x| < 2^51. Adding and removing 1.5·2^52 leaves the FPU's round-to-nearest-even
+/// result without a libm call (baseline x86-64 has no SSE4.1 `roundsd`).
+///
+/// ```text
+/// round_even(2.5) = 2, round_even(3.5) = 4, round_even(-0.5) = 0, round_even(-1.5) = -2
+/// ```
+#[inline]
+fn round_even(x: f64) -> i32 {
+    const MAGIC: f64 = 6_755_399_441_055_744.0;
+    ((x + MAGIC) - MAGIC) as i32
+}
+
+/// The 32×32 table of weights, built once.
+fn weight_table() -> &'static [[i32; 4]; 1024] {
+    static TABLE: std::sync::OnceLock<[[i32; 4]; 1024]> = std::sync::OnceLock::new();
+    TABLE.get_or_init(|| {
+        let mut t = [[0; 4]; 1024];
+        for (i, w) in t.iter_mut().enumerate() {
+            *w = bilinear_weights((i % 32) as i32, (i / 32) as i32);
+        }
+        t
+    })
+}
+
 /// Warps `roi` of `image` into `dst` (`out_w`×`out_h`×3, HWC, RGB), scaled to `range`.
 ///
 /// `dst` must hold exactly `out_w * out_h * 3` values.
@@ -86,48 +111,56 @@ pub fn warp_into(
         (bl[0] - tl[0]) / out_h as f64,
         (bl[1] - tl[1]) / out_h as f64,
     ];
+    // Pixel value → model value, for every possible 8-bit result.
     let scale = (range.hi - range.lo) / 255.0;
+    let lut: [f32; 256] = std::array::from_fn(|v| range.lo + v as f32 * scale);
+    let table = weight_table();
     let (iw, ih) = (image.width as i32, image.height as i32);
-    let px = &image.pixels;
-    let fetch = |x: i32, y: i32| -> Option<[u8; 3]> {
-        let (x, y) = match border {
-            Border::Zero if x < 0 || y < 0 || x >= iw || y >= ih => return None,
-            Border::Zero => (x, y),
-            Border::Replicate => (x.clamp(0, iw - 1), y.clamp(0, ih - 1)),
-        };
-        let i = (y as usize * image.width as usize + x as usize) * 3;
-        Some([px[i], px[i + 1], px[i + 2]])
-    };
+    let stride = image.width as usize * 3;
+    let px = &image.pixels[..];
     for v in 0..out_h {
-        for u in 0..out_w {
-            let sx = tl[0] + u as f64 * ex[0] + v as f64 * ey[0];
-            let sy = tl[1] + u as f64 * ex[1] + v as f64 * ey[1];
-            let fx = (sx * INTER_TAB_SIZE as f64).round_ties_even() as i32;
-            let fy = (sy * INTER_TAB_SIZE as f64).round_ties_even() as i32;
+        let row_x = tl[0] + v as f64 * ey[0];
+        let row_y = tl[1] + v as f64 * ey[1];
+        for (u, out) in dst[v * out_w * 3..(v + 1) * out_w * 3]
+            .chunks_exact_mut(3)
+            .enumerate()
+        {
+            let fx = round_even((row_x + u as f64 * ex[0]) * INTER_TAB_SIZE as f64);
+            let fy = round_even((row_y + u as f64 * ex[1]) * INTER_TAB_SIZE as f64);
             let (x0, y0) = (fx >> INTER_BITS, fy >> INTER_BITS);
-            let w = bilinear_weights(fx & (INTER_TAB_SIZE - 1), fy & (INTER_TAB_SIZE - 1));
-            let out = &mut dst[(v * out_w + u) * 3..][..3];
-            let outside =
-                border == Border::Zero && (x0 >= iw || x0 + 1 < 0 || y0 >= ih || y0 + 1 < 0);
+            let w = &table[((fy & (INTER_TAB_SIZE - 1)) * INTER_TAB_SIZE
+                + (fx & (INTER_TAB_SIZE - 1))) as usize];
             let mut rgb = [0i32; 3];
-            if !outside {
-                let taps = [
-                    fetch(x0, y0),
-                    fetch(x0 + 1, y0),
-                    fetch(x0, y0 + 1),
-                    fetch(x0 + 1, y0 + 1),
-                ];
-                for (tap, weight) in taps.iter().zip(w) {
-                    if let Some(p) = tap {
-                        for c in 0..3 {
-                            rgb[c] += p[c] as i32 * weight;
-                        }
+            if x0 >= 0 && y0 >= 0 && x0 + 1 < iw && y0 + 1 < ih {
+                // Interior: all four taps exist.
+                let i = y0 as usize * stride + x0 as usize * 3;
+                let (top, bottom) = (&px[i..i + 6], &px[i + stride..i + stride + 6]);
+                for c in 0..3 {
+                    rgb[c] = top[c] as i32 * w[0]
+                        + top[c + 3] as i32 * w[1]
+                        + bottom[c] as i32 * w[2]
+                        + bottom[c + 3] as i32 * w[3];
+                }
+            } else if border == Border::Replicate
+                || !(x0 >= iw || x0 + 1 < 0 || y0 >= ih || y0 + 1 < 0)
+            {
+                let taps = [(x0, y0), (x0 + 1, y0), (x0, y0 + 1), (x0 + 1, y0 + 1)];
+                for (&(x, y), &weight) in taps.iter().zip(w) {
+                    let (x, y) = match border {
+                        Border::Zero if x < 0 || y < 0 || x >= iw || y >= ih => continue,
+                        Border::Zero => (x, y),
+                        Border::Replicate => (x.clamp(0, iw - 1), y.clamp(0, ih - 1)),
+                    };
+                    let i = y as usize * stride + x as usize * 3;
+                    for c in 0..3 {
+                        rgb[c] += px[i + c] as i32 * weight;
                     }
                 }
             }
+            // else: entirely outside a zero border, black.
             for c in 0..3 {
                 let value = ((rgb[c] + (1 << (COEF_BITS - 1))) >> COEF_BITS).clamp(0, 255);
-                out[c] = range.lo + value as f32 * scale;
+                out[c] = lut[value as usize];
             }
         }
     }
@@ -148,6 +181,13 @@ mod tests {
             width: w,
             height: h,
             pixels,
+        }
+    }
+
+    #[test]
+    fn round_even_matches_ties_to_even() {
+        for x in [2.5, 3.5, -0.5, -1.5, 0.49999, 1e6 + 0.5, -123.75, 7.0] {
+            assert_eq!(round_even(x), f64::round_ties_even(x) as i32, "{x}");
         }
     }
 
