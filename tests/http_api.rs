@@ -16,13 +16,7 @@ fn small_png() -> Vec<u8> {
 }
 
 async fn still_serves(client: &Client, server: &common::Server) {
-    let r = client
-        .post(server.url("/v1/frames"))
-        .header("content-type", "image/png")
-        .body(small_png())
-        .send()
-        .await
-        .unwrap();
+    let r = common::post_frame(client, server, "image/png", small_png()).await;
     assert_eq!(
         r.status(),
         StatusCode::OK,
@@ -60,12 +54,15 @@ async fn every_bad_body_gets_its_status_and_the_server_goes_on() {
     let client = Client::new();
     let frames = server.url("/v1/frames");
 
+    let raw = |media_type: &str, body: Vec<u8>| {
+        client
+            .post(&frames)
+            .header("content-type", media_type)
+            .body(body)
+    };
     let cases: Vec<(reqwest::RequestBuilder, StatusCode, &str, Option<&str>)> = vec![
         (
-            client
-                .post(&frames)
-                .header("content-type", "text/plain")
-                .body("hello"),
+            raw("text/plain", "hello".into()),
             StatusCode::UNSUPPORTED_MEDIA_TYPE,
             "unsupported_media_type",
             Some("content-type"),
@@ -77,65 +74,47 @@ async fn every_bad_body_gets_its_status_and_the_server_goes_on() {
             Some("content-type"),
         ),
         (
-            client
-                .post(&frames)
-                .header("content-type", "image/jpeg")
-                .body(vec![0u8; 200 * 1024]),
+            raw("image/jpeg", vec![0u8; 200 * 1024]),
             StatusCode::PAYLOAD_TOO_LARGE,
             "payload_too_large",
             Some("body"),
         ),
         (
-            client
-                .post(&frames)
-                .header("content-type", "image/jpeg")
-                .body(b"definitely not a jpeg".to_vec()),
+            raw("image/jpeg", b"definitely not a jpeg".to_vec()),
             StatusCode::UNPROCESSABLE_ENTITY,
             "undecodable",
             Some("image"),
         ),
         (
-            client
-                .post(&frames)
-                .header("content-type", "image/png")
-                .body(common::fixture("astronaut.jpg")),
+            raw("image/png", common::fixture("astronaut.jpg")),
             StatusCode::UNPROCESSABLE_ENTITY,
             "undecodable",
             Some("image"),
         ),
         (
-            client
-                .post(&frames)
-                .header("content-type", "image/png")
-                .body(Vec::new()),
+            raw("image/png", Vec::new()),
             StatusCode::UNPROCESSABLE_ENTITY,
             "empty_body",
             Some("body"),
         ),
         // 512×512 = 262144 pixels against a limit of 100000, refused from the header.
         (
-            client
-                .post(&frames)
-                .header("content-type", "image/jpeg")
-                .body(common::fixture("astronaut.jpg")),
+            raw("image/jpeg", common::fixture("astronaut.jpg")),
             StatusCode::UNPROCESSABLE_ENTITY,
             "too_many_pixels",
             Some("image"),
         ),
         (
-            client
-                .post(&frames)
-                .header("content-type", "multipart/form-data; boundary=xyz")
-                .body("--xyz\r\ngarbage"),
+            raw(
+                "multipart/form-data; boundary=xyz",
+                "--xyz\r\ngarbage".into(),
+            ),
             StatusCode::BAD_REQUEST,
             "malformed_multipart",
             Some("body"),
         ),
         (
-            client
-                .post(&frames)
-                .header("content-type", "multipart/form-data")
-                .body("no boundary"),
+            raw("multipart/form-data", "no boundary".into()),
             StatusCode::BAD_REQUEST,
             "malformed_multipart",
             Some("body"),
@@ -225,13 +204,7 @@ async fn not_ready_until_warm() {
         Some("1")
     );
     expect_error(r, StatusCode::SERVICE_UNAVAILABLE, "not_ready", None).await;
-    let r = client
-        .post(server.url("/v1/frames"))
-        .header("content-type", "image/png")
-        .body(small_png())
-        .send()
-        .await
-        .unwrap();
+    let r = common::post_frame(&client, &server, "image/png", small_png()).await;
     expect_error(r, StatusCode::SERVICE_UNAVAILABLE, "not_ready", None).await;
     let metrics = client
         .get(server.url("/metrics"))

@@ -74,13 +74,8 @@ async fn keypoints_match_mediapipe_on_every_fixture() {
         } else {
             "image/jpeg"
         };
-        let response = client
-            .post(server.url("/v1/frames"))
-            .header("content-type", media_type)
-            .body(common::fixture(name))
-            .send()
-            .await
-            .unwrap();
+        let response =
+            common::post_frame(&client, &server, media_type, common::fixture(name)).await;
         assert_eq!(response.status(), 200, "{name}");
         let timing = response.headers()["server-timing"]
             .to_str()
@@ -141,13 +136,8 @@ async fn multipart_upload_gives_the_same_keypoints_as_a_raw_body() {
     let server = common::serve(common::test_config(), true).await;
     let client = reqwest::Client::new();
     let bytes = common::fixture("astronaut.jpg");
-    let raw: Value = client
-        .post(server.url("/v1/frames"))
-        .header("content-type", "image/jpeg")
-        .body(bytes.clone())
-        .send()
+    let raw: Value = common::post_frame(&client, &server, "image/jpeg", bytes.clone())
         .await
-        .unwrap()
         .json()
         .await
         .unwrap();

@@ -5,7 +5,7 @@ use crate::vision::anchors::{self, Anchor, AnchorOptions};
 use crate::vision::detection::{self, DecodeOptions, Detection};
 use crate::vision::image::RgbImage;
 use crate::vision::rect::{normalize_radians, NormRect, Padding, RectTransform};
-use crate::vision::warp::{warp_into, Border, ValueRange};
+use crate::vision::warp::{roi_to_tensor, Border, ValueRange};
 
 /// The detector's square input side.
 pub const INPUT_SIZE: usize = 224;
@@ -58,19 +58,14 @@ impl PoseDetector {
 
     /// The whole frame letterboxed onto 224×224 in [-1, 1], black (−1) bars.
     pub fn preprocess(&self, image: &RgbImage) -> (Vec<f32>, Padding) {
-        let mut roi = NormRect::FULL_IMAGE.to_pixels(image.width, image.height);
-        let padding = roi.pad_to_aspect(INPUT_SIZE as u32, INPUT_SIZE as u32);
-        let mut tensor = vec![0.0; INPUT_SIZE * INPUT_SIZE * 3];
-        warp_into(
+        let range = ValueRange { lo: -1.0, hi: 1.0 };
+        roi_to_tensor(
             image,
-            &roi,
-            INPUT_SIZE,
+            &NormRect::FULL_IMAGE,
             INPUT_SIZE,
             Border::Zero,
-            ValueRange { lo: -1.0, hi: 1.0 },
-            &mut tensor,
-        );
-        (tensor, padding)
+            range,
+        )
     }
 
     /// Decoded, suppressed detections in image-normalised coordinates, best first.
@@ -112,17 +107,22 @@ pub fn detection_to_roi(d: &Detection, width: u32, height: u32) -> NormRect {
 mod tests {
     use super::*;
 
-    #[test]
-    fn upright_person_gets_an_unrotated_square_roi() {
-        // Hip at the centre of a 200×100 image, the scale point 20 px straight above it.
-        let d = Detection {
+    /// A detection whose first two keypoints are `kp0` and `kp1`.
+    fn with_keypoints(kp0: [f32; 2], kp1: [f32; 2]) -> Detection {
+        Detection {
             score: 0.9,
             xmin: 0.0,
             ymin: 0.0,
             width: 0.0,
             height: 0.0,
-            keypoints: vec![[0.5, 0.5], [0.5, 0.3], [0.0, 0.0], [0.0, 0.0]],
-        };
+            keypoints: vec![kp0, kp1, [0.0; 2], [0.0; 2]],
+        }
+    }
+
+    #[test]
+    fn upright_person_gets_an_unrotated_square_roi() {
+        // Hip at the centre of a 200×100 image, the scale point 20 px straight above it.
+        let d = with_keypoints([0.5, 0.5], [0.5, 0.3]);
         let roi = detection_to_roi(&d, 200, 100);
         assert!(roi.rotation.abs() < 1e-6);
         // side = 2·20 px ×1.25 = 50 px.
@@ -133,15 +133,8 @@ mod tests {
 
     #[test]
     fn lying_person_is_rotated() {
-        let d = Detection {
-            score: 0.9,
-            xmin: 0.0,
-            ymin: 0.0,
-            width: 0.0,
-            height: 0.0,
-            // The scale point to the right of the hip: the body points right.
-            keypoints: vec![[0.5, 0.5], [0.7, 0.5], [0.0, 0.0], [0.0, 0.0]],
-        };
+        // The scale point to the right of the hip: the body points right.
+        let d = with_keypoints([0.5, 0.5], [0.7, 0.5]);
         let roi = detection_to_roi(&d, 100, 100);
         assert!(
             (roi.rotation - std::f32::consts::FRAC_PI_2).abs() < 1e-6,

@@ -4,7 +4,7 @@
 use crate::vision::detection::sigmoid;
 use crate::vision::image::RgbImage;
 use crate::vision::rect::{NormRect, Padding};
-use crate::vision::warp::{warp_into, Border, ValueRange};
+use crate::vision::warp::{roi_to_tensor, Border, ValueRange};
 
 use super::topology::{BODY_LANDMARKS, MODEL_LANDMARKS};
 
@@ -42,19 +42,13 @@ pub struct PoseLandmarks {
 /// The ROI warped to 256×256 in [0, 1] with a replicated border; the padding is zero for
 /// the square ROIs the detector produces but is kept for generality.
 pub fn preprocess(image: &RgbImage, roi: &NormRect) -> (Vec<f32>, Padding) {
-    let mut rect = roi.to_pixels(image.width, image.height);
-    let padding = rect.pad_to_aspect(INPUT_SIZE as u32, INPUT_SIZE as u32);
-    let mut tensor = vec![0.0; INPUT_SIZE * INPUT_SIZE * 3];
-    warp_into(
+    roi_to_tensor(
         image,
-        &rect,
-        INPUT_SIZE,
+        roi,
         INPUT_SIZE,
         Border::Replicate,
         ValueRange { lo: 0.0, hi: 1.0 },
-        &mut tensor,
-    );
-    (tensor, padding)
+    )
 }
 
 /// Raw outputs of one landmark-model run for one item.

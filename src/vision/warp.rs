@@ -8,7 +8,7 @@
 //! model is sensitive to sub-pixel ROI shifts.
 
 use super::image::RgbImage;
-use super::rect::RotatedRect;
+use super::rect::{NormRect, Padding, RotatedRect};
 
 /// What samples outside the image read.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -166,6 +166,23 @@ pub fn warp_into(
     }
 }
 
+/// A model input from a ROI, as `ImageToTensorCalculator` with `keep_aspect_ratio`: the
+/// ROI is padded to the tensor's (square) aspect, then warped into a new `size`×`size`×3
+/// tensor. Returns the tensor and the padding added, for letterbox removal.
+pub fn roi_to_tensor(
+    image: &RgbImage,
+    roi: &NormRect,
+    size: usize,
+    border: Border,
+    range: ValueRange,
+) -> (Vec<f32>, Padding) {
+    let mut rect = roi.to_pixels(image.width, image.height);
+    let padding = rect.pad_to_aspect(size as u32, size as u32);
+    let mut tensor = vec![0.0; size * size * 3];
+    warp_into(image, &rect, size, size, border, range, &mut tensor);
+    (tensor, padding)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -182,6 +199,32 @@ mod tests {
             height: h,
             pixels,
         }
+    }
+
+    /// Warps a `w`×`h` tensor at 8-bit scale from an axis-aligned or rotated rect.
+    fn warp_u8(
+        img: &RgbImage,
+        (cx, cy, w, h, rotation): (f32, f32, usize, usize, f32),
+        border: Border,
+    ) -> Vec<f32> {
+        let roi = RotatedRect {
+            cx,
+            cy,
+            width: w as f32,
+            height: h as f32,
+            rotation,
+        };
+        let mut dst = vec![0.0; w * h * 3];
+        warp_into(
+            img,
+            &roi,
+            w,
+            h,
+            border,
+            ValueRange { lo: 0.0, hi: 255.0 },
+            &mut dst,
+        );
+        dst
     }
 
     #[test]
@@ -203,23 +246,7 @@ mod tests {
     #[test]
     fn identity_roi_copies_pixels() {
         let img = gradient(8, 6);
-        let roi = RotatedRect {
-            cx: 4.0,
-            cy: 3.0,
-            width: 8.0,
-            height: 6.0,
-            rotation: 0.0,
-        };
-        let mut dst = vec![0.0; 8 * 6 * 3];
-        warp_into(
-            &img,
-            &roi,
-            8,
-            6,
-            Border::Replicate,
-            ValueRange { lo: 0.0, hi: 255.0 },
-            &mut dst,
-        );
+        let dst = warp_u8(&img, (4.0, 3.0, 8, 6, 0.0), Border::Replicate);
         let back: Vec<u8> = dst.iter().map(|v| v.round() as u8).collect();
         assert_eq!(back, img.pixels);
     }
@@ -256,22 +283,10 @@ mod tests {
     #[test]
     fn half_turn_flips_the_image() {
         let img = gradient(4, 4);
-        let roi = RotatedRect {
-            cx: 2.0,
-            cy: 2.0,
-            width: 4.0,
-            height: 4.0,
-            rotation: std::f32::consts::PI,
-        };
-        let mut dst = vec![0.0; 4 * 4 * 3];
-        warp_into(
+        let dst = warp_u8(
             &img,
-            &roi,
-            4,
-            4,
+            (2.0, 2.0, 4, 4, std::f32::consts::PI),
             Border::Replicate,
-            ValueRange { lo: 0.0, hi: 255.0 },
-            &mut dst,
         );
         // Corner-mapped: tensor (0,0) samples the ROI's rotated top-left corner (4,4),
         // which replicates to pixel (3,3).

@@ -60,3 +60,19 @@ pub async fn serve(config: Config, warm: bool) -> Server {
         metrics,
     }
 }
+
+/// POSTs `body` to `/v1/frames` with `media_type`.
+pub async fn post_frame(
+    client: &reqwest::Client,
+    server: &Server,
+    media_type: &str,
+    body: Vec<u8>,
+) -> reqwest::Response {
+    client
+        .post(server.url("/v1/frames"))
+        .header("content-type", media_type)
+        .body(body)
+        .send()
+        .await
+        .unwrap()
+}
