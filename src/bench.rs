@@ -101,7 +101,9 @@ pub async fn run(args: BenchArgs) -> anyhow::Result<()> {
             _ => continue,
         };
         let bytes = bytes::Bytes::from(std::fs::read(&path)?);
-        let analysis = engine.analyze_frame(bytes.clone(), format).await?;
+        let analysis = engine
+            .analyze_frame(&engine.admit()?, bytes.clone(), format)
+            .await?;
         let Some(person) = analysis.people.first() else {
             continue;
         };
@@ -136,7 +138,9 @@ pub async fn run(args: BenchArgs) -> anyhow::Result<()> {
             let t = Instant::now();
             bare_lm.run(&f.landmark_input)?;
             s.bare_landmarks += t.elapsed();
-            let a = engine.analyze_frame(f.bytes.clone(), f.format).await?;
+            let a = engine
+                .analyze_frame(&engine.admit()?, f.bytes.clone(), f.format)
+                .await?;
             let t = a.timings_ms;
             (s.decode, s.detect, s.landmarks, s.queue, s.total) = (
                 s.decode + t.decode,
@@ -247,7 +251,9 @@ async fn throughput(
                 let mut done = 0usize;
                 while started.elapsed() < window {
                     let f = &frames[(i + done) % frames.len()];
-                    engine.analyze_frame(f.bytes.clone(), f.format).await?;
+                    engine
+                        .analyze_frame(&engine.admit()?, f.bytes.clone(), f.format)
+                        .await?;
                     done += 1;
                 }
                 Ok::<_, anyhow::Error>(done)

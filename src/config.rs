@@ -30,6 +30,9 @@ pub struct ServerConfig {
     pub max_body_bytes: usize,
     /// How long a request may wait for inference before it is dropped, in milliseconds.
     pub request_timeout_ms: u64,
+    /// Frames admitted into the pipeline at once; beyond it requests are refused (429)
+    /// before their body is read, so refusals stay fast under overload.
+    pub max_in_flight: usize,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -56,10 +59,11 @@ pub struct RuntimeConfig {
 #[serde(rename_all = "snake_case")]
 pub enum ThreadPool {
     /// One pool shared by every session: it may spin between runs without starving a
-    /// sibling session's pool. Set once per process, by the first engine loaded.
-    #[default]
+    /// sibling session's pool; the lowest single-frame latency. Set once per process, by
+    /// the first engine loaded.
     Global,
-    /// A pool per session.
+    /// A pool per session: the highest throughput with one thread per session.
+    #[default]
     PerSession,
 }
 
@@ -105,6 +109,7 @@ impl Default for ServerConfig {
             http_addr: SocketAddr::from(([0, 0, 0, 0], 8080)),
             max_body_bytes: 16 << 20,
             request_timeout_ms: 2_000,
+            max_in_flight: 16,
         }
     }
 }
@@ -116,9 +121,9 @@ impl Default for RuntimeConfig {
             models_dir: None,
             execution_provider: ExecutionProvider::Cpu,
             workers: 2,
-            thread_pool: ThreadPool::Global,
-            intra_threads: 2,
-            spinning: true,
+            thread_pool: ThreadPool::PerSession,
+            intra_threads: 1,
+            spinning: false,
         }
     }
 }

@@ -98,6 +98,8 @@ pub enum EngineError {
     Decode(#[from] DecodeError),
     #[error("overloaded: {model} queue is full ({capacity} waiting); retry later")]
     Overloaded { model: String, capacity: usize },
+    #[error("overloaded: {limit} frames already in flight; retry later")]
+    InFlightFull { limit: usize },
     #[error("deadline exceeded: {model} could not start within the request timeout (waited {waited_ms:.1} ms)")]
     DeadlineExceeded { model: String, waited_ms: f64 },
     #[error("not ready: models are still loading or warming up")]
@@ -140,7 +142,7 @@ impl EngineError {
             EngineError::Decode(DecodeError::TooManyPixels { .. }) => "too_many_pixels",
             EngineError::Decode(DecodeError::Empty { .. }) => "empty_image",
             EngineError::Decode(DecodeError::Undecodable { .. }) => "undecodable",
-            EngineError::Overloaded { .. } => "overloaded",
+            EngineError::Overloaded { .. } | EngineError::InFlightFull { .. } => "overloaded",
             EngineError::DeadlineExceeded { .. } => "deadline",
             EngineError::NotReady => "not_ready",
             EngineError::Internal { .. } => "internal",
@@ -148,8 +150,14 @@ impl EngineError {
     }
 }
 
+/// A frame's place in the pipeline, held until its result is ready.
+pub struct Admission {
+    _permit: tokio::sync::OwnedSemaphorePermit,
+}
+
 /// The loaded service core.
 pub struct Engine {
+    admission: Arc<tokio::sync::Semaphore>,
     config: Config,
     pose: PosePipeline,
     models: Vec<ModelInfo>,
@@ -224,6 +232,7 @@ impl Engine {
             max_people: p.max_people,
         };
         Ok(Self {
+            admission: Arc::new(tokio::sync::Semaphore::new(config.server.max_in_flight)),
             config: config.clone(),
             pose: PosePipeline::new(detect, landmarks, options),
             models: vec![det_info, lm_info],
@@ -269,12 +278,9 @@ impl Engine {
         &self.config
     }
 
-    /// Decodes a frame and returns every person's keypoints.
-    pub async fn analyze_frame(
-        &self,
-        bytes: bytes::Bytes,
-        format: FrameFormat,
-    ) -> Result<FrameAnalysis, EngineError> {
+    /// Admits one frame, or refuses at once: not ready, or `max_in_flight` frames already
+    /// admitted. Transports call this before reading the request body.
+    pub fn admit(&self) -> Result<Admission, EngineError> {
         if !self.is_ready() {
             self.metrics
                 .rejections
@@ -282,6 +288,27 @@ impl Engine {
                 .inc();
             return Err(EngineError::NotReady);
         }
+        match self.admission.clone().try_acquire_owned() {
+            Ok(permit) => Ok(Admission { _permit: permit }),
+            Err(_) => {
+                self.metrics
+                    .rejections
+                    .with_label_values(&["in_flight_full"])
+                    .inc();
+                Err(EngineError::InFlightFull {
+                    limit: self.config.server.max_in_flight,
+                })
+            }
+        }
+    }
+
+    /// Decodes an admitted frame and returns every person's keypoints.
+    pub async fn analyze_frame(
+        &self,
+        _admission: &Admission,
+        bytes: bytes::Bytes,
+        format: FrameFormat,
+    ) -> Result<FrameAnalysis, EngineError> {
         let started = Instant::now();
         let deadline = started + self.config.request_timeout();
         let max_pixels = self.config.pose.max_pixels;

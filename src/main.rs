@@ -204,7 +204,9 @@ async fn pose(image: PathBuf, common: CommonArgs) -> anyhow::Result<()> {
     };
     let (engine, _) = load_engine(&config)?;
     engine.warm_up().await?;
-    let analysis = engine.analyze_frame(bytes.into(), format).await?;
+    let analysis = engine
+        .analyze_frame(&engine.admit()?, bytes.into(), format)
+        .await?;
     println!("{}", serde_json::to_string_pretty(&analysis)?);
     Ok(())
 }

@@ -161,7 +161,10 @@ impl Recorder {
             let q = (queue * 1e3).max(1.0) as u64;
             let c = ((total - queue) * 1e3).max(1.0) as u64;
             self.queue.as_mut().expect("histogram").saturating_record(q);
-            self.compute.as_mut().expect("histogram").saturating_record(c);
+            self.compute
+                .as_mut()
+                .expect("histogram")
+                .saturating_record(c);
         }
     }
 }
@@ -180,7 +183,11 @@ fn parse_server_timing(value: &str) -> Option<(f64, f64)> {
     for metric in value.split(',') {
         let mut parts = metric.trim().split(';');
         let name = parts.next()?.trim();
-        let dur = parts.find_map(|p| p.trim().strip_prefix("dur=").and_then(|d| d.parse::<f64>().ok()));
+        let dur = parts.find_map(|p| {
+            p.trim()
+                .strip_prefix("dur=")
+                .and_then(|d| d.parse::<f64>().ok())
+        });
         match name {
             "queue" => queue = dur,
             "total" => total = dur,
@@ -191,7 +198,12 @@ fn parse_server_timing(value: &str) -> Option<(f64, f64)> {
 }
 
 async fn send(client: &reqwest::Client, url: &str, frame: &Frame, scheduled: Instant) -> Outcome {
-    let result = client.post(url).header("content-type", frame.media_type).body(frame.bytes.clone()).send().await;
+    let result = client
+        .post(url)
+        .header("content-type", frame.media_type)
+        .body(frame.bytes.clone())
+        .send()
+        .await;
     match result {
         Ok(response) => {
             let status = response.status().as_u16().to_string();
@@ -202,26 +214,50 @@ async fn send(client: &reqwest::Client, url: &str, frame: &Frame, scheduled: Ins
                 .and_then(parse_server_timing);
             // Read the body so the latency covers the whole response.
             let _ = response.bytes().await;
-            Outcome { status, latency: scheduled.elapsed(), server_timing: timing }
+            Outcome {
+                status,
+                latency: scheduled.elapsed(),
+                server_timing: timing,
+            }
         }
         Err(e) => {
-            let status = if e.is_timeout() { "timeout" } else if e.is_connect() { "connect_error" } else { "io_error" };
-            Outcome { status: status.to_string(), latency: scheduled.elapsed(), server_timing: None }
+            let status = if e.is_timeout() {
+                "timeout"
+            } else if e.is_connect() {
+                "connect_error"
+            } else {
+                "io_error"
+            };
+            Outcome {
+                status: status.to_string(),
+                latency: scheduled.elapsed(),
+                server_timing: None,
+            }
         }
     }
 }
 
 fn check_loopback(url: &str) -> anyhow::Result<()> {
-    let rest = url.strip_prefix("http://").context("only http:// URLs are supported")?;
+    let rest = url
+        .strip_prefix("http://")
+        .context("only http:// URLs are supported")?;
     let authority = rest.split('/').next().unwrap_or("");
-    let with_port = if authority.rsplit_once(':').is_some_and(|(_, p)| p.parse::<u16>().is_ok()) {
+    let with_port = if authority
+        .rsplit_once(':')
+        .is_some_and(|(_, p)| p.parse::<u16>().is_ok())
+    {
         authority.to_string()
     } else {
         format!("{authority}:80")
     };
-    let addrs: Vec<_> = with_port.to_socket_addrs().with_context(|| format!("resolving {authority}"))?.collect();
+    let addrs: Vec<_> = with_port
+        .to_socket_addrs()
+        .with_context(|| format!("resolving {authority}"))?
+        .collect();
     if addrs.is_empty() || !addrs.iter().all(|a| is_loopback(a.ip())) {
-        bail!("{authority} is not a loopback address; this load generator only targets this machine");
+        bail!(
+            "{authority} is not a loopback address; this load generator only targets this machine"
+        );
     }
     Ok(())
 }
@@ -243,7 +279,10 @@ fn load_frames(dir: &PathBuf) -> anyhow::Result<Vec<Frame>> {
             Some("jpg" | "jpeg") => "image/jpeg",
             _ => continue,
         };
-        frames.push(Frame { bytes: std::fs::read(&path)?, media_type });
+        frames.push(Frame {
+            bytes: std::fs::read(&path)?,
+            media_type,
+        });
     }
     if frames.is_empty() {
         bail!("no .jpg or .png frames in {}", dir.display());
@@ -251,7 +290,12 @@ fn load_frames(dir: &PathBuf) -> anyhow::Result<Vec<Frame>> {
     Ok(frames)
 }
 
-async fn closed(cli: &Cli, client: &reqwest::Client, frames: &Arc<Vec<Frame>>, concurrency: usize) -> RunResult {
+async fn closed(
+    cli: &Cli,
+    client: &reqwest::Client,
+    frames: &Arc<Vec<Frame>>,
+    concurrency: usize,
+) -> RunResult {
     let url = format!("{}/v1/frames", cli.url);
     let recorder = Arc::new(Mutex::new(Recorder::new()));
     let warm_until = Instant::now() + Duration::from_secs_f64(cli.warmup);
@@ -260,8 +304,13 @@ async fn closed(cli: &Cli, client: &reqwest::Client, frames: &Arc<Vec<Frame>>, c
     let budget = Arc::new(std::sync::atomic::AtomicU64::new(cli.max_requests));
     let tasks: Vec<_> = (0..concurrency)
         .map(|i| {
-            let (client, frames, url, recorder, budget) =
-                (client.clone(), frames.clone(), url.clone(), recorder.clone(), budget.clone());
+            let (client, frames, url, recorder, budget) = (
+                client.clone(),
+                frames.clone(),
+                url.clone(),
+                recorder.clone(),
+                budget.clone(),
+            );
             tokio::spawn(async move {
                 let mut n = i;
                 loop {
@@ -285,8 +334,15 @@ async fn closed(cli: &Cli, client: &reqwest::Client, frames: &Arc<Vec<Frame>>, c
     for t in tasks {
         let _ = t.await;
     }
-    let seconds = Instant::now().saturating_duration_since(start).as_secs_f64().min(cli.duration).max(1e-9);
-    let r = Arc::try_unwrap(recorder).ok().expect("tasks done").into_inner();
+    let seconds = Instant::now()
+        .saturating_duration_since(start)
+        .as_secs_f64()
+        .min(cli.duration)
+        .max(1e-9);
+    let r = Arc::try_unwrap(recorder)
+        .ok()
+        .expect("tasks done")
+        .into_inner();
     result("closed", Some(concurrency), None, seconds, r)
 }
 
@@ -311,10 +367,20 @@ async fn open(
         let scheduled = start + interval.mul_f64(i as f64);
         tokio::time::sleep_until(scheduled.into()).await;
         let Ok(permit) = in_flight.clone().try_acquire_owned() else {
-            *recorder.lock().await.statuses.entry("client_dropped".into()).or_default() += 1;
+            *recorder
+                .lock()
+                .await
+                .statuses
+                .entry("client_dropped".into())
+                .or_default() += 1;
             continue;
         };
-        let (client, frames, url, recorder) = (client.clone(), frames.clone(), url.clone(), recorder.clone());
+        let (client, frames, url, recorder) = (
+            client.clone(),
+            frames.clone(),
+            url.clone(),
+            recorder.clone(),
+        );
         handles.push(tokio::spawn(async move {
             let outcome = send(&client, &url, &frames[i as usize % frames.len()], scheduled).await;
             recorder.lock().await.record(&outcome);
@@ -325,11 +391,20 @@ async fn open(
         let _ = h.await;
     }
     let seconds = start.elapsed().as_secs_f64();
-    let r = Arc::try_unwrap(recorder).ok().expect("tasks done").into_inner();
+    let r = Arc::try_unwrap(recorder)
+        .ok()
+        .expect("tasks done")
+        .into_inner();
     Ok(result("open", None, Some(rate), seconds, r))
 }
 
-fn result(mode: &'static str, concurrency: Option<usize>, rate: Option<f64>, seconds: f64, r: Recorder) -> RunResult {
+fn result(
+    mode: &'static str,
+    concurrency: Option<usize>,
+    rate: Option<f64>,
+    seconds: f64,
+    r: Recorder,
+) -> RunResult {
     let ok = r.ok.expect("histogram");
     RunResult {
         mode,
@@ -352,7 +427,10 @@ fn svg(runs: &[RunResult], label: &str) -> String {
     let max_y = runs.iter().map(|r| r.ok_latency_ms.p99).fold(1.0, f64::max) * 1.1;
     let px = |x: f64| pad + x / max_x * (w - 2.0 * pad);
     let py = |y: f64| h - pad - y / max_y * (h - 2.0 * pad);
-    let points: Vec<String> = runs.iter().map(|r| format!("{:.1},{:.1}", px(r.throughput), py(r.ok_latency_ms.p99))).collect();
+    let points: Vec<String> = runs
+        .iter()
+        .map(|r| format!("{:.1},{:.1}", px(r.throughput), py(r.ok_latency_ms.p99)))
+        .collect();
     let mut out = format!(
         "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{w}\" height=\"{h}\" font-family=\"sans-serif\" font-size=\"12\">\n\
          <rect width=\"100%\" height=\"100%\" fill=\"white\"/>\n\
@@ -371,7 +449,11 @@ fn svg(runs: &[RunResult], label: &str) -> String {
         label = xml_escape(label),
     );
     for r in runs {
-        let tag = r.concurrency.map(|c| format!("c={c}")).or(r.rate.map(|q| format!("{q}/s"))).unwrap_or_default();
+        let tag = r
+            .concurrency
+            .map(|c| format!("c={c}"))
+            .or(r.rate.map(|q| format!("{q}/s")))
+            .unwrap_or_default();
         let (x, y) = (px(r.throughput), py(r.ok_latency_ms.p99));
         out += &format!("<circle cx=\"{x:.1}\" cy=\"{y:.1}\" r=\"4\" fill=\"steelblue\"/><text x=\"{:.1}\" y=\"{:.1}\">{tag}</text>\n", x + 6.0, y - 6.0);
     }
@@ -379,7 +461,9 @@ fn svg(runs: &[RunResult], label: &str) -> String {
 }
 
 fn xml_escape(s: &str) -> String {
-    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;")
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
 }
 
 #[tokio::main]
@@ -390,7 +474,10 @@ async fn main() -> anyhow::Result<()> {
         bail!("--duration must be in (0, 600] seconds");
     }
     let frames = Arc::new(load_frames(&cli.frames)?);
-    let client = reqwest::Client::builder().timeout(Duration::from_secs(30)).pool_max_idle_per_host(4096).build()?;
+    let client = reqwest::Client::builder()
+        .timeout(Duration::from_secs(30))
+        .pool_max_idle_per_host(4096)
+        .build()?;
     let mut runs = Vec::new();
     match cli.mode.clone() {
         Mode::Closed { concurrency } => {
@@ -406,7 +493,10 @@ async fn main() -> anyhow::Result<()> {
                 runs.push(r);
             }
         }
-        Mode::Open { rate, max_in_flight } => {
+        Mode::Open {
+            rate,
+            max_in_flight,
+        } => {
             for q in rate {
                 let r = open(&cli, &client, &frames, q, max_in_flight).await?;
                 eprintln!(
@@ -417,7 +507,9 @@ async fn main() -> anyhow::Result<()> {
             }
         }
     }
-    let json = serde_json::to_string_pretty(&serde_json::json!({ "label": cli.label, "url": cli.url, "runs": runs }))?;
+    let json = serde_json::to_string_pretty(
+        &serde_json::json!({ "label": cli.label, "url": cli.url, "runs": runs }),
+    )?;
     match &cli.out {
         Some(path) => std::fs::write(path, json + "\n")?,
         None => println!("{json}"),
@@ -434,7 +526,8 @@ mod tests {
 
     #[test]
     fn server_timing_is_parsed() {
-        let v = "decode;dur=2.5, detect;dur=7.0, landmarks;dur=13.1, queue;dur=0.25, total;dur=23.0";
+        let v =
+            "decode;dur=2.5, detect;dur=7.0, landmarks;dur=13.1, queue;dur=0.25, total;dur=23.0";
         assert_eq!(parse_server_timing(v), Some((0.25, 23.0)));
         assert_eq!(parse_server_timing("total;dur=1"), None);
     }

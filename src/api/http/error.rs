@@ -50,7 +50,9 @@ impl ApiError {
                     | EngineError::Decode(DecodeError::Undecodable { .. }) => {
                         StatusCode::UNPROCESSABLE_ENTITY
                     }
-                    EngineError::Overloaded { .. } => StatusCode::TOO_MANY_REQUESTS,
+                    EngineError::Overloaded { .. } | EngineError::InFlightFull { .. } => {
+                        StatusCode::TOO_MANY_REQUESTS
+                    }
                     EngineError::DeadlineExceeded { .. } | EngineError::NotReady => {
                         StatusCode::SERVICE_UNAVAILABLE
                     }

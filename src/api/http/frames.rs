@@ -145,9 +145,14 @@ pub async fn post_frames(
     State(state): State<AppState>,
     request: Request,
 ) -> Result<Response, ApiError> {
+    // Refuse before reading the body: under overload a 429 costs next to nothing.
+    let admission = state.engine.admit()?;
     let limit = state.engine.config().server.max_body_bytes;
     let (bytes, format) = extract_image(request, limit).await?;
-    let analysis = state.engine.analyze_frame(bytes, format).await?;
+    let analysis = state
+        .engine
+        .analyze_frame(&admission, bytes, format)
+        .await?;
     let timing = server_timing(&analysis.timings_ms);
     let mut response = Json(analysis).into_response();
     response.headers_mut().insert("server-timing", timing);
