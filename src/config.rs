@@ -49,6 +49,9 @@ pub struct RuntimeConfig {
     pub thread_pool: ThreadPool,
     /// Intra-op threads: of the global pool, or of each session.
     pub intra_threads: usize,
+    /// Niceness added to inference threads (0..=19), so HTTP answers (refusals, probes)
+    /// are not queued behind inference for the CPU.
+    pub worker_nice: i32,
     /// Whether idle intra-op threads spin. With the global pool this is the lowest
     /// latency; with per-session pools it is the slowest (see docs/performance.md).
     pub spinning: bool,
@@ -123,6 +126,7 @@ impl Default for RuntimeConfig {
             workers: 2,
             thread_pool: ThreadPool::PerSession,
             intra_threads: 1,
+            worker_nice: 5,
             spinning: false,
         }
     }

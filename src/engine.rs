@@ -188,6 +188,7 @@ fn spawn_batcher(
         max_batch: b.max_batch,
         max_queue_delay: Duration::from_millis(b.max_queue_delay_ms),
         queue_capacity: b.queue_capacity,
+        worker_nice: r.worker_nice,
     };
     let info = ModelInfo {
         name: name.to_string(),

@@ -64,6 +64,9 @@ pub struct CommonArgs {
     /// Whether idle intra-op threads spin.
     #[arg(long, env = "POSEBRIDGE_SPINNING")]
     spinning: Option<bool>,
+    /// Niceness added to inference threads (0..=19).
+    #[arg(long, env = "POSEBRIDGE_WORKER_NICE")]
+    worker_nice: Option<i32>,
     /// Execution provider.
     #[arg(long, env = "POSEBRIDGE_EXECUTION_PROVIDER", value_enum)]
     execution_provider: Option<ExecutionProvider>,
@@ -108,6 +111,7 @@ impl CommonArgs {
         set(&mut r.intra_threads, self.intra_threads);
         set(&mut r.thread_pool, self.thread_pool);
         set(&mut r.spinning, self.spinning);
+        set(&mut r.worker_nice, self.worker_nice);
         set(&mut r.execution_provider, self.execution_provider);
         set(&mut c.batching.max_batch, self.max_batch);
         set(&mut c.batching.max_queue_delay_ms, self.max_queue_delay_ms);

@@ -102,6 +102,7 @@ async fn the_batcher_routes_concurrent_callers_on_a_real_model() {
         max_batch: 4,
         max_queue_delay: Duration::from_millis(20),
         queue_capacity: 64,
+        worker_nice: 0,
     };
     let batcher = Batcher::spawn(
         POSE_LANDMARKS,

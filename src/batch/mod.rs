@@ -43,6 +43,29 @@ pub struct BatchConfig {
     pub max_batch: usize,
     pub max_queue_delay: Duration,
     pub queue_capacity: usize,
+    /// Scheduling niceness added to worker threads (Linux; 0 leaves them as they are).
+    /// Inference then yields the CPU to the async workers, so refusals, health probes
+    /// and metrics answer promptly while every core is busy with models.
+    pub worker_nice: i32,
+}
+
+/// Lowers the calling thread's scheduling priority by `nice` (Linux only; best effort).
+fn lower_thread_priority(nice: i32) {
+    #[cfg(target_os = "linux")]
+    if nice > 0 {
+        // SAFETY: gettid and setpriority take no pointers; on Linux PRIO_PROCESS with a
+        // thread id applies to that thread alone.
+        let rc = unsafe {
+            let tid = libc::syscall(libc::SYS_gettid) as libc::id_t;
+            let current = libc::getpriority(libc::PRIO_PROCESS, tid);
+            libc::setpriority(libc::PRIO_PROCESS, tid, (current + nice).min(19))
+        };
+        if rc != 0 {
+            tracing::warn!(nice, "could not lower the inference thread's priority");
+        }
+    }
+    #[cfg(not(target_os = "linux"))]
+    let _ = nice;
 }
 
 /// Why an item got no result.
@@ -136,7 +159,10 @@ impl Batcher {
                 };
                 std::thread::Builder::new()
                     .name(format!("infer-{model}-{i}"))
-                    .spawn(move || worker.run(backend))
+                    .spawn(move || {
+                        lower_thread_priority(worker.config.worker_nice);
+                        worker.run(backend)
+                    })
                     .expect("spawning an inference thread")
             })
             .collect();
@@ -415,6 +441,7 @@ mod tests {
             max_batch: 8,
             max_queue_delay: Duration::from_millis(20),
             queue_capacity: 64,
+            worker_nice: 0,
         };
         let (b, sizes) = batcher(1, config, Duration::from_millis(5));
         let tasks: Vec<_> = (0..32)
@@ -442,6 +469,7 @@ mod tests {
             max_batch: 1,
             max_queue_delay: Duration::ZERO,
             queue_capacity: 1,
+            worker_nice: 0,
         };
         let (b, _) = batcher(1, config, Duration::from_millis(200));
         // One running, one queued, the third refused.
@@ -465,6 +493,7 @@ mod tests {
             max_batch: 4,
             max_queue_delay: Duration::ZERO,
             queue_capacity: 8,
+            worker_nice: 0,
         };
         let (b, sizes) = batcher(1, config, Duration::from_millis(100));
         let b1 = b.clone();
@@ -493,6 +522,7 @@ mod tests {
             max_batch: 1,
             max_queue_delay: Duration::ZERO,
             queue_capacity: 8,
+            worker_nice: 0,
         };
         let (b, _) = batcher(1, config, Duration::ZERO);
         let bad = b.infer(vec![f32::NAN, 0.0], far()).await;
