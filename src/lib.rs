@@ -9,6 +9,7 @@ pub mod api;
 pub mod batch;
 pub mod config;
 pub mod engine;
+pub mod ik;
 pub mod metrics;
 pub mod pose;
 pub mod runtime;

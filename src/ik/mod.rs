@@ -1,0 +1,17 @@
+//! Occlusion fill for the arms: when BlazePose is unsure of an elbow or a wrist, estimate
+//! it from the joints it is sure of instead of passing a wild coordinate on.
+//!
+//! - [`geometric`]: two-bone IK. The elbow lies on the circle of points at upper-arm
+//!   length from the shoulder and forearm length from the wrist; the swivel on that circle
+//!   comes from a hint (the last confident elbow, or the low-confidence detection).
+//! - [`bones`]: the person's bone lengths, calibrated over confident frames or estimated
+//!   from shoulder width.
+//!
+//! Coordinates are BlazePose world coordinates: metres, origin between the hips, x to the
+//! image's right, y down, z away from the camera.
+
+pub mod bones;
+pub mod geometric;
+
+/// A point in BlazePose world coordinates (metres).
+pub type Point = nalgebra::Vector3<f32>;
