@@ -45,7 +45,7 @@ impl ArmBones {
     /// assert!(ArmBones::from_shoulder_width(f32::NAN).is_none());
     /// ```
     pub fn from_shoulder_width(width: f32) -> Option<Self> {
-        (0.15..=0.7).contains(&width).then(|| Self {
+        (0.15..=0.7).contains(&width).then_some(Self {
             upper_arm: width * UPPER_ARM_PER_SHOULDER_WIDTH,
             forearm: width * FOREARM_PER_SHOULDER_WIDTH,
         })
