@@ -5,7 +5,7 @@ CARGO ?= cargo
 PYTHON ?= python3
 BIN := target/release/posebridge
 
-.PHONY: setup build run test lint bench bench-mediapipe models fixtures clean
+.PHONY: setup build run test lint bench bench-mediapipe models fixtures ik-data ik-train ik-eval clean
 
 ## Install the ONNX Runtime shared library (from the PyPI onnxruntime wheel) into .local/.
 setup:
@@ -53,6 +53,24 @@ models: tools/.venv-convert/.done
 ## Re-generate the MediaPipe parity fixtures (outputs are committed; not needed to test).
 fixtures: tools/.venv-reference/.done
 	tools/.venv-reference/bin/python tools/make_pose_fixtures.py
+
+tools/.venv-train/.done: tools/requirements-train.txt
+	$(PYTHON) -m venv tools/.venv-train
+	tools/.venv-train/bin/pip install -q -r tools/requirements-train.txt
+	touch $@
+
+## Regenerate the IK hold-out sets (committed) and the training set (.local/, not committed).
+ik-data: tools/.venv-train/.done
+	tools/.venv-train/bin/python tools/ik_data.py --out tests/fixtures/ik
+	mv tests/fixtures/ik/train.npz .local/ik_train.npz
+
+## Retrain the elbow MLPs (seeded) into models/ and the manifest.
+ik-train: tools/.venv-train/.done
+	tools/.venv-train/bin/python tools/train_ik_mlp.py --data .local/ik_train.npz --out models --thesis-epochs 10 --epochs 30
+
+## Score every occlusion-fill method on the hold-out sets (docs/ik.md).
+ik-eval: build
+	$(BIN) ik-eval
 
 clean:
 	$(CARGO) clean

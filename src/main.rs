@@ -38,6 +38,17 @@ enum Command {
     },
     /// Time the pipeline against the bare ONNX sessions on the same frames.
     Bench(bench::BenchArgs),
+    /// Score the occlusion-fill methods on the IK hold-out sets (docs/ik.md).
+    IkEval {
+        /// Hold-out sets written by tools/ik_data.py.
+        #[arg(default_values = ["tests/fixtures/ik/holdout_subject.json", "tests/fixtures/ik/holdout_motion.json"])]
+        sets: Vec<PathBuf>,
+        /// Visibility below which a joint counts as occluded.
+        #[arg(long, default_value_t = 0.5)]
+        threshold: f32,
+        #[command(flatten)]
+        common: CommonArgs,
+    },
 }
 
 /// Settings every command shares. Each flag overrides the config file.
@@ -215,6 +226,69 @@ async fn pose(image: PathBuf, common: CommonArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+fn ik_eval(sets: &[PathBuf], threshold: f32, common: &CommonArgs) -> anyhow::Result<()> {
+    use posebridge::ik::eval::{evaluate, Dataset};
+    use posebridge::runtime::{library, manifest::Manifest, session::Model};
+    let config = common.config()?;
+    let (_, env) = library::init(config.runtime.ort_library.as_deref(), config.global_pool())?;
+    let dir = config.models_dir();
+    let manifest = Manifest::load(&dir)?;
+    let options = posebridge::runtime::session::SessionOptions::default();
+    let mut thesis = Model::load(&env, &dir, &manifest, "ik_mlp_thesis", &["elbow"], &options)?;
+    let mut ours = Model::load(
+        &env,
+        &dir,
+        &manifest,
+        "ik_mlp_posebridge",
+        &["elbow"],
+        &options,
+    )?;
+    let mut reports = Vec::new();
+    for path in sets {
+        let data: Dataset = serde_json::from_slice(
+            &std::fs::read(path).with_context(|| format!("reading {}", path.display()))?,
+        )?;
+        let run =
+            |m: &mut Model, x: &[f32]| m.run(x).map(|mut o| o.remove(0).data).unwrap_or_default();
+        let report = evaluate(&data, threshold, &mut |x| run(&mut thesis, x), &mut |x| {
+            run(&mut ours, x)
+        });
+        reports.push((
+            path.file_stem()
+                .unwrap_or_default()
+                .to_string_lossy()
+                .into_owned(),
+            serde_json::to_value(report)?,
+        ));
+    }
+    println!(
+        "| method | {} |",
+        reports
+            .iter()
+            .map(|(n, _)| format!("{n} mean / p95 mm (frames)"))
+            .collect::<Vec<_>>()
+            .join(" | ")
+    );
+    println!("|---|{}", "---|".repeat(reports.len()));
+    let first = reports[0].1.as_object().context("report")?.clone();
+    for key in first.keys() {
+        let cells: Vec<String> = reports
+            .iter()
+            .map(|(_, r)| {
+                let s = &r[key];
+                format!(
+                    "{:.1} / {:.1} ({})",
+                    s["mean_mm"].as_f64().unwrap_or(0.0),
+                    s["p95_mm"].as_f64().unwrap_or(0.0),
+                    s["frames"]
+                )
+            })
+            .collect();
+        println!("| {key} | {} |", cells.join(" | "));
+    }
+    Ok(())
+}
+
 fn main() {
     let cli = Cli::parse();
     let runtime = match tokio::runtime::Builder::new_multi_thread()
@@ -232,6 +306,11 @@ fn main() {
             Command::Serve(args) => serve(args).await,
             Command::Pose { image, common } => pose(image, common).await,
             Command::Bench(args) => bench::run(args).await,
+            Command::IkEval {
+                sets,
+                threshold,
+                common,
+            } => ik_eval(&sets, threshold, &common),
         }
     });
     if let Err(e) = result {

@@ -11,7 +11,9 @@
 //! image's right, y down, z away from the camera.
 
 pub mod bones;
+pub mod eval;
 pub mod geometric;
+pub mod mlp;
 
 /// A point in BlazePose world coordinates (metres).
 pub type Point = nalgebra::Vector3<f32>;

@@ -57,13 +57,14 @@ impl Output {
     }
 }
 
-/// A loaded model: an image-in (NHWC f32) session and the outputs the pipeline reads.
+/// A loaded model: one f32 input `[batch, ...]` (NHWC images, or feature vectors) and the
+/// outputs the pipeline reads.
 pub struct Model {
     name: String,
     session: Session,
     input_name: String,
-    /// Height, width, channels of one item.
-    item_shape: [usize; 3],
+    /// The shape of one item (e.g. height, width, channels for an image model).
+    item_shape: Vec<usize>,
     outputs: Vec<String>,
     run_options: RunOptions<ort::session::HasSelectedOutputs>,
 }
@@ -102,9 +103,10 @@ impl Model {
             .skip(1)
             .filter_map(|d| d.as_u64().map(|v| v as usize))
             .collect();
-        let item_shape: [usize; 3] = dims
-            .try_into()
-            .map_err(|_| session_err(&"input is not [batch, h, w, c]"))?;
+        if dims.is_empty() || dims.len() + 1 != input.shape.len() {
+            return Err(session_err(&"input must be [batch, fixed dims...]"));
+        }
+        let item_shape = dims;
 
         let mut builder = Session::builder(env)
             .map_err(|e| session_err(&e))?
@@ -161,12 +163,14 @@ impl Model {
             });
         }
         let n = input.len() / per_item;
-        let [h, w, c] = self.item_shape;
+        let shape: Vec<usize> = std::iter::once(n)
+            .chain(self.item_shape.iter().copied())
+            .collect();
         let session_err = |e: ort::Error| RuntimeError::Session {
             model: self.name.clone(),
             message: e.to_string(),
         };
-        let tensor = TensorRef::from_array_view(([n, h, w, c], input)).map_err(session_err)?;
+        let tensor = TensorRef::from_array_view((shape, input)).map_err(session_err)?;
         let outputs = self
             .session
             .run_with_options(
