@@ -286,7 +286,63 @@ fn ik_eval(sets: &[PathBuf], threshold: f32, common: &CommonArgs) -> anyhow::Res
             .collect();
         println!("| {key} | {} |", cells.join(" | "));
     }
+    ik_throughput(&mut thesis, &mut ours);
     Ok(())
+}
+
+/// Frames per second of each fill method, in process, on one thread, side by side.
+fn ik_throughput(
+    thesis: &mut posebridge::runtime::session::Model,
+    ours: &mut posebridge::runtime::session::Model,
+) {
+    use posebridge::ik::{bones::ArmBones, geometric::solve_elbow, Point};
+    use std::time::Instant;
+    let bones = ArmBones {
+        upper_arm: 0.31,
+        forearm: 0.26,
+    };
+    let n = 1_000_000;
+    let started = Instant::now();
+    let mut sink = 0.0f32;
+    for i in 0..n {
+        let t = i as f32 * 1e-6;
+        let w = Point::new(0.3 + t * 0.1, -0.2 + t * 0.05, -0.1);
+        if let Some(sol) = solve_elbow(
+            &Point::new(0.2, -0.5, 0.0),
+            &w,
+            &bones,
+            &Point::new(0.35, -0.3, t),
+        ) {
+            sink += sol.elbow.x;
+        }
+    }
+    let geometric = n as f64 / started.elapsed().as_secs_f64();
+    let batch = 4096;
+    let mut rate = |m: &mut posebridge::runtime::session::Model, width: usize| {
+        let input: Vec<f32> = (0..batch * width)
+            .map(|i| (i % 97) as f32 * 0.003)
+            .collect();
+        let _ = m.run(&input);
+        let started = Instant::now();
+        let rounds = 50;
+        for _ in 0..rounds {
+            if let Ok(out) = m.run(&input) {
+                sink += out[0].data[0];
+            }
+        }
+        (rounds * batch) as f64 / started.elapsed().as_secs_f64()
+    };
+    let (t, o) = (
+        rate(thesis, 6),
+        rate(ours, posebridge::ik::mlp::POSEBRIDGE_INPUTS),
+    );
+    println!("\nthroughput, one thread (frames/s; MLPs batched {batch} rows a run)");
+    println!("| method | frames/s |");
+    println!("|---|---|");
+    println!("| geometric two-bone IK | {geometric:.0} |");
+    println!("| thesis replica MLP | {t:.0} |");
+    println!("| posebridge MLP | {o:.0} |");
+    std::hint::black_box(sink);
 }
 
 fn main() {

@@ -5,9 +5,12 @@
   hip-centred world coordinates), hidden layers [12, 24, 12] with softmax activations,
   elbow out (3), MSE, batch 16, learning rate 1.5e-4 (Adam).
 - `ik_mlp_posebridge`: ours. Inputs are made translation-invariant and richer: wrist,
-  other shoulder, left hip and right hip, all relative to this arm's shoulder (12 values),
-  right arms mirrored onto left ones (x → −x) so one network serves both; hidden [64, 64]
-  with tanh; output the elbow relative to the shoulder. At run time its prediction is
+  other shoulder, own-side and other hip, and the (possibly occluded) detected elbow, all
+  relative to this arm's shoulder, plus the elbow's visibility (16 values); right arms
+  mirrored onto left ones (x → −x) so one network serves both; hidden [64, 64] with tanh;
+  output the elbow relative to the shoulder. Training adds a copy of every frame with
+  its elbows corrupted as occlusion corrupts them, so it learns how far to trust a
+  low-visibility detection. At run time its prediction is
   used as the swivel hint of the geometric solver, so the elbow it yields always has the
   person's bone lengths (a prediction constrained to the feasible circle).
 
@@ -34,17 +37,32 @@ from onnx import TensorProto, helper, numpy_helper
 LS, RS, LE, RE, LW, RW, LH, RH = range(8)
 
 
-def features(obs: np.ndarray, side: int, ours: bool) -> np.ndarray:
-    """Model inputs for one arm. obs: [..., 8, 3]. side 0 = left, 1 = right."""
-    s, w, other = (obs[..., LS, :], obs[..., LW, :], obs[..., RS, :]) if side == 0 else \
-        (obs[..., RS, :], obs[..., RW, :], obs[..., LS, :])
+def features(obs: np.ndarray, vis: np.ndarray, side: int, ours: bool) -> np.ndarray:
+    """Model inputs for one arm. obs: [..., 8, 3], vis: [..., 8]. side 0 = left, 1 = right."""
+    s, e, w, other = (obs[..., LS, :], obs[..., LE, :], obs[..., LW, :], obs[..., RS, :]) if side == 0 else \
+        (obs[..., RS, :], obs[..., RE, :], obs[..., RW, :], obs[..., LS, :])
     if not ours:
         return np.concatenate([s, w], -1)
     mirror = np.array([-1.0, 1.0, 1.0]) if side == 1 else np.ones(3)
     # For a mirrored right arm the hips swap roles too, so "own-side hip" stays first.
     own_hip, other_hip = (obs[..., LH, :], obs[..., RH, :]) if side == 0 else (obs[..., RH, :], obs[..., LH, :])
-    parts = [(w - s) * mirror, (other - s) * mirror, (own_hip - s) * mirror, (other_hip - s) * mirror]
+    elbow_vis = vis[..., LE if side == 0 else RE][..., None]
+    parts = [(w - s) * mirror, (other - s) * mirror, (own_hip - s) * mirror, (other_hip - s) * mirror,
+             (e - s) * mirror, elbow_vis]
     return np.concatenate(parts, -1)
+
+
+def occlude(obs: np.ndarray, vis: np.ndarray, truth: np.ndarray, rng) -> tuple[np.ndarray, np.ndarray]:
+    """Augmentation: copies of the frames with their elbows corrupted the way
+    tools/ik_data.py's occlusion episodes corrupt them, so the network learns how far to
+    trust a low-visibility detection."""
+    obs, vis = obs.copy(), vis.copy()
+    for joint in (LE, RE):
+        n = obs.shape[:-2]
+        drift = -np.sign(truth[..., joint, 0])[..., None] * np.array([1.0, 0.0, 0.0]) * rng.uniform(0.05, 0.2, n)[..., None]
+        obs[..., joint, :] += drift + rng.normal(0, 0.03, n + (3,))
+        vis[..., joint] = rng.uniform(0.05, 0.4, n)
+    return obs, vis
 
 
 def targets(truth: np.ndarray, side: int, ours: bool) -> np.ndarray:
@@ -58,12 +76,16 @@ def targets(truth: np.ndarray, side: int, ours: bool) -> np.ndarray:
 def dataset(path: Path, ours: bool, rng) -> tuple[np.ndarray, np.ndarray]:
     d = np.load(path)
     obs, truth, vis = d["observed"], d["truth"], d["visibility"]
+    views = [(obs, vis)]
+    if ours:
+        views.append(occlude(obs, vis, truth, rng))
     xs, ys = [], []
-    for side in (0, 1):
-        s_j, w_j = (LS, LW) if side == 0 else (RS, RW)
-        ok = (vis[..., s_j] >= 0.5) & (vis[..., w_j] >= 0.5)
-        xs.append(features(obs, side, ours)[ok])
-        ys.append(targets(truth, side, ours)[ok])
+    for o, v in views:
+        for side in (0, 1):
+            s_j, w_j = (LS, LW) if side == 0 else (RS, RW)
+            ok = (v[..., s_j] >= 0.5) & (v[..., w_j] >= 0.5)
+            xs.append(features(o, v, side, ours)[ok])
+            ys.append(targets(truth, side, ours)[ok])
     x, y = np.concatenate(xs).astype(np.float32), np.concatenate(ys).astype(np.float32)
     order = rng.permutation(len(x))
     return x[order], y[order]
@@ -178,8 +200,9 @@ def main() -> None:
     specs = [
         ("ik_mlp_thesis", False, [6, 12, 24, 12, 3], "softmax", 16, 1.5e-4, args.thesis_epochs, args.thesis_samples,
          "shoulder xyz, wrist xyz (hip-centred world metres)", "elbow xyz (hip-centred world metres)"),
-        ("ik_mlp_posebridge", True, [12, 64, 64, 3], "tanh", 256, 1e-3, args.epochs, None,
-         "wrist, other shoulder, own-side hip, other hip, each minus this shoulder (metres); right arms mirrored in x",
+        ("ik_mlp_posebridge", True, [16, 64, 64, 3], "tanh", 256, 1e-3, args.epochs, None,
+         "wrist, other shoulder, own-side hip, other hip, detected elbow, each minus this shoulder (metres), "
+         "then the elbow's visibility; right arms mirrored in x",
          "elbow minus shoulder (metres, mirrored back for right arms); used as the geometric solver's swivel hint"),
     ]
     for name, ours, sizes, act, batch, lr, epochs, limit, inputs, output in specs:

@@ -10,7 +10,9 @@ use serde::Deserialize;
 
 use super::bones::{ArmBones, BoneCalibrator};
 use super::geometric::solve_elbow;
-use super::mlp::{posebridge_elbow, posebridge_features, thesis_features, Side};
+use super::mlp::{
+    posebridge_elbow, posebridge_features, thesis_features, ArmContext, Side, POSEBRIDGE_INPUTS,
+};
 use super::Point;
 
 /// One hold-out set.
@@ -101,7 +103,7 @@ struct Case {
     /// Calibrated bones, when the frame has sequence history.
     calibrated: Option<ArmBones>,
     thesis: [f32; 6],
-    ours: [f32; 12],
+    ours: [f32; POSEBRIDGE_INPUTS],
 }
 
 /// Scores every method at visibility `threshold`; the MLP methods need their models.
@@ -159,14 +161,16 @@ pub fn evaluate(data: &Dataset, threshold: f32, thesis: Regressor, ours: Regress
                     known,
                     calibrated: None,
                     thesis: thesis_features(&s, &w),
-                    ours: posebridge_features(
+                    ours: posebridge_features(&ArmContext {
                         side,
-                        &s,
-                        &w,
-                        &p(&obs[oi]),
-                        &p(&obs[hi]),
-                        &p(&obs[ohi]),
-                    ),
+                        shoulder: s,
+                        wrist: w,
+                        other_shoulder: p(&obs[oi]),
+                        own_hip: p(&obs[hi]),
+                        other_hip: p(&obs[ohi]),
+                        elbow: el,
+                        elbow_visibility: vis[ei],
+                    }),
                 };
                 // Sequence: the previous estimate (relative to the shoulder) is the hint.
                 if let (Some(prev_k), Some(prev_e), Some(held)) =

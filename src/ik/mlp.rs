@@ -27,34 +27,59 @@ pub fn thesis_features(shoulder: &Point, wrist: &Point) -> [f32; 6] {
     ]
 }
 
-/// posebridge's input: wrist, other shoulder, own-side hip and other hip, each relative to
-/// this arm's shoulder, mirrored for right arms.
+/// The joints posebridge's MLP reads for one arm (BlazePose world coordinates).
+#[derive(Clone, Copy, Debug)]
+pub struct ArmContext {
+    pub side: Side,
+    pub shoulder: Point,
+    pub wrist: Point,
+    pub other_shoulder: Point,
+    pub own_hip: Point,
+    pub other_hip: Point,
+    /// The detected elbow, however unsure.
+    pub elbow: Point,
+    pub elbow_visibility: f32,
+}
+
+/// Values in posebridge's MLP input.
+pub const POSEBRIDGE_INPUTS: usize = 16;
+
+/// posebridge's input: wrist, other shoulder, own-side hip, other hip and detected elbow,
+/// each relative to this arm's shoulder and mirrored for right arms, then the elbow's
+/// visibility.
 ///
 /// ```
-/// use posebridge::ik::{mlp::{posebridge_features, Side}, Point};
-/// let s = Point::new(-0.2, -0.5, 0.0);
-/// let f = posebridge_features(Side::Right, &s, &Point::new(-0.3, -0.2, 0.0), &Point::new(0.2, -0.5, 0.0),
-///                             &Point::new(-0.1, 0.0, 0.0), &Point::new(0.1, 0.0, 0.0));
+/// use posebridge::ik::{mlp::{posebridge_features, ArmContext, Side}, Point};
+/// let arm = ArmContext {
+///     side: Side::Right,
+///     shoulder: Point::new(-0.2, -0.5, 0.0),
+///     wrist: Point::new(-0.3, -0.2, 0.0),
+///     other_shoulder: Point::new(0.2, -0.5, 0.0),
+///     own_hip: Point::new(-0.1, 0.0, 0.0),
+///     other_hip: Point::new(0.1, 0.0, 0.0),
+///     elbow: Point::new(-0.25, -0.35, 0.0),
+///     elbow_visibility: 0.2,
+/// };
+/// let f = posebridge_features(&arm);
 /// // The right wrist, 0.1 m further right (−x), reads as +0.1 after mirroring.
 /// assert!((f[0] - 0.1).abs() < 1e-6 && (f[1] - 0.3).abs() < 1e-6);
+/// assert_eq!(f[15], 0.2);
 /// ```
-pub fn posebridge_features(
-    side: Side,
-    shoulder: &Point,
-    wrist: &Point,
-    other_shoulder: &Point,
-    own_hip: &Point,
-    other_hip: &Point,
-) -> [f32; 12] {
-    let m = side.mirror();
-    let mut out = [0.0; 12];
-    for (i, p) in [wrist, other_shoulder, own_hip, other_hip]
-        .into_iter()
-        .enumerate()
-    {
-        let v = (p - shoulder).component_mul(&m);
+pub fn posebridge_features(arm: &ArmContext) -> [f32; POSEBRIDGE_INPUTS] {
+    let m = arm.side.mirror();
+    let mut out = [0.0; POSEBRIDGE_INPUTS];
+    let joints = [
+        &arm.wrist,
+        &arm.other_shoulder,
+        &arm.own_hip,
+        &arm.other_hip,
+        &arm.elbow,
+    ];
+    for (i, p) in joints.into_iter().enumerate() {
+        let v = (p - arm.shoulder).component_mul(&m);
         out[i * 3..i * 3 + 3].copy_from_slice(v.as_slice());
     }
+    out[15] = arm.elbow_visibility;
     out
 }
 
