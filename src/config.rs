@@ -18,7 +18,26 @@ pub struct Config {
     pub runtime: RuntimeConfig,
     pub batching: BatchingConfig,
     pub pose: PoseConfig,
+    pub ik: IkConfig,
     pub logging: LoggingConfig,
+}
+
+/// Occlusion fill (docs/ik.md chose the defaults).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct IkConfig {
+    /// Joints below this visibility are filled (or held).
+    pub threshold: f32,
+    pub method: crate::ik::fill::FillMethod,
+}
+
+impl Default for IkConfig {
+    fn default() -> Self {
+        Self {
+            threshold: 0.5,
+            method: crate::ik::fill::FillMethod::MlpOnCircle,
+        }
+    }
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -264,6 +283,12 @@ impl Config {
         )?;
         let p = &self.pose;
         let unit = |v: f32| (0.0..=1.0).contains(&v);
+        check(
+            unit(self.ik.threshold),
+            "ik.threshold",
+            self.ik.threshold,
+            "must be in [0, 1]",
+        )?;
         check(
             unit(p.min_detection_confidence),
             "pose.min_detection_confidence",

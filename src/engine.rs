@@ -11,6 +11,10 @@ use serde::Serialize;
 
 use crate::batch::{BatchConfig, BatchError, Batcher};
 use crate::config::Config;
+use crate::ik::bones::ArmBones;
+use crate::ik::fill::{arm_bones, fill, mlp_rows, Frame, Joint, JointSource, Observed};
+use crate::ik::request::{InvalidInput, KeypointsRequest};
+use crate::ik::Point;
 use crate::metrics::Metrics;
 use crate::pose::landmarks::PoseLandmarks;
 use crate::pose::pipeline::{
@@ -27,6 +31,8 @@ use crate::vision::rect::NormRect;
 pub const POSE_DETECTOR: &str = "pose_detection";
 /// The landmark model's manifest name (`model_complexity=1`).
 pub const POSE_LANDMARKS: &str = "pose_landmark_full";
+/// The elbow MLP used for occlusion fill.
+pub const IK_MLP: &str = "ik_mlp_posebridge";
 
 /// An image keypoint: x, y in pixels; z on the scale of x (MediaPipe's z × image width),
 /// negative towards the camera.
@@ -58,6 +64,23 @@ pub struct Person {
     pub roi: NormRect,
     pub keypoints: Vec<Keypoint>,
     pub world_keypoints: Vec<WorldKeypoint>,
+    /// The world keypoints with occluded arm joints filled (`source` says which).
+    pub joints: Vec<Joint>,
+}
+
+/// The result of `POST /v1/keypoints`.
+#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+pub struct KeypointsResult {
+    pub joints: Vec<Joint>,
+    /// Milliseconds: the fill itself, and the whole request.
+    pub timings_ms: IkTimings,
+}
+
+/// Milliseconds spent on one keypoints request.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, utoipa::ToSchema)]
+pub struct IkTimings {
+    pub ik: f64,
+    pub total: f64,
 }
 
 /// Milliseconds spent per stage of one frame.
@@ -66,6 +89,8 @@ pub struct StageTimings {
     pub decode: f64,
     pub detect: f64,
     pub landmarks: f64,
+    /// Occlusion fill of the world keypoints.
+    pub ik: f64,
     /// Time spent queued for the models (not included in detect or landmarks).
     pub queue: f64,
     pub total: f64,
@@ -102,6 +127,8 @@ pub enum EngineError {
     InFlightFull { limit: usize },
     #[error("deadline exceeded: {model} could not start within the request timeout (waited {waited_ms:.1} ms)")]
     DeadlineExceeded { model: String, waited_ms: f64 },
+    #[error("invalid input: {0}")]
+    InvalidInput(#[from] InvalidInput),
     #[error("not ready: models are still loading or warming up")]
     NotReady,
     #[error("internal error: {message}")]
@@ -144,6 +171,7 @@ impl EngineError {
             EngineError::Decode(DecodeError::Undecodable { .. }) => "undecodable",
             EngineError::Overloaded { .. } | EngineError::InFlightFull { .. } => "overloaded",
             EngineError::DeadlineExceeded { .. } => "deadline",
+            EngineError::InvalidInput(_) => "invalid_input",
             EngineError::NotReady => "not_ready",
             EngineError::Internal { .. } => "internal",
         }
@@ -160,6 +188,7 @@ pub struct Engine {
     admission: Arc<tokio::sync::Semaphore>,
     config: Config,
     pose: PosePipeline,
+    ik: Batcher,
     models: Vec<ModelInfo>,
     metrics: Arc<Metrics>,
     ready: AtomicBool,
@@ -226,6 +255,8 @@ impl Engine {
             LANDMARK_OUTPUTS,
             &metrics,
         )?;
+        let (ik, ik_info) =
+            spawn_batcher(&env, config, &dir, &manifest, IK_MLP, &["elbow"], &metrics)?;
         let p = &config.pose;
         let options = PoseOptions {
             min_detection_confidence: p.min_detection_confidence,
@@ -236,7 +267,8 @@ impl Engine {
             admission: Arc::new(tokio::sync::Semaphore::new(config.server.max_in_flight)),
             config: config.clone(),
             pose: PosePipeline::new(detect, landmarks, options),
-            models: vec![det_info, lm_info],
+            ik,
+            models: vec![det_info, lm_info, ik_info],
             metrics,
             ready: AtomicBool::new(false),
         })
@@ -255,7 +287,7 @@ impl Engine {
         let deadline = Instant::now() + Duration::from_secs(60);
         for _ in 0..self.config.runtime.workers {
             self.pose.estimate(image.clone(), deadline).await?;
-            for b in self.pose.batchers() {
+            for b in self.pose.batchers().into_iter().chain([&self.ik]) {
                 b.infer(vec![0.0; b.item_len()], deadline).await?;
             }
         }
@@ -303,6 +335,75 @@ impl Engine {
         }
     }
 
+    /// Fills the occluded arm joints of one frame of world keypoints, the network's rows
+    /// going through its batcher.
+    async fn fill_frame(
+        &self,
+        frame: &Frame,
+        given: [Option<ArmBones>; 2],
+        deadline: Instant,
+    ) -> Result<Vec<Joint>, EngineError> {
+        let ik = &self.config.ik;
+        let rows = mlp_rows(frame, ik.threshold, ik.method);
+        let runs = rows.into_iter().map(|(side, row)| async move {
+            let item = self.ik.infer(row.to_vec(), deadline).await?;
+            let out = item
+                .outputs
+                .first()
+                .filter(|o| o.len() == 3)
+                .ok_or_else(|| EngineError::Internal {
+                    message: "elbow model returned a malformed output".to_string(),
+                })?;
+            Ok::<_, EngineError>((side, [out[0], out[1], out[2]]))
+        });
+        let predicted = futures::future::join_all(runs)
+            .await
+            .into_iter()
+            .collect::<Result<Vec<_>, _>>()?;
+        let bones = [
+            arm_bones(frame, ik.threshold, given[0]),
+            arm_bones(frame, ik.threshold, given[1]),
+        ];
+        let joints = fill(frame, ik.threshold, ik.method, bones, &predicted);
+        for j in &joints {
+            let label = match j.source {
+                JointSource::Detected => continue,
+                JointSource::IkGeometric => "ik_geometric",
+                JointSource::IkMlp => "ik_mlp",
+                JointSource::Held => "held",
+            };
+            self.metrics.ik_fills.with_label_values(&[label]).inc();
+        }
+        Ok(joints)
+    }
+
+    /// Validates 3D keypoints and fills their occluded arm joints.
+    pub async fn fill_keypoints(
+        &self,
+        _admission: &Admission,
+        request: &KeypointsRequest,
+    ) -> Result<KeypointsResult, EngineError> {
+        let started = Instant::now();
+        let valid = request.validate()?;
+        let joints = self
+            .fill_frame(
+                &valid.frame,
+                valid.bones,
+                started + self.config.request_timeout(),
+            )
+            .await?;
+        let total = started.elapsed();
+        self.metrics
+            .stage_duration
+            .with_label_values(&["ik"])
+            .observe(total.as_secs_f64());
+        let ms = total.as_secs_f64() * 1e3;
+        Ok(KeypointsResult {
+            joints,
+            timings_ms: IkTimings { ik: ms, total: ms },
+        })
+    }
+
     /// Decodes an admitted frame and returns every person's keypoints.
     pub async fn analyze_frame(
         &self,
@@ -321,12 +422,26 @@ impl Engine {
         let image = Arc::new(image);
         let decode_time = started.elapsed();
         let (people, t) = self.pose.estimate(image.clone(), deadline).await?;
+        let ik_started = Instant::now();
+        let mut out = Vec::with_capacity(people.len());
+        for p in &people {
+            let frame: Frame = std::array::from_fn(|i| {
+                Some(Observed {
+                    position: Point::from(p.world[i]),
+                    visibility: p.landmarks[i].visibility,
+                })
+            });
+            let joints = self.fill_frame(&frame, [None, None], deadline).await?;
+            out.push(person(p, image.width, image.height, joints));
+        }
+        let ik_time = ik_started.elapsed();
         let total = started.elapsed();
         let ms = |d: Duration| d.as_secs_f64() * 1e3;
         let timings = StageTimings {
             decode: ms(decode_time),
             detect: ms(t.detect),
             landmarks: ms(t.landmarks),
+            ik: ms(ik_time),
             queue: ms(t.queue),
             total: ms(total),
         };
@@ -334,6 +449,7 @@ impl Engine {
             ("decode", decode_time),
             ("detect", t.detect),
             ("landmarks", t.landmarks),
+            ("ik", ik_time),
             ("total", total),
         ] {
             self.metrics
@@ -344,16 +460,13 @@ impl Engine {
         Ok(FrameAnalysis {
             width: image.width,
             height: image.height,
-            people: people
-                .iter()
-                .map(|p| person(p, image.width, image.height))
-                .collect(),
+            people: out,
             timings_ms: timings,
         })
     }
 }
 
-fn person(p: &PoseLandmarks, width: u32, height: u32) -> Person {
+fn person(p: &PoseLandmarks, width: u32, height: u32, joints: Vec<Joint>) -> Person {
     let (w, h) = (width as f32, height as f32);
     Person {
         score: p.score,
@@ -382,5 +495,6 @@ fn person(p: &PoseLandmarks, width: u32, height: u32) -> Person {
                 z: v[2],
             })
             .collect(),
+        joints,
     }
 }

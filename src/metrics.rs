@@ -23,10 +23,11 @@ pub const REJECTION_REASONS: &[&str] = &[
     "not_ready",
 ];
 /// Pipeline stages timed per request.
-pub const STAGES: &[&str] = &["decode", "detect", "landmarks", "total"];
+pub const STAGES: &[&str] = &["decode", "detect", "landmarks", "ik", "total"];
 /// HTTP routes (matched paths), pre-initialised with status 200.
 pub const ROUTES: &[&str] = &[
     "/v1/frames",
+    "/v1/keypoints",
     "/v1/models",
     "/healthz",
     "/readyz",
@@ -44,6 +45,7 @@ pub struct Metrics {
     pub queue_depth: IntGaugeVec,
     pub queue_wait: HistogramVec,
     pub rejections: IntCounterVec,
+    pub ik_fills: IntCounterVec,
     pub ready: IntGauge,
     pub build_info: IntGaugeVec,
 }
@@ -115,6 +117,14 @@ impl Metrics {
                 &["reason"],
             )
             .expect("valid counter"),
+            ik_fills: IntCounterVec::new(
+                Opts::new(
+                    "posebridge_ik_fills_total",
+                    "Occluded joints filled or held, by source.",
+                ),
+                &["source"],
+            )
+            .expect("valid counter"),
             ready: IntGauge::new(
                 "posebridge_ready",
                 "1 once the models are loaded and warmed.",
@@ -139,6 +149,7 @@ impl Metrics {
             Box::new(m.queue_depth.clone()),
             Box::new(m.queue_wait.clone()),
             Box::new(m.rejections.clone()),
+            Box::new(m.ik_fills.clone()),
             Box::new(m.ready.clone()),
             Box::new(m.build_info.clone()),
         ];
@@ -159,6 +170,9 @@ impl Metrics {
         }
         for reason in REJECTION_REASONS {
             m.rejections.with_label_values(&[reason]);
+        }
+        for source in ["ik_geometric", "ik_mlp", "held"] {
+            m.ik_fills.with_label_values(&[source]);
         }
         for stage in STAGES {
             m.stage_duration.with_label_values(&[stage]);

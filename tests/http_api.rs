@@ -247,11 +247,18 @@ async fn models_metrics_and_openapi() {
         .iter()
         .map(|m| m["name"].as_str().unwrap())
         .collect();
-    assert_eq!(names, ["pose_detection", "pose_landmark_full"]);
+    assert_eq!(
+        names,
+        ["pose_detection", "pose_landmark_full", "ik_mlp_posebridge"]
+    );
     for m in models["models"].as_array().unwrap() {
         assert_eq!(m["sha256"].as_str().unwrap().len(), 64);
         assert_eq!(m["licence"], "Apache-2.0");
-        assert_eq!(m["source"]["wheel"], "mediapipe==0.10.14");
+        if m["name"].as_str().unwrap().starts_with("pose_") {
+            assert_eq!(m["source"]["wheel"], "mediapipe==0.10.14");
+        } else {
+            assert_eq!(m["source"]["trained_by"], "tools/train_ik_mlp.py");
+        }
     }
 
     still_serves(&client, &server).await;

@@ -12,8 +12,10 @@
 
 pub mod bones;
 pub mod eval;
+pub mod fill;
 pub mod geometric;
 pub mod mlp;
+pub mod request;
 
 /// A point in BlazePose world coordinates (metres).
 pub type Point = nalgebra::Vector3<f32>;

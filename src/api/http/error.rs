@@ -25,6 +25,10 @@ pub enum ApiError {
     MissingImagePart,
     #[error("could not read the request body: {message}")]
     Body { message: String },
+    #[error("malformed JSON: {message}")]
+    MalformedJson { message: String },
+    #[error("{field}: {message}")]
+    JsonShape { field: String, message: String },
 }
 
 /// The JSON error body.
@@ -34,51 +38,70 @@ pub struct ErrorBody {
     pub error: String,
     /// A stable name for the error, for programs.
     pub kind: &'static str,
-    /// The request field at fault, when there is one.
+    /// The request field at fault, when there is one (e.g. `keypoints[3].x`).
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub field: Option<&'static str>,
+    pub field: Option<String>,
 }
 
 impl ApiError {
     /// The status, kind and field of each error.
-    pub fn parts(&self) -> (StatusCode, &'static str, Option<&'static str>) {
+    pub fn parts(&self) -> (StatusCode, &'static str, Option<String>) {
+        let field = |f: &str| Some(f.to_string());
         match self {
             ApiError::Engine(e) => {
-                let status = match e {
+                let (status, field) = match e {
                     EngineError::Decode(DecodeError::TooManyPixels { .. })
                     | EngineError::Decode(DecodeError::Empty { .. })
                     | EngineError::Decode(DecodeError::Undecodable { .. }) => {
-                        StatusCode::UNPROCESSABLE_ENTITY
+                        (StatusCode::UNPROCESSABLE_ENTITY, field("image"))
+                    }
+                    EngineError::InvalidInput(i) => {
+                        (StatusCode::UNPROCESSABLE_ENTITY, Some(i.field.clone()))
                     }
                     EngineError::Overloaded { .. } | EngineError::InFlightFull { .. } => {
-                        StatusCode::TOO_MANY_REQUESTS
+                        (StatusCode::TOO_MANY_REQUESTS, None)
                     }
                     EngineError::DeadlineExceeded { .. } | EngineError::NotReady => {
-                        StatusCode::SERVICE_UNAVAILABLE
+                        (StatusCode::SERVICE_UNAVAILABLE, None)
                     }
-                    EngineError::Internal { .. } => StatusCode::INTERNAL_SERVER_ERROR,
+                    EngineError::Internal { .. } => (StatusCode::INTERNAL_SERVER_ERROR, None),
                 };
-                let field = matches!(e, EngineError::Decode(_)).then_some("image");
                 (status, e.kind(), field)
             }
             ApiError::UnsupportedMediaType { .. } => (
                 StatusCode::UNSUPPORTED_MEDIA_TYPE,
                 "unsupported_media_type",
-                Some("content-type"),
+                field("content-type"),
             ),
             ApiError::PayloadTooLarge { .. } => (
                 StatusCode::PAYLOAD_TOO_LARGE,
                 "payload_too_large",
-                Some("body"),
+                field("body"),
             ),
-            ApiError::EmptyBody => (StatusCode::UNPROCESSABLE_ENTITY, "empty_body", Some("body")),
-            ApiError::Multipart { .. } => {
-                (StatusCode::BAD_REQUEST, "malformed_multipart", Some("body"))
+            ApiError::EmptyBody => (
+                StatusCode::UNPROCESSABLE_ENTITY,
+                "empty_body",
+                field("body"),
+            ),
+            ApiError::Multipart { .. } => (
+                StatusCode::BAD_REQUEST,
+                "malformed_multipart",
+                field("body"),
+            ),
+            ApiError::MissingImagePart => (
+                StatusCode::BAD_REQUEST,
+                "missing_image_part",
+                field("image"),
+            ),
+            ApiError::Body { .. } => (StatusCode::BAD_REQUEST, "body_read_failed", field("body")),
+            ApiError::MalformedJson { .. } => {
+                (StatusCode::BAD_REQUEST, "malformed_json", field("body"))
             }
-            ApiError::MissingImagePart => {
-                (StatusCode::BAD_REQUEST, "missing_image_part", Some("image"))
-            }
-            ApiError::Body { .. } => (StatusCode::BAD_REQUEST, "body_read_failed", Some("body")),
+            ApiError::JsonShape { field, .. } => (
+                StatusCode::UNPROCESSABLE_ENTITY,
+                "invalid_input",
+                Some(field.clone()),
+            ),
         }
     }
 }

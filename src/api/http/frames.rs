@@ -21,7 +21,7 @@ fn content_type(headers: &HeaderMap) -> String {
         .to_string()
 }
 
-async fn read_limited(body: Body, limit: usize) -> Result<Bytes, ApiError> {
+pub(super) async fn read_limited(body: Body, limit: usize) -> Result<Bytes, ApiError> {
     match Limited::new(body, limit).collect().await {
         Ok(collected) => Ok(collected.to_bytes()),
         Err(e) if e.downcast_ref::<LengthLimitError>().is_some() => {
@@ -111,8 +111,8 @@ async fn extract_image(request: Request, limit: usize) -> Result<(Bytes, FrameFo
 /// queueing from compute without parsing the body.
 pub fn server_timing(t: &StageTimings) -> HeaderValue {
     let value = format!(
-        "decode;dur={:.3}, detect;dur={:.3}, landmarks;dur={:.3}, queue;dur={:.3}, total;dur={:.3}",
-        t.decode, t.detect, t.landmarks, t.queue, t.total
+        "decode;dur={:.3}, detect;dur={:.3}, landmarks;dur={:.3}, ik;dur={:.3}, queue;dur={:.3}, total;dur={:.3}",
+        t.decode, t.detect, t.landmarks, t.ik, t.queue, t.total
     );
     HeaderValue::from_str(&value).expect("ASCII header value")
 }

@@ -2,6 +2,7 @@
 
 pub mod error;
 pub mod frames;
+pub mod keypoints;
 
 use std::sync::Arc;
 use std::time::Instant;
@@ -32,7 +33,13 @@ pub struct AppState {
         title = "posebridge",
         description = "Camera frames in; body keypoints out."
     ),
-    paths(frames::post_frames, healthz, readyz, list_models),
+    paths(
+        frames::post_frames,
+        keypoints::post_keypoints,
+        healthz,
+        readyz,
+        list_models
+    ),
     components(schemas(ErrorBody, Status, ModelsResponse))
 )]
 pub struct ApiDoc;
@@ -41,6 +48,7 @@ pub struct ApiDoc;
 pub fn app(state: AppState) -> Router {
     Router::new()
         .route("/v1/frames", post(frames::post_frames))
+        .route("/v1/keypoints", post(keypoints::post_keypoints))
         .route("/v1/models", get(list_models))
         .route("/healthz", get(healthz))
         .route("/readyz", get(readyz))

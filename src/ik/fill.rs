@@ -1,0 +1,344 @@
+//! Filling occluded arm joints in one frame of 3D keypoints.
+//!
+//! Per arm: an elbow below the visibility threshold, with its shoulder and wrist above it,
+//! is filled (geometric, MLP, or the MLP's prediction placed on the two-bone circle); a
+//! wrist below it, with shoulder and elbow above it, is extended one forearm along the
+//! upper arm; anything else below the threshold is held (returned unchanged, marked
+//! `held`, so the governor holds the robot joints it drives). Confident joints pass as
+//! `detected`. The MLP runs outside this function (through the batcher): callers take
+//! [`mlp_rows`], run them, and pass the predicted elbows in.
+
+use serde::{Deserialize, Serialize};
+
+use super::bones::ArmBones;
+use super::geometric::{extend_forearm, solve_elbow};
+use super::mlp::{posebridge_elbow, posebridge_features, ArmContext, Side, POSEBRIDGE_INPUTS};
+use super::Point;
+use crate::pose::topology::{BODY_LANDMARKS, LANDMARK_NAMES};
+
+/// How occluded elbows are filled.
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    Serialize,
+    Deserialize,
+    clap::ValueEnum,
+    utoipa::ToSchema,
+)]
+#[serde(rename_all = "snake_case")]
+pub enum FillMethod {
+    /// Two-bone IK, swivel from the low-confidence detection.
+    Geometric,
+    /// posebridge's MLP alone.
+    Mlp,
+    /// The MLP's elbow as the swivel hint of two-bone IK: the person's bone lengths hold
+    /// exactly. The best single-frame method in docs/ik.md.
+    #[default]
+    MlpOnCircle,
+}
+
+/// Where a returned joint came from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, utoipa::ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum JointSource {
+    Detected,
+    IkGeometric,
+    IkMlp,
+    Held,
+}
+
+/// A joint as returned.
+#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+pub struct Joint {
+    pub name: &'static str,
+    pub x: f32,
+    pub y: f32,
+    pub z: f32,
+    pub visibility: f32,
+    pub source: JointSource,
+    /// For filled joints: a heuristic confidence in [0, 1] (not a calibrated probability).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub confidence: Option<f32>,
+    /// For filled joints: the wrist was out of reach of the bones and was clamped.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub clamped: bool,
+}
+
+/// One observed keypoint.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Observed {
+    pub position: Point,
+    pub visibility: f32,
+}
+
+/// A frame of keypoints by BlazePose index; `None` where the client sent nothing.
+pub type Frame = [Option<Observed>; BODY_LANDMARKS];
+
+/// Mean adult bones (ANSUR 1988, pooled), when nothing better is known.
+pub const MEAN_BONES: ArmBones = ArmBones {
+    upper_arm: 0.319,
+    forearm: 0.255,
+};
+
+const LEFT: [usize; 3] = [11, 13, 15];
+const RIGHT: [usize; 3] = [12, 14, 16];
+const HIPS: [usize; 2] = [23, 24];
+
+fn arm(side: Side) -> ([usize; 3], usize, [usize; 2]) {
+    match side {
+        Side::Left => (LEFT, RIGHT[0], HIPS),
+        Side::Right => (RIGHT, LEFT[0], [HIPS[1], HIPS[0]]),
+    }
+}
+
+fn confident(frame: &Frame, i: usize, threshold: f32) -> Option<Point> {
+    frame[i]
+        .filter(|o| o.visibility >= threshold)
+        .map(|o| o.position)
+}
+
+/// The MLP input of each arm whose elbow is to be filled by the network.
+pub fn mlp_rows(
+    frame: &Frame,
+    threshold: f32,
+    method: FillMethod,
+) -> Vec<(Side, [f32; POSEBRIDGE_INPUTS])> {
+    if method == FillMethod::Geometric {
+        return Vec::new();
+    }
+    let mut rows = Vec::new();
+    for side in [Side::Left, Side::Right] {
+        let ([s, e, w], other, [own_hip, other_hip]) = arm(side);
+        let (Some(shoulder), Some(wrist)) = (
+            confident(frame, s, threshold),
+            confident(frame, w, threshold),
+        ) else {
+            continue;
+        };
+        if confident(frame, e, threshold).is_some() {
+            continue;
+        }
+        let (Some(other_shoulder), Some(own_hip), Some(other_hip)) = (
+            frame[other].map(|o| o.position),
+            frame[own_hip].map(|o| o.position),
+            frame[other_hip].map(|o| o.position),
+        ) else {
+            continue;
+        };
+        let detected = frame[e].unwrap_or(Observed {
+            position: (shoulder + wrist) / 2.0,
+            visibility: 0.0,
+        });
+        let ctx = ArmContext {
+            side,
+            shoulder,
+            wrist,
+            other_shoulder,
+            own_hip,
+            other_hip,
+            elbow: detected.position,
+            elbow_visibility: detected.visibility,
+        };
+        rows.push((side, posebridge_features(&ctx)));
+    }
+    rows
+}
+
+/// The bones to use for one arm: given, else proportions of shoulder width, else the mean.
+pub fn arm_bones(frame: &Frame, threshold: f32, given: Option<ArmBones>) -> ArmBones {
+    if let Some(b) = given.filter(ArmBones::is_plausible) {
+        return b;
+    }
+    match (
+        confident(frame, LEFT[0], threshold),
+        confident(frame, RIGHT[0], threshold),
+    ) {
+        (Some(l), Some(r)) => ArmBones::from_shoulder_width((l - r).norm()).unwrap_or(MEAN_BONES),
+        _ => MEAN_BONES,
+    }
+}
+
+/// Fills one frame. `bones[0]`/`bones[1]` are the left/right arms' lengths; `mlp` holds
+/// the network's raw output for the arms [`mlp_rows`] asked for.
+pub fn fill(
+    frame: &Frame,
+    threshold: f32,
+    method: FillMethod,
+    bones: [ArmBones; 2],
+    mlp: &[(Side, [f32; 3])],
+) -> Vec<Joint> {
+    let mut out: Vec<Option<Joint>> = frame
+        .iter()
+        .zip(LANDMARK_NAMES)
+        .map(|(o, name)| {
+            o.map(|o| Joint {
+                name,
+                x: o.position.x,
+                y: o.position.y,
+                z: o.position.z,
+                visibility: o.visibility,
+                source: if o.visibility >= threshold {
+                    JointSource::Detected
+                } else {
+                    JointSource::Held
+                },
+                confidence: None,
+                clamped: false,
+            })
+        })
+        .collect();
+    let mut set = |i: usize, p: Point, source: JointSource, confidence: f32, clamped: bool| {
+        out[i] = Some(Joint {
+            name: LANDMARK_NAMES[i],
+            x: p.x,
+            y: p.y,
+            z: p.z,
+            visibility: frame[i].map_or(0.0, |o| o.visibility),
+            source,
+            confidence: Some(confidence.clamp(0.0, 1.0)),
+            clamped,
+        });
+    };
+    for (k, side) in [Side::Left, Side::Right].into_iter().enumerate() {
+        let ([s, e, w], _, _) = arm(side);
+        let b = bones[k];
+        let (cs, ce, cw) = (
+            confident(frame, s, threshold),
+            confident(frame, e, threshold),
+            confident(frame, w, threshold),
+        );
+        match (cs, ce, cw) {
+            (Some(shoulder), None, Some(wrist)) => {
+                let vis = frame[s]
+                    .map_or(0.0, |o| o.visibility)
+                    .min(frame[w].map_or(0.0, |o| o.visibility));
+                let predicted = mlp
+                    .iter()
+                    .find(|(sd, _)| *sd == side)
+                    .map(|(_, o)| posebridge_elbow(side, &shoulder, o));
+                let detected = frame[e]
+                    .map(|o| o.position)
+                    .unwrap_or((shoulder + wrist) / 2.0 + Point::y() * 0.1);
+                match (method, predicted) {
+                    (FillMethod::Mlp, Some(elbow)) => {
+                        set(e, elbow, JointSource::IkMlp, 0.6 * vis, false)
+                    }
+                    (FillMethod::MlpOnCircle, Some(hint)) => {
+                        if let Some(sol) = solve_elbow(&shoulder, &wrist, &b, &hint) {
+                            let c = if sol.reachable { 0.7 } else { 0.35 };
+                            set(e, sol.elbow, JointSource::IkMlp, c * vis, !sol.reachable);
+                        }
+                    }
+                    // Geometric, or the network had no row for this arm.
+                    _ => {
+                        if let Some(sol) = solve_elbow(&shoulder, &wrist, &b, &detected) {
+                            let c = if sol.reachable { 0.5 } else { 0.25 };
+                            set(
+                                e,
+                                sol.elbow,
+                                JointSource::IkGeometric,
+                                c * vis,
+                                !sol.reachable,
+                            );
+                        }
+                    }
+                }
+            }
+            (Some(shoulder), Some(elbow), None) => {
+                let vis = frame[s]
+                    .map_or(0.0, |o| o.visibility)
+                    .min(frame[e].map_or(0.0, |o| o.visibility));
+                if let Some(wrist) = extend_forearm(&elbow, &(elbow - shoulder), b.forearm) {
+                    set(w, wrist, JointSource::IkGeometric, 0.3 * vis, false);
+                }
+            }
+            _ => {}
+        }
+    }
+    out.into_iter().flatten().collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn frame(elbow_vis: f32, wrist_vis: f32) -> Frame {
+        let mut f: Frame = [None; BODY_LANDMARKS];
+        let mut put = |i: usize, x: f32, y: f32, z: f32, v: f32| {
+            f[i] = Some(Observed {
+                position: Point::new(x, y, z),
+                visibility: v,
+            })
+        };
+        put(11, 0.2, -0.5, 0.0, 0.99);
+        put(12, -0.2, -0.5, 0.0, 0.99);
+        put(23, 0.1, 0.0, 0.0, 0.99);
+        put(24, -0.1, 0.0, 0.0, 0.99);
+        put(13, 0.25, -0.2, -0.05, elbow_vis);
+        put(15, 0.3, 0.05, -0.1, wrist_vis);
+        f
+    }
+
+    #[test]
+    fn an_occluded_elbow_is_filled_on_the_circle_and_keeps_the_bones() {
+        let f = frame(0.1, 0.95);
+        let bones = arm_bones(&f, 0.5, None);
+        let joints = fill(&f, 0.5, FillMethod::Geometric, [bones, bones], &[]);
+        let elbow = joints.iter().find(|j| j.name == "left_elbow").unwrap();
+        assert_eq!(elbow.source, JointSource::IkGeometric);
+        let e = Point::new(elbow.x, elbow.y, elbow.z);
+        assert!(((e - Point::new(0.2, -0.5, 0.0)).norm() - bones.upper_arm).abs() < 1e-4);
+        assert!(elbow.confidence.unwrap() > 0.0);
+        assert_eq!(
+            joints
+                .iter()
+                .find(|j| j.name == "left_shoulder")
+                .unwrap()
+                .source,
+            JointSource::Detected
+        );
+    }
+
+    #[test]
+    fn mlp_rows_only_for_fillable_elbows_and_wrist_extension_otherwise() {
+        assert_eq!(
+            mlp_rows(&frame(0.1, 0.95), 0.5, FillMethod::MlpOnCircle).len(),
+            1
+        );
+        assert!(mlp_rows(&frame(0.9, 0.95), 0.5, FillMethod::MlpOnCircle).is_empty());
+        assert!(mlp_rows(&frame(0.1, 0.95), 0.5, FillMethod::Geometric).is_empty());
+        let joints = fill(
+            &frame(0.9, 0.1),
+            0.5,
+            FillMethod::MlpOnCircle,
+            [MEAN_BONES; 2],
+            &[],
+        );
+        assert_eq!(
+            joints
+                .iter()
+                .find(|j| j.name == "left_wrist")
+                .unwrap()
+                .source,
+            JointSource::IkGeometric
+        );
+        // Elbow and wrist both occluded: nothing to fill from, both held.
+        let joints = fill(
+            &frame(0.1, 0.1),
+            0.5,
+            FillMethod::MlpOnCircle,
+            [MEAN_BONES; 2],
+            &[],
+        );
+        for name in ["left_elbow", "left_wrist"] {
+            assert_eq!(
+                joints.iter().find(|j| j.name == name).unwrap().source,
+                JointSource::Held
+            );
+        }
+    }
+}

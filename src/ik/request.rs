@@ -1,0 +1,212 @@
+//! The keypoints request and its validation, in one place: every rule names the field it
+//! rejects, and nothing is filled from a request that fails any of them.
+
+use serde::Deserialize;
+
+use super::bones::ArmBones;
+use super::fill::{Frame, Observed};
+use super::Point;
+use crate::pose::topology::{index_of, BODY_LANDMARKS};
+
+/// Coordinates beyond this many metres from the hips are not a person.
+pub const MAX_COORDINATE_M: f32 = 10.0;
+/// Joints every request must carry: the torso frame the fill works in.
+pub const REQUIRED: [&str; 4] = ["left_shoulder", "right_shoulder", "left_hip", "right_hip"];
+
+/// `POST /v1/keypoints`.
+#[derive(Clone, Debug, Deserialize, utoipa::ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct KeypointsRequest {
+    /// BlazePose-named world keypoints, metres, hip-centred; any subset that includes the
+    /// shoulders and hips.
+    pub keypoints: Vec<KeypointIn>,
+    /// The person's bone lengths, when known (else estimated from shoulder width).
+    #[serde(default)]
+    pub bones: Option<BonesIn>,
+}
+
+/// One keypoint in.
+#[derive(Clone, Debug, Deserialize, utoipa::ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct KeypointIn {
+    pub name: String,
+    pub x: f32,
+    pub y: f32,
+    pub z: f32,
+    /// In [0, 1]; 1 when absent.
+    #[serde(default)]
+    pub visibility: Option<f32>,
+}
+
+/// Bone lengths per arm, metres.
+#[derive(Clone, Debug, Deserialize, utoipa::ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct BonesIn {
+    #[serde(default)]
+    pub left: Option<ArmBonesIn>,
+    #[serde(default)]
+    pub right: Option<ArmBonesIn>,
+}
+
+#[derive(Clone, Copy, Debug, Deserialize, utoipa::ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ArmBonesIn {
+    pub upper_arm: f32,
+    pub forearm: f32,
+}
+
+/// Why a request was refused: the field and the rule.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("{field}: {message}")]
+pub struct InvalidInput {
+    pub field: String,
+    pub message: String,
+}
+
+fn invalid(field: impl Into<String>, message: impl Into<String>) -> InvalidInput {
+    InvalidInput {
+        field: field.into(),
+        message: message.into(),
+    }
+}
+
+/// A validated request.
+#[derive(Clone, Debug)]
+pub struct Validated {
+    pub frame: Frame,
+    pub bones: [Option<ArmBones>; 2],
+}
+
+impl KeypointsRequest {
+    /// Checks every rule; the first violation is returned.
+    ///
+    /// ```
+    /// use posebridge::ik::request::KeypointsRequest;
+    /// let req: KeypointsRequest = serde_json::from_str(r#"{"keypoints": [
+    ///     {"name": "left_shoulder", "x": 0.2, "y": -0.5, "z": 0.0},
+    ///     {"name": "right_shoulder", "x": -0.2, "y": -0.5, "z": 0.0},
+    ///     {"name": "left_hip", "x": 0.1, "y": 0.0, "z": 0.0},
+    ///     {"name": "right_hip", "x": -0.1, "y": 0.0, "z": 10.0, "visibility": 1.0}]}"#).unwrap();
+    /// assert!(req.validate().is_ok()); // 10 m and visibility 1 are the inclusive bounds
+    /// ```
+    pub fn validate(&self) -> Result<Validated, InvalidInput> {
+        if self.keypoints.is_empty() {
+            return Err(invalid("keypoints", "must not be empty"));
+        }
+        if self.keypoints.len() > BODY_LANDMARKS {
+            return Err(invalid(
+                "keypoints",
+                format!("at most {BODY_LANDMARKS} keypoints"),
+            ));
+        }
+        let mut frame: Frame = [None; BODY_LANDMARKS];
+        for (i, k) in self.keypoints.iter().enumerate() {
+            let at = |f: &str| format!("keypoints[{i}].{f}");
+            let index = index_of(&k.name).ok_or_else(|| {
+                invalid(
+                    at("name"),
+                    format!("unknown BlazePose landmark {:?}", k.name),
+                )
+            })?;
+            if frame[index].is_some() {
+                return Err(invalid(at("name"), format!("{} given twice", k.name)));
+            }
+            for (f, v) in [("x", k.x), ("y", k.y), ("z", k.z)] {
+                if !v.is_finite() {
+                    return Err(invalid(at(f), "must be a finite number"));
+                }
+                if v.abs() > MAX_COORDINATE_M {
+                    return Err(invalid(at(f), format!("{v} m is too far from the hips (limit {MAX_COORDINATE_M} m); coordinates are metres")));
+                }
+            }
+            let visibility = k.visibility.unwrap_or(1.0);
+            if !(0.0..=1.0).contains(&visibility) {
+                return Err(invalid(at("visibility"), "must be in [0, 1]"));
+            }
+            frame[index] = Some(Observed {
+                position: Point::new(k.x, k.y, k.z),
+                visibility,
+            });
+        }
+        for name in REQUIRED {
+            if frame[index_of(name).expect("known name")].is_none() {
+                return Err(invalid("keypoints", format!("{name} is required")));
+            }
+        }
+        let mut bones = [None, None];
+        if let Some(b) = &self.bones {
+            for (k, (side, arm)) in [("left", b.left), ("right", b.right)]
+                .into_iter()
+                .enumerate()
+            {
+                if let Some(a) = arm {
+                    let bone = ArmBones {
+                        upper_arm: a.upper_arm,
+                        forearm: a.forearm,
+                    };
+                    if !bone.is_plausible() {
+                        return Err(invalid(
+                            format!("bones.{side}"),
+                            "each bone must be 0.05–0.6 m",
+                        ));
+                    }
+                    bones[k] = Some(bone);
+                }
+            }
+        }
+        Ok(Validated { frame, bones })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn request(extra: &str) -> Result<Validated, InvalidInput> {
+        let json = format!(
+            r#"{{"keypoints": [
+            {{"name": "left_shoulder", "x": 0.2, "y": -0.5, "z": 0.0}},
+            {{"name": "right_shoulder", "x": -0.2, "y": -0.5, "z": 0.0}},
+            {{"name": "left_hip", "x": 0.1, "y": 0.0, "z": 0.0}},
+            {{"name": "right_hip", "x": -0.1, "y": 0.0, "z": 0.0}}{extra}]}}"#
+        );
+        serde_json::from_str::<KeypointsRequest>(&json)
+            .unwrap()
+            .validate()
+    }
+
+    #[test]
+    fn every_rule_names_its_field() {
+        assert!(request("").is_ok());
+        let field = |extra: &str| request(extra).unwrap_err().field;
+        assert_eq!(
+            field(r#", {"name": "elbow", "x": 0, "y": 0, "z": 0}"#),
+            "keypoints[4].name"
+        );
+        assert_eq!(
+            field(r#", {"name": "left_hip", "x": 0, "y": 0, "z": 0}"#),
+            "keypoints[4].name"
+        );
+        assert_eq!(
+            field(r#", {"name": "left_elbow", "x": 0, "y": 10.5, "z": 0}"#),
+            "keypoints[4].y"
+        );
+        assert_eq!(
+            field(r#", {"name": "left_elbow", "x": 0, "y": 0, "z": 0, "visibility": 1.01}"#),
+            "keypoints[4].visibility"
+        );
+        assert_eq!(
+            field(r#", {"name": "left_elbow", "x": 0, "y": 0, "z": 0, "visibility": -0.0001}"#),
+            "keypoints[4].visibility"
+        );
+        let json = r#"{"keypoints": [{"name": "left_shoulder", "x": 0.2, "y": -0.5, "z": 0.0}]}"#;
+        let err = serde_json::from_str::<KeypointsRequest>(json)
+            .unwrap()
+            .validate()
+            .unwrap_err();
+        assert_eq!(
+            (err.field.as_str(), err.message.as_str()),
+            ("keypoints", "right_shoulder is required")
+        );
+    }
+}
