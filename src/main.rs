@@ -243,6 +243,14 @@ fn ik_eval(sets: &[PathBuf], threshold: f32, common: &CommonArgs) -> anyhow::Res
         &["elbow"],
         &options,
     )?;
+    let mut seq = Model::load(
+        &env,
+        &dir,
+        &manifest,
+        "ik_mlp_posebridge_seq",
+        &["elbow"],
+        &options,
+    )?;
     let mut reports = Vec::new();
     for path in sets {
         let data: Dataset = serde_json::from_slice(
@@ -250,9 +258,13 @@ fn ik_eval(sets: &[PathBuf], threshold: f32, common: &CommonArgs) -> anyhow::Res
         )?;
         let run =
             |m: &mut Model, x: &[f32]| m.run(x).map(|mut o| o.remove(0).data).unwrap_or_default();
-        let report = evaluate(&data, threshold, &mut |x| run(&mut thesis, x), &mut |x| {
-            run(&mut ours, x)
-        });
+        let report = evaluate(
+            &data,
+            threshold,
+            &mut |x| run(&mut thesis, x),
+            &mut |x| run(&mut ours, x),
+            &mut |x| run(&mut seq, x),
+        );
         reports.push((
             path.file_stem()
                 .unwrap_or_default()

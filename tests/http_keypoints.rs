@@ -43,7 +43,9 @@ fn joint<'a>(body: &'a Value, name: &str) -> &'a Value {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_occluded_elbow_is_filled_with_the_given_bones() {
-    let server = common::serve(common::test_config(), true).await;
+    let mut config = common::test_config();
+    config.ik.method = posebridge::ik::fill::FillMethod::MlpOnCircle;
+    let server = common::serve(config, true).await;
     let client = Client::new();
     let r = post(&client, &server, with_arm(0.1).to_string()).await;
     assert_eq!(r.status(), StatusCode::OK);
@@ -70,6 +72,26 @@ async fn an_occluded_elbow_is_filled_with_the_given_bones() {
         .unwrap();
     assert_eq!(joint(&body, "left_elbow")["source"], "detected");
     assert_eq!(joint(&body, "left_elbow")["x"], 0.22);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_default_fill_is_the_network_and_stays_near_the_arm() {
+    let server = common::serve(common::test_config(), true).await;
+    let client = Client::new();
+    let body: Value = post(&client, &server, with_arm(0.1).to_string())
+        .await
+        .json()
+        .await
+        .unwrap();
+    let elbow = joint(&body, "left_elbow");
+    assert_eq!(elbow["source"], "ik_mlp");
+    let shoulder = joint(&body, "left_shoulder");
+    let d = ["x", "y", "z"]
+        .iter()
+        .map(|k| (elbow[k].as_f64().unwrap() - shoulder[k].as_f64().unwrap()).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    assert!((0.15..0.45).contains(&d), "a plausible upper arm: {d} m");
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

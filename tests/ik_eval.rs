@@ -20,7 +20,11 @@ fn report(set: &str) -> Report {
         )
         .unwrap()
     };
-    let (mut thesis, mut ours) = (load("ik_mlp_thesis"), load("ik_mlp_posebridge"));
+    let (mut thesis, mut ours, mut seq) = (
+        load("ik_mlp_thesis"),
+        load("ik_mlp_posebridge"),
+        load("ik_mlp_posebridge_seq"),
+    );
     let path = format!(
         "{}/tests/fixtures/ik/{set}.json",
         env!("CARGO_MANIFEST_DIR")
@@ -31,6 +35,7 @@ fn report(set: &str) -> Report {
         0.5,
         &mut |x| thesis.run(x).unwrap().remove(0).data,
         &mut |x| ours.run(x).unwrap().remove(0).data,
+        &mut |x| seq.run(x).unwrap().remove(0).data,
     )
 }
 

@@ -73,6 +73,35 @@ def targets(truth: np.ndarray, side: int, ours: bool) -> np.ndarray:
     return (e - s) * mirror
 
 
+MAX_AGE = 45  # frames (1.5 s at 30 fps): the longest occlusion the generator makes
+
+
+def sequence_dataset(path: Path, rng) -> tuple[np.ndarray, np.ndarray]:
+    """Occluded frames with history: the frame's features (its elbow corrupted as occlusion
+    corrupts it), plus the last confident elbow relative to its shoulder, `age` frames
+    earlier (1..45), and that age in seconds."""
+    d = np.load(path)
+    obs, truth, vis = d["observed"], d["truth"], d["visibility"]
+    occ_obs, occ_vis = occlude(obs, vis, truth, rng)
+    n, frames = obs.shape[:2]
+    xs, ys = [], []
+    for side in (0, 1):
+        s_j, e_j, w_j = (LS, LE, LW) if side == 0 else (RS, RE, RW)
+        mirror = np.array([-1.0, 1.0, 1.0]) if side == 1 else np.ones(3)
+        age = rng.integers(1, MAX_AGE + 1, (n, frames))
+        f = np.arange(frames)[None, :].repeat(n, 0)
+        g = np.clip(f - age, 0, None)
+        seq = np.arange(n)[:, None].repeat(frames, 1)
+        last = (obs[seq, g, e_j] - obs[seq, g, s_j]) * mirror
+        ok = (vis[..., s_j] >= 0.5) & (vis[..., w_j] >= 0.5) & (vis[seq, g, e_j] >= 0.5) & (f - age >= 0)
+        feats = np.concatenate([features(occ_obs, occ_vis, side, True), last, ((f - g) / 30.0)[..., None]], -1)
+        xs.append(feats[ok])
+        ys.append(targets(truth, side, True)[ok])
+    x, y = np.concatenate(xs).astype(np.float32), np.concatenate(ys).astype(np.float32)
+    order = rng.permutation(len(x))
+    return x[order], y[order]
+
+
 def dataset(path: Path, ours: bool, rng) -> tuple[np.ndarray, np.ndarray]:
     d = np.load(path)
     obs, truth, vis = d["observed"], d["truth"], d["visibility"]
@@ -205,9 +234,14 @@ def main() -> None:
          "then the elbow's visibility; right arms mirrored in x",
          "elbow minus shoulder (metres, mirrored back for right arms); used as the geometric solver's swivel hint"),
     ]
+    specs.append(
+        ("ik_mlp_posebridge_seq", "sequence", [20, 64, 64, 3], "tanh", 256, 1e-3, args.epochs, None,
+         "the 16 inputs of ik_mlp_posebridge, then the last confident elbow minus its shoulder (mirrored) and its "
+         "age in seconds; for streams",
+         "elbow minus shoulder (metres, mirrored back for right arms)"))
     for name, ours, sizes, act, batch, lr, epochs, limit, inputs, output in specs:
         rng = np.random.default_rng(args.seed)
-        x, y = dataset(args.data, ours, rng)
+        x, y = sequence_dataset(args.data, rng) if ours == "sequence" else dataset(args.data, ours, rng)
         if limit:
             x, y = x[:limit], y[:limit]
         net, val = train(name, x, y, sizes, act, batch, lr, epochs, rng)

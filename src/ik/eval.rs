@@ -11,7 +11,8 @@ use serde::Deserialize;
 use super::bones::{ArmBones, BoneCalibrator};
 use super::geometric::solve_elbow;
 use super::mlp::{
-    posebridge_elbow, posebridge_features, thesis_features, ArmContext, Side, POSEBRIDGE_INPUTS,
+    posebridge_elbow, posebridge_features, sequence_features, thesis_features, ArmContext, Side,
+    POSEBRIDGE_INPUTS, SEQUENCE_INPUTS,
 };
 use super::Point;
 
@@ -87,6 +88,10 @@ pub struct Report {
     pub sequence_geometric_estimated_bones: Score,
     /// posebridge's MLP as the swivel hint, bones calibrated over the sequence.
     pub sequence_mlp_on_circle_calibrated_bones: Score,
+    /// The sequence model (also given the last confident elbow and its age).
+    pub sequence_mlp_seq: Score,
+    /// The sequence model as the swivel hint, bones calibrated over the sequence.
+    pub sequence_mlp_seq_on_circle_calibrated_bones: Score,
 }
 
 /// A regressor: `n` feature rows back to back in, `n` rows of 3 out.
@@ -104,10 +109,18 @@ struct Case {
     calibrated: Option<ArmBones>,
     thesis: [f32; 6],
     ours: [f32; POSEBRIDGE_INPUTS],
+    /// The sequence model's input, when the frame has history.
+    seq: Option<[f32; SEQUENCE_INPUTS]>,
 }
 
 /// Scores every method at visibility `threshold`; the MLP methods need their models.
-pub fn evaluate(data: &Dataset, threshold: f32, thesis: Regressor, ours: Regressor) -> Report {
+pub fn evaluate(
+    data: &Dataset,
+    threshold: f32,
+    thesis: Regressor,
+    ours: Regressor,
+    sequence: Regressor,
+) -> Report {
     let mut e: [Vec<f64>; 6] = Default::default();
     let mut cases = Vec::new();
     for seq in &data.sequences {
@@ -124,6 +137,8 @@ pub fn evaluate(data: &Dataset, threshold: f32, thesis: Regressor, ours: Regress
             let mut last_known: Option<Point> = None;
             let mut last_estimated: Option<Point> = None;
             let mut last_confident: Option<Point> = None;
+            // The last confident elbow relative to its shoulder, and its frame.
+            let mut last_relative: Option<(Point, usize)> = None;
             for f in 0..seq.truth.len() {
                 let (vis, obs) = (&seq.visibility[f], &seq.observed[f]);
                 let (s, el, w) = (p(&obs[si]), p(&obs[ei]), p(&obs[wi]));
@@ -133,6 +148,7 @@ pub fn evaluate(data: &Dataset, threshold: f32, thesis: Regressor, ours: Regress
                     last_known = Some(el - s);
                     last_estimated = Some(el - s);
                     last_confident = Some(el);
+                    last_relative = Some((el - s, f));
                     continue;
                 }
                 if !(confident(si) && confident(wi)) || confident(ei) {
@@ -152,6 +168,16 @@ pub fn evaluate(data: &Dataset, threshold: f32, thesis: Regressor, ours: Regress
                 e[0].push(err(el));
                 e[1].push(err(a.elbow));
                 e[2].push(err(b.elbow));
+                let arm_context = ArmContext {
+                    side,
+                    shoulder: s,
+                    wrist: w,
+                    other_shoulder: p(&obs[oi]),
+                    own_hip: p(&obs[hi]),
+                    other_hip: p(&obs[ohi]),
+                    elbow: el,
+                    elbow_visibility: vis[ei],
+                };
                 let mut case = Case {
                     side,
                     s,
@@ -161,16 +187,8 @@ pub fn evaluate(data: &Dataset, threshold: f32, thesis: Regressor, ours: Regress
                     known,
                     calibrated: None,
                     thesis: thesis_features(&s, &w),
-                    ours: posebridge_features(&ArmContext {
-                        side,
-                        shoulder: s,
-                        wrist: w,
-                        other_shoulder: p(&obs[oi]),
-                        own_hip: p(&obs[hi]),
-                        other_hip: p(&obs[ohi]),
-                        elbow: el,
-                        elbow_visibility: vis[ei],
-                    }),
+                    ours: posebridge_features(&arm_context),
+                    seq: None,
                 };
                 // Sequence: the previous estimate (relative to the shoulder) is the hint.
                 if let (Some(prev_k), Some(prev_e), Some(held)) =
@@ -187,6 +205,13 @@ pub fn evaluate(data: &Dataset, threshold: f32, thesis: Regressor, ours: Regress
                         last_known = Some(a.elbow - s);
                         last_estimated = Some(b.elbow - s);
                         case.calibrated = Some(estimated);
+                        case.seq = last_relative.map(|(rel, g)| {
+                            sequence_features(
+                                &arm_context,
+                                &rel,
+                                (f - g) as f32 / data.fps.max(1) as f32,
+                            )
+                        });
                         cases.push((case, Some(err(b.elbow))));
                         continue;
                     }
@@ -198,6 +223,14 @@ pub fn evaluate(data: &Dataset, threshold: f32, thesis: Regressor, ours: Regress
     // Pass 2: each network runs once over every case, batched.
     let thesis_out = thesis(&cases.iter().flat_map(|(c, _)| c.thesis).collect::<Vec<_>>());
     let ours_out = ours(&cases.iter().flat_map(|(c, _)| c.ours).collect::<Vec<_>>());
+    let seq_rows: Vec<f32> = cases.iter().filter_map(|(c, _)| c.seq).flatten().collect();
+    let seq_out = if seq_rows.is_empty() {
+        Vec::new()
+    } else {
+        sequence(&seq_rows)
+    };
+    let mut seq_index = 0;
+    let (mut seq_raw, mut seq_circle) = (Vec::new(), Vec::new());
     let mut m: [Vec<f64>; 6] = Default::default();
     for (i, (c, seq_geometric_estimated)) in cases.iter().enumerate() {
         let err = |x: Point| (x - c.truth).norm() as f64;
@@ -211,6 +244,15 @@ pub fn evaluate(data: &Dataset, threshold: f32, thesis: Regressor, ours: Regress
         ) {
             m[2].push(err(a.elbow));
             m[3].push(err(b.elbow));
+        }
+        if let (Some(bones), Some(_)) = (c.calibrated, c.seq) {
+            let predicted =
+                posebridge_elbow(c.side, &c.s, &seq_out[seq_index * 3..seq_index * 3 + 3]);
+            seq_index += 1;
+            seq_raw.push(err(predicted));
+            if let Some(a) = solve_elbow(&c.s, &c.w, &bones, &predicted) {
+                seq_circle.push(err(a.elbow));
+            }
         }
         if let (Some(bones), Some(geo)) = (c.calibrated, seq_geometric_estimated) {
             m[4].push(*geo);
@@ -234,5 +276,7 @@ pub fn evaluate(data: &Dataset, threshold: f32, thesis: Regressor, ours: Regress
         sequence_geometric_known_bones: score(sgk),
         sequence_geometric_estimated_bones: score(sge),
         sequence_mlp_on_circle_calibrated_bones: score(smc),
+        sequence_mlp_seq: score(seq_raw),
+        sequence_mlp_seq_on_circle_calibrated_bones: score(seq_circle),
     }
 }

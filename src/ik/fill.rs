@@ -33,11 +33,11 @@ use crate::pose::topology::{BODY_LANDMARKS, LANDMARK_NAMES};
 pub enum FillMethod {
     /// Two-bone IK, swivel from the low-confidence detection.
     Geometric,
-    /// posebridge's MLP alone.
+    /// posebridge's MLP alone: the most accurate on average in docs/ik.md.
+    #[default]
     Mlp,
     /// The MLP's elbow as the swivel hint of two-bone IK: the person's bone lengths hold
-    /// exactly. The best single-frame method in docs/ik.md.
-    #[default]
+    /// exactly (more accurate than `mlp` only when the bones are given).
     MlpOnCircle,
 }
 

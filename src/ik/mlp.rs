@@ -83,6 +83,24 @@ pub fn posebridge_features(arm: &ArmContext) -> [f32; POSEBRIDGE_INPUTS] {
     out
 }
 
+/// Values in the sequence model's input.
+pub const SEQUENCE_INPUTS: usize = POSEBRIDGE_INPUTS + 4;
+
+/// The sequence model's input: [`posebridge_features`], then the last confident elbow
+/// relative to its shoulder (mirrored like the rest) and how long ago it was, in seconds.
+pub fn sequence_features(
+    arm: &ArmContext,
+    last_elbow_from_shoulder: &Point,
+    age_s: f32,
+) -> [f32; SEQUENCE_INPUTS] {
+    let mut out = [0.0; SEQUENCE_INPUTS];
+    out[..POSEBRIDGE_INPUTS].copy_from_slice(&posebridge_features(arm));
+    let last = last_elbow_from_shoulder.component_mul(&arm.side.mirror());
+    out[POSEBRIDGE_INPUTS..POSEBRIDGE_INPUTS + 3].copy_from_slice(last.as_slice());
+    out[POSEBRIDGE_INPUTS + 3] = age_s;
+    out
+}
+
 /// The elbow from posebridge's output (elbow − shoulder, mirrored for right arms).
 pub fn posebridge_elbow(side: Side, shoulder: &Point, output: &[f32]) -> Point {
     shoulder + Point::new(output[0], output[1], output[2]).component_mul(&side.mirror())
