@@ -84,3 +84,21 @@ fn posebridge_mlp_beats_the_thesis_replica_on_both_hold_outs() {
         );
     }
 }
+
+#[test]
+fn the_served_wrist_fill_beats_the_detection_and_the_blind_extensions_do_not() {
+    for set in ["holdout_subject", "holdout_motion"] {
+        let r = report(set);
+        let raw = r.wrist_detected.mean_mm;
+        assert!(
+            r.wrist_detected.frames > 500,
+            "{set}: enough occluded wrists"
+        );
+        assert!(
+            r.wrist_single_project_detection.mean_mm < raw,
+            "{set}: served fill"
+        );
+        // Why the service does not extend the upper arm: it is worse than nothing.
+        assert!(r.wrist_single_extend_upper_arm.mean_mm > raw, "{set}");
+    }
+}

@@ -9,7 +9,7 @@
 use serde::Deserialize;
 
 use super::bones::{ArmBones, BoneCalibrator};
-use super::geometric::solve_elbow;
+use super::geometric::{extend_forearm, solve_elbow};
 use super::mlp::{
     posebridge_elbow, posebridge_features, sequence_features, thesis_features, ArmContext, Side,
     POSEBRIDGE_INPUTS, SEQUENCE_INPUTS,
@@ -92,6 +92,16 @@ pub struct Report {
     pub sequence_mlp_seq: Score,
     /// The sequence model as the swivel hint, bones calibrated over the sequence.
     pub sequence_mlp_seq_on_circle_calibrated_bones: Score,
+    /// Wrist occluded, shoulder and elbow visible: the occluded detection passed on.
+    pub wrist_detected: Score,
+    /// One forearm (shoulder-width proportions) along the upper arm.
+    pub wrist_single_extend_upper_arm: Score,
+    /// The detection pulled onto the forearm sphere around the elbow (its direction kept).
+    pub wrist_single_project_detection: Score,
+    /// Sequence: the last confident wrist.
+    pub wrist_sequence_hold_last: Score,
+    /// Sequence: one calibrated forearm along the last confident forearm direction.
+    pub wrist_sequence_extend_last_forearm: Score,
 }
 
 /// A regressor: `n` feature rows back to back in, `n` rows of 3 out.
@@ -122,6 +132,7 @@ pub fn evaluate(
     sequence: Regressor,
 ) -> Report {
     let mut e: [Vec<f64>; 6] = Default::default();
+    let mut wrists: [Vec<f64>; 5] = Default::default();
     let mut cases = Vec::new();
     for seq in &data.sequences {
         let known = ArmBones {
@@ -139,6 +150,8 @@ pub fn evaluate(
             let mut last_confident: Option<Point> = None;
             // The last confident elbow relative to its shoulder, and its frame.
             let mut last_relative: Option<(Point, usize)> = None;
+            // The last confident wrist, and forearm direction.
+            let mut last_wrist: Option<(Point, Point)> = None;
             for f in 0..seq.truth.len() {
                 let (vis, obs) = (&seq.visibility[f], &seq.observed[f]);
                 let (s, el, w) = (p(&obs[si]), p(&obs[ei]), p(&obs[wi]));
@@ -149,6 +162,29 @@ pub fn evaluate(
                     last_estimated = Some(el - s);
                     last_confident = Some(el);
                     last_relative = Some((el - s, f));
+                    last_wrist = Some((w, w - el));
+                    continue;
+                }
+                if confident(si) && confident(ei) && !confident(wi) {
+                    let truth = p(&seq.truth[f][wi]);
+                    let err = |x: Point| (x - truth).norm() as f64;
+                    let width = (p(&obs[0]) - p(&obs[1])).norm();
+                    let proportions = ArmBones::from_shoulder_width(width).unwrap_or(known);
+                    if let (Some(x), Some(y)) = (
+                        extend_forearm(&el, &(el - s), proportions.forearm),
+                        extend_forearm(&el, &(w - el), proportions.forearm),
+                    ) {
+                        wrists[0].push(err(w));
+                        wrists[1].push(err(x));
+                        wrists[4].push(err(y));
+                    }
+                    if let Some((held, direction)) = last_wrist {
+                        let forearm = calibrator.bones().unwrap_or(proportions).forearm;
+                        if let Some(x) = extend_forearm(&el, &direction, forearm) {
+                            wrists[2].push(err(held));
+                            wrists[3].push(err(x));
+                        }
+                    }
                     continue;
                 }
                 if !(confident(si) && confident(wi)) || confident(ei) {
@@ -262,6 +298,7 @@ pub fn evaluate(
         }
     }
     let [d, gk, ge, sd, hold, sgk] = e;
+    let [wd, wu, wh, wl, wp] = wrists;
     let [mt, mo, moe, mok, sge, smc] = m;
     Report {
         single_detected: score(d),
@@ -278,5 +315,10 @@ pub fn evaluate(
         sequence_mlp_on_circle_calibrated_bones: score(smc),
         sequence_mlp_seq: score(seq_raw),
         sequence_mlp_seq_on_circle_calibrated_bones: score(seq_circle),
+        wrist_detected: score(wd),
+        wrist_single_extend_upper_arm: score(wu),
+        wrist_single_project_detection: score(wp),
+        wrist_sequence_hold_last: score(wh),
+        wrist_sequence_extend_last_forearm: score(wl),
     }
 }

@@ -1,11 +1,11 @@
 //! Filling occluded arm joints in one frame of 3D keypoints.
 //!
 //! Per arm: an elbow below the visibility threshold, with its shoulder and wrist above it,
-//! is filled (geometric, MLP, or the MLP's prediction placed on the two-bone circle); a
-//! wrist below it, with shoulder and elbow above it, is extended one forearm along the
-//! upper arm; anything else below the threshold is held (returned unchanged, marked
+//! is filled (geometric, MLP, or the MLP's prediction placed on the two-bone circle);
+//! anything else below the threshold is held (returned unchanged, marked
 //! `held`, so the governor holds the robot joints it drives). Confident joints pass as
-//! `detected`. The MLP runs outside this function (through the batcher): callers take
+//! `detected`. An occluded wrist with a visible shoulder and elbow keeps its detected
+//! direction from the elbow at one forearm length. The MLP runs outside this function (through the batcher): callers take
 //! [`mlp_rows`], run them, and pass the predicted elbows in.
 
 use serde::{Deserialize, Serialize};
@@ -248,12 +248,19 @@ pub fn fill(
                     }
                 }
             }
-            (Some(shoulder), Some(elbow), None) => {
-                let vis = frame[s]
-                    .map_or(0.0, |o| o.visibility)
-                    .min(frame[e].map_or(0.0, |o| o.visibility));
-                if let Some(wrist) = extend_forearm(&elbow, &(elbow - shoulder), b.forearm) {
-                    set(w, wrist, JointSource::IkGeometric, 0.3 * vis, false);
+            (Some(_), Some(elbow), None) => {
+                // Keep the detection's direction from the elbow and fix its length: the only
+                // wrist fill that beat the raw detection in docs/ik.md. With no detection at
+                // all nothing is invented (extending the upper arm was worse than nothing).
+                if let Some(detected) = frame[w] {
+                    let vis = frame[s]
+                        .map_or(0.0, |o| o.visibility)
+                        .min(frame[e].map_or(0.0, |o| o.visibility));
+                    if let Some(wrist) =
+                        extend_forearm(&elbow, &(detected.position - elbow), b.forearm)
+                    {
+                        set(w, wrist, JointSource::IkGeometric, 0.3 * vis, false);
+                    }
                 }
             }
             _ => {}
