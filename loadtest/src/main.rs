@@ -9,7 +9,8 @@
 //! are accepted. Results: HDR percentiles (p50/p90/p99/p99.9) of successful requests, of
 //! rejections (429) separately, and of the server's own queue and compute time read from
 //! its `Server-Timing` header; errors counted by status; JSON to stdout or `--out`, and an
-//! SVG of throughput against p99 latency for sweeps (`--svg`).
+//! SVG of throughput against p99 latency for sweeps (`--svg`). `--endpoint keypoints`
+//! drives `POST /v1/keypoints` instead, with bodies whose elbow the server must fill.
 
 use std::collections::BTreeMap;
 use std::net::{IpAddr, ToSocketAddrs};
@@ -50,8 +51,45 @@ struct Cli {
     /// A label stored with the results (e.g. the server configuration).
     #[arg(long, default_value = "")]
     label: String,
+    /// What to drive: `frames` (images from --frames) or `keypoints` (3D keypoints with an
+    /// occluded elbow, filled by the server).
+    #[arg(long, value_enum, default_value_t = Endpoint::Frames)]
+    endpoint: Endpoint,
     #[command(subcommand)]
     mode: Mode,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum Endpoint {
+    Frames,
+    Keypoints,
+}
+
+impl Endpoint {
+    fn path(self) -> &'static str {
+        match self {
+            Endpoint::Frames => "/v1/frames",
+            Endpoint::Keypoints => "/v1/keypoints",
+        }
+    }
+}
+
+/// Keypoints bodies: a torso and a left arm whose elbow is occluded, at a few poses.
+fn keypoint_bodies() -> Vec<Frame> {
+    (0..8)
+        .map(|i| {
+            let t = i as f32 * 0.05;
+            let body = serde_json::json!({"keypoints": [
+                {"name": "left_shoulder", "x": 0.2, "y": -0.5, "z": 0.0},
+                {"name": "right_shoulder", "x": -0.2, "y": -0.5, "z": 0.0},
+                {"name": "left_hip", "x": 0.1, "y": 0.0, "z": 0.0},
+                {"name": "right_hip", "x": -0.1, "y": 0.0, "z": 0.0},
+                {"name": "left_elbow", "x": 0.22 + t, "y": -0.25, "z": -0.05, "visibility": 0.1},
+                {"name": "left_wrist", "x": 0.3 + t, "y": -0.02, "z": -0.15 - t, "visibility": 0.95},
+            ]});
+            Frame { bytes: body.to_string().into_bytes(), media_type: "application/json" }
+        })
+        .collect()
 }
 
 #[derive(Subcommand, Clone)]
@@ -237,6 +275,14 @@ async fn send(client: &reqwest::Client, url: &str, frame: &Frame, scheduled: Ins
     }
 }
 
+/// Takes one request from the run's budget; false once it is spent (never wraps).
+fn take_one(budget: &std::sync::atomic::AtomicU64) -> bool {
+    use std::sync::atomic::Ordering::Relaxed;
+    budget
+        .fetch_update(Relaxed, Relaxed, |b| b.checked_sub(1))
+        .is_ok()
+}
+
 fn check_loopback(url: &str) -> anyhow::Result<()> {
     let rest = url
         .strip_prefix("http://")
@@ -296,7 +342,7 @@ async fn closed(
     frames: &Arc<Vec<Frame>>,
     concurrency: usize,
 ) -> RunResult {
-    let url = format!("{}/v1/frames", cli.url);
+    let url = format!("{}{}", cli.url, cli.endpoint.path());
     let recorder = Arc::new(Mutex::new(Recorder::new()));
     let warm_until = Instant::now() + Duration::from_secs_f64(cli.warmup);
     let start = warm_until;
@@ -319,7 +365,7 @@ async fn closed(
                         break;
                     }
                     let recording = now >= start;
-                    if recording && budget.fetch_sub(1, std::sync::atomic::Ordering::Relaxed) == 0 {
+                    if recording && !take_one(&budget) {
                         break;
                     }
                     let outcome = send(&client, &url, &frames[n % frames.len()], now).await;
@@ -356,7 +402,7 @@ async fn open(
     if !(rate > 0.0 && rate <= 100_000.0) {
         bail!("--rate must be in (0, 100000]");
     }
-    let url = format!("{}/v1/frames", cli.url);
+    let url = format!("{}{}", cli.url, cli.endpoint.path());
     let recorder = Arc::new(Mutex::new(Recorder::new()));
     let interval = Duration::from_secs_f64(1.0 / rate);
     let start = Instant::now();
@@ -473,7 +519,10 @@ async fn main() -> anyhow::Result<()> {
     if !(cli.duration > 0.0 && cli.duration <= 600.0) {
         bail!("--duration must be in (0, 600] seconds");
     }
-    let frames = Arc::new(load_frames(&cli.frames)?);
+    let frames = Arc::new(match cli.endpoint {
+        Endpoint::Frames => load_frames(&cli.frames)?,
+        Endpoint::Keypoints => keypoint_bodies(),
+    });
     let client = reqwest::Client::builder()
         .timeout(Duration::from_secs(30))
         .pool_max_idle_per_host(4096)
@@ -530,6 +579,16 @@ mod tests {
             "decode;dur=2.5, detect;dur=7.0, landmarks;dur=13.1, queue;dur=0.25, total;dur=23.0";
         assert_eq!(parse_server_timing(v), Some((0.25, 23.0)));
         assert_eq!(parse_server_timing("total;dur=1"), None);
+    }
+
+    #[test]
+    fn the_request_budget_stops_at_zero() {
+        let budget = std::sync::atomic::AtomicU64::new(2);
+        assert!(take_one(&budget) && take_one(&budget));
+        assert!(
+            !take_one(&budget) && !take_one(&budget),
+            "no wrap-around past zero"
+        );
     }
 
     #[test]
