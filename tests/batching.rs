@@ -172,22 +172,9 @@ async fn overload_is_refused_with_429_and_retry_after() {
         }
     }
     assert!(ok >= 1 && refused >= 1, "ok {ok}, refused {refused}");
-    let metrics = client
-        .get(server.url("/metrics"))
-        .send()
-        .await
-        .unwrap()
-        .text()
-        .await
-        .unwrap();
+    let metrics = common::metrics_text(&client, &server).await;
     assert!(!metrics.contains("posebridge_rejections_total{reason=\"in_flight_full\"} 0"));
-    let r = common::post_frame(
-        &client,
-        &server,
-        "image/png",
-        common::fixture("astronaut.png"),
-    )
-    .await;
+    let r = common::post_fixture(&client, &server, "astronaut.png").await;
     assert_eq!(
         r.status(),
         StatusCode::OK,
@@ -203,24 +190,11 @@ async fn a_frame_whose_deadline_passes_in_the_queue_gets_503_deadline() {
     config.server.request_timeout_ms = 1;
     let server = common::serve(config, true).await;
     let client = reqwest::Client::new();
-    let r = common::post_frame(
-        &client,
-        &server,
-        "image/png",
-        common::fixture("astronaut.png"),
-    )
-    .await;
+    let r = common::post_fixture(&client, &server, "astronaut.png").await;
     assert_eq!(r.status(), StatusCode::SERVICE_UNAVAILABLE);
     let body: serde_json::Value = r.json().await.unwrap();
     assert_eq!(body["kind"], "deadline", "{body}");
-    let metrics = client
-        .get(server.url("/metrics"))
-        .send()
-        .await
-        .unwrap()
-        .text()
-        .await
-        .unwrap();
+    let metrics = common::metrics_text(&client, &server).await;
     assert!(
         metrics.contains("posebridge_rejections_total{reason=\"deadline\"} 1"),
         "deadline counted"

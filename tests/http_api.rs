@@ -206,14 +206,7 @@ async fn not_ready_until_warm() {
     expect_error(r, StatusCode::SERVICE_UNAVAILABLE, "not_ready", None).await;
     let r = common::post_frame(&client, &server, "image/png", small_png()).await;
     expect_error(r, StatusCode::SERVICE_UNAVAILABLE, "not_ready", None).await;
-    let metrics = client
-        .get(server.url("/metrics"))
-        .send()
-        .await
-        .unwrap()
-        .text()
-        .await
-        .unwrap();
+    let metrics = common::metrics_text(&client, &server).await;
     assert!(metrics.contains("posebridge_ready 0"));
 
     server.engine.warm_up().await.unwrap();

@@ -218,13 +218,7 @@ async fn every_bad_request_names_its_field_and_changes_nothing() {
 async fn frames_return_joints_per_person() {
     let server = common::serve(common::test_config(), true).await;
     let client = Client::new();
-    let r = common::post_frame(
-        &client,
-        &server,
-        "image/png",
-        common::fixture("astronaut.png"),
-    )
-    .await;
+    let r = common::post_fixture(&client, &server, "astronaut.png").await;
     let body: Value = r.json().await.unwrap();
     let joints = body["people"][0]["joints"].as_array().unwrap();
     assert_eq!(joints.len(), 33);

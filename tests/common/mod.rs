@@ -76,3 +76,29 @@ pub async fn post_frame(
         .await
         .unwrap()
 }
+
+/// The server's `/metrics` text.
+pub async fn metrics_text(client: &reqwest::Client, server: &Server) -> String {
+    client
+        .get(server.url("/metrics"))
+        .send()
+        .await
+        .unwrap()
+        .text()
+        .await
+        .unwrap()
+}
+
+/// POSTs a fixture image to `/v1/frames`, typed by its extension.
+pub async fn post_fixture(
+    client: &reqwest::Client,
+    server: &Server,
+    name: &str,
+) -> reqwest::Response {
+    let media_type = if name.ends_with(".png") {
+        "image/png"
+    } else {
+        "image/jpeg"
+    };
+    post_frame(client, server, media_type, fixture(name)).await
+}
