@@ -12,5 +12,6 @@ pub mod engine;
 pub mod ik;
 pub mod metrics;
 pub mod pose;
+pub mod robot;
 pub mod runtime;
 pub mod vision;

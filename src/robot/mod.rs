@@ -1,0 +1,5 @@
+//! Robot arms: URDF models and their kinematics (issue 5; retargeting and the safety
+//! governor build on this).
+
+pub mod kinematics;
+pub mod model;
