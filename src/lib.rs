@@ -14,4 +14,5 @@ pub mod metrics;
 pub mod pose;
 pub mod robot;
 pub mod runtime;
+pub mod safety;
 pub mod vision;
