@@ -1,0 +1,213 @@
+//! Human arm angles from 3D keypoints, in a torso frame.
+//!
+//! **Torso frame.** x: from the right shoulder to the left (the person's left); y: down the
+//! trunk (mid-shoulder → mid-hip, made perpendicular to x); z = x × y, backward. Forward
+//! is −z. Right arms are mirrored (x → −x) and use the left arm's formulas, so every angle
+//! means the same on both sides.
+//!
+//! **Angles** (radians), with u the upper-arm direction and f the forearm direction in the
+//! torso frame, and ⊥ meaning "not defined there":
+//! - flexion φ: forward elevation; u = (sin α, cos α cos φ, −cos α sin φ); 0 hanging, π/2
+//!   forward, π overhead, negative for extension.
+//! - abduction α: elevation out of the sagittal plane, towards the side; ±π/2 is ⊥ for φ.
+//! - elbow flexion θ: the angle between u and f; 0 straight; ⊥ for ρ at θ = 0.
+//! - internal rotation ρ: the forearm plane turned about the upper arm. With the arm frame
+//!   R = Rx(−φ)·Rz(−α), f = R·Ry(ρ)·(0, cos θ, −sin θ); 0 with the forearm pointing forward
+//!   when the arm hangs, positive turning the hand towards the body.
+
+use nalgebra::{Matrix3, Rotation3, Vector3};
+
+/// Which arm.
+pub use crate::ik::mlp::Side;
+
+type V = Vector3<f64>;
+
+/// Shoulder, elbow, wrist of one arm and the torso landmarks, world coordinates.
+#[derive(Clone, Copy, Debug)]
+pub struct ArmKeypoints {
+    pub side: Side,
+    pub left_shoulder: V,
+    pub right_shoulder: V,
+    pub left_hip: V,
+    pub right_hip: V,
+    pub shoulder: V,
+    pub elbow: V,
+    pub wrist: V,
+}
+
+/// The angles of one arm.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ArmAngles {
+    pub flexion: f64,
+    pub abduction: f64,
+    pub internal_rotation: f64,
+    pub elbow_flexion: f64,
+}
+
+/// The torso frame's axes as the columns of a rotation (world ← torso); `None` when the
+/// shoulders coincide or the trunk is parallel to them.
+pub fn torso_frame(
+    left_shoulder: &V,
+    right_shoulder: &V,
+    left_hip: &V,
+    right_hip: &V,
+) -> Option<Matrix3<f64>> {
+    let x = (left_shoulder - right_shoulder).try_normalize(1e-9)?;
+    let down = (left_hip + right_hip) / 2.0 - (left_shoulder + right_shoulder) / 2.0;
+    let y = (down - x * down.dot(&x)).try_normalize(1e-9)?;
+    Some(Matrix3::from_columns(&[x, y, x.cross(&y)]))
+}
+
+/// The arm frame for flexion φ and abduction α (its y axis is the upper arm).
+fn arm_frame(flexion: f64, abduction: f64) -> Rotation3<f64> {
+    Rotation3::from_axis_angle(&V::x_axis(), -flexion)
+        * Rotation3::from_axis_angle(&V::z_axis(), -abduction)
+}
+
+/// The arm's angles; `None` for degenerate input (coincident joints, no torso frame).
+pub fn arm_angles(k: &ArmKeypoints) -> Option<ArmAngles> {
+    let frame = torso_frame(
+        &k.left_shoulder,
+        &k.right_shoulder,
+        &k.left_hip,
+        &k.right_hip,
+    )?;
+    let mirror = match k.side {
+        Side::Left => V::new(1.0, 1.0, 1.0),
+        Side::Right => V::new(-1.0, 1.0, 1.0),
+    };
+    let to_torso = |v: V| (frame.transpose() * v).component_mul(&mirror);
+    let u = to_torso(k.elbow - k.shoulder).try_normalize(1e-9)?;
+    let f = to_torso(k.wrist - k.elbow).try_normalize(1e-9)?;
+    let abduction = u.x.clamp(-1.0, 1.0).asin();
+    let flexion = (-u.z).atan2(u.y);
+    let elbow_flexion = u.dot(&f).clamp(-1.0, 1.0).acos();
+    let local = arm_frame(flexion, abduction).inverse() * f;
+    let internal_rotation = (-local.x).atan2(-local.z);
+    Some(ArmAngles {
+        flexion,
+        abduction,
+        internal_rotation,
+        elbow_flexion,
+    })
+}
+
+/// Keypoints for given angles (the inverse of [`arm_angles`]), for tests and tools: a
+/// torso at `torso` (world ← torso rotation), shoulders `width` apart, bones as given.
+pub fn synthesize(
+    side: Side,
+    a: &ArmAngles,
+    torso: &Rotation3<f64>,
+    width: f64,
+    upper: f64,
+    fore: f64,
+) -> ArmKeypoints {
+    let sign = match side {
+        Side::Left => 1.0,
+        Side::Right => -1.0,
+    };
+    let r = arm_frame(a.flexion, a.abduction);
+    let u = r * V::y();
+    let f = r
+        * Rotation3::from_axis_angle(&V::y_axis(), a.internal_rotation)
+        * V::new(0.0, a.elbow_flexion.cos(), -a.elbow_flexion.sin());
+    let mirror = V::new(sign, 1.0, 1.0);
+    let world = |v: V| torso * v.component_mul(&mirror);
+    let (ls, rs) = (
+        torso * V::new(width / 2.0, -0.5, 0.0),
+        torso * V::new(-width / 2.0, -0.5, 0.0),
+    );
+    let shoulder = if sign > 0.0 { ls } else { rs };
+    let elbow = shoulder + world(u) * upper;
+    ArmKeypoints {
+        side,
+        left_shoulder: ls,
+        right_shoulder: rs,
+        left_hip: torso * V::new(0.1, 0.0, 0.0),
+        right_hip: torso * V::new(-0.1, 0.0, 0.0),
+        shoulder,
+        elbow,
+        wrist: elbow + world(f) * fore,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn known_angles_are_recovered_within_half_a_degree_on_both_sides() {
+        let mut worst: f64 = 0.0;
+        let mut s: u64 = 99;
+        let mut rnd = |lo: f64, hi: f64| {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            lo + (hi - lo) * ((s >> 11) as f64 / (1u64 << 53) as f64)
+        };
+        for _ in 0..2000 {
+            let a = ArmAngles {
+                flexion: rnd(-0.9, 2.9),
+                abduction: rnd(-0.5, 1.3),
+                internal_rotation: rnd(-1.2, 1.2),
+                elbow_flexion: rnd(0.2, 2.5),
+            };
+            // Any torso orientation: a person leaning, turned, lying.
+            let torso =
+                Rotation3::from_euler_angles(rnd(-0.6, 0.6), rnd(-3.0, 3.0), rnd(-0.6, 0.6));
+            for side in [Side::Left, Side::Right] {
+                let k = synthesize(
+                    side,
+                    &a,
+                    &torso,
+                    rnd(0.3, 0.45),
+                    rnd(0.25, 0.35),
+                    rnd(0.2, 0.3),
+                );
+                let got = arm_angles(&k).unwrap();
+                for (x, y) in [
+                    (got.flexion, a.flexion),
+                    (got.abduction, a.abduction),
+                    (got.internal_rotation, a.internal_rotation),
+                    (got.elbow_flexion, a.elbow_flexion),
+                ] {
+                    worst = worst.max((x - y).abs().to_degrees());
+                }
+            }
+        }
+        println!("worst angle error over 4000 arms: {worst:e}°");
+        assert!(worst < 0.5, "worst error {worst}°");
+    }
+
+    #[test]
+    fn the_conventions_at_their_landmarks() {
+        let torso = Rotation3::identity();
+        let at = |flexion, abduction, internal_rotation, elbow_flexion| {
+            let a = ArmAngles {
+                flexion,
+                abduction,
+                internal_rotation,
+                elbow_flexion,
+            };
+            synthesize(Side::Left, &a, &torso, 0.4, 0.3, 0.25)
+        };
+        use std::f64::consts::FRAC_PI_2;
+        // Flexion 90°: the elbow straight in front of the shoulder (toward the camera, −z).
+        let k = at(FRAC_PI_2, 0.0, 0.0, 0.0);
+        assert!((k.elbow - k.shoulder - V::new(0.0, 0.0, -0.3)).norm() < 1e-9);
+        // Abduction 90°: out to the person's left (+x).
+        let k = at(0.0, FRAC_PI_2, 0.0, 0.0);
+        assert!((k.elbow - k.shoulder - V::new(0.3, 0.0, 0.0)).norm() < 1e-9);
+        // Hanging arm, elbow 90°, internal rotation 90°: the hand points across the body (−x).
+        let k = at(0.0, 0.0, FRAC_PI_2, FRAC_PI_2);
+        assert!((k.wrist - k.elbow - V::new(-0.25, 0.0, 0.0)).norm() < 1e-9);
+        assert!(
+            arm_angles(&ArmKeypoints {
+                elbow: k.shoulder,
+                ..k
+            })
+            .is_none(),
+            "coincident joints"
+        );
+    }
+}
