@@ -19,7 +19,16 @@ pub struct Config {
     pub batching: BatchingConfig,
     pub pose: PoseConfig,
     pub ik: IkConfig,
+    pub robots: RobotsConfig,
     pub logging: LoggingConfig,
+}
+
+/// Where robot definitions (`<name>.toml` + URDF) are read from.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RobotsConfig {
+    /// Found automatically (`./robots`, next to the binary, the source tree) when unset.
+    pub dir: Option<PathBuf>,
 }
 
 /// Occlusion fill (docs/ik.md chose the defaults).
@@ -333,24 +342,39 @@ impl Config {
     /// The models directory: configured, else `./models`, else next to the binary, else the
     /// source tree's `models/`.
     pub fn models_dir(&self) -> PathBuf {
-        if let Some(dir) = &self.runtime.models_dir {
-            return dir.clone();
-        }
-        let mut candidates = vec![PathBuf::from("models")];
-        if let Some(exe_dir) = std::env::current_exe()
-            .ok()
-            .and_then(|p| p.parent().map(Path::to_path_buf))
-        {
-            candidates.push(exe_dir.join("models"));
-            candidates.push(exe_dir.join("../share/posebridge/models"));
-        }
-        candidates.push(Path::new(env!("CARGO_MANIFEST_DIR")).join("models"));
-        candidates
-            .iter()
-            .find(|d| d.join("manifest.json").is_file())
-            .cloned()
-            .unwrap_or_else(|| candidates.remove(0))
+        find_dir(self.runtime.models_dir.as_deref(), "models", |d| {
+            d.join("manifest.json").is_file()
+        })
     }
+
+    /// The robots directory, found the same way.
+    pub fn robots_dir(&self) -> PathBuf {
+        find_dir(self.robots.dir.as_deref(), "robots", |d| {
+            d.join("ur5e.urdf").is_file()
+        })
+    }
+}
+
+/// A configured directory, else the first of `./<name>`, `<exe>/<name>`,
+/// `<exe>/../share/posebridge/<name>` and the source tree's `<name>` that `ok` accepts.
+fn find_dir(configured: Option<&Path>, name: &str, ok: impl Fn(&Path) -> bool) -> PathBuf {
+    if let Some(dir) = configured {
+        return dir.to_path_buf();
+    }
+    let mut candidates = vec![PathBuf::from(name)];
+    if let Some(exe_dir) = std::env::current_exe()
+        .ok()
+        .and_then(|p| p.parent().map(Path::to_path_buf))
+    {
+        candidates.push(exe_dir.join(name));
+        candidates.push(exe_dir.join("../share/posebridge").join(name));
+    }
+    candidates.push(Path::new(env!("CARGO_MANIFEST_DIR")).join(name));
+    candidates
+        .iter()
+        .find(|d| ok(d))
+        .cloned()
+        .unwrap_or_else(|| candidates.remove(0))
 }
 
 #[cfg(test)]

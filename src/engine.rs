@@ -21,6 +21,8 @@ use crate::pose::pipeline::{
     PoseError, PoseOptions, PosePipeline, DETECTOR_OUTPUTS, LANDMARK_OUTPUTS,
 };
 use crate::pose::topology::LANDMARK_NAMES;
+use crate::robot::registry::RobotRegistry;
+use crate::robot::retarget::{joint_command, Command};
 use crate::runtime::manifest::{Manifest, ModelEntry};
 use crate::runtime::session::{Model, SessionOptions};
 use crate::runtime::{library, RuntimeError};
@@ -72,6 +74,9 @@ pub struct Person {
 #[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct KeypointsResult {
     pub joints: Vec<Joint>,
+    /// The governed robot command, when the request named a robot.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub command: Option<Command>,
     /// Milliseconds: the fill itself, and the whole request.
     pub timings_ms: IkTimings,
 }
@@ -129,6 +134,8 @@ pub enum EngineError {
     DeadlineExceeded { model: String, waited_ms: f64 },
     #[error("invalid input: {0}")]
     InvalidInput(#[from] InvalidInput),
+    #[error("unknown robot {name:?}; GET /v1/robots lists them")]
+    UnknownRobot { name: String },
     #[error("not ready: models are still loading or warming up")]
     NotReady,
     #[error("internal error: {message}")]
@@ -172,6 +179,7 @@ impl EngineError {
             EngineError::Overloaded { .. } | EngineError::InFlightFull { .. } => "overloaded",
             EngineError::DeadlineExceeded { .. } => "deadline",
             EngineError::InvalidInput(_) => "invalid_input",
+            EngineError::UnknownRobot { .. } => "unknown_robot",
             EngineError::NotReady => "not_ready",
             EngineError::Internal { .. } => "internal",
         }
@@ -189,6 +197,7 @@ pub struct Engine {
     config: Config,
     pose: PosePipeline,
     ik: Batcher,
+    robots: RobotRegistry,
     models: Vec<ModelInfo>,
     metrics: Arc<Metrics>,
     ready: AtomicBool,
@@ -255,6 +264,11 @@ impl Engine {
             LANDMARK_OUTPUTS,
             &metrics,
         )?;
+        let robots =
+            RobotRegistry::load(&config.robots_dir()).map_err(|e| RuntimeError::Session {
+                model: "robots".into(),
+                message: e.to_string(),
+            })?;
         let (ik, ik_info) =
             spawn_batcher(&env, config, &dir, &manifest, IK_MLP, &["elbow"], &metrics)?;
         let p = &config.pose;
@@ -268,6 +282,7 @@ impl Engine {
             config: config.clone(),
             pose: PosePipeline::new(detect, landmarks, options),
             ik,
+            robots,
             models: vec![det_info, lm_info, ik_info],
             metrics,
             ready: AtomicBool::new(false),
@@ -299,6 +314,11 @@ impl Engine {
     /// Whether the models are loaded and warm.
     pub fn is_ready(&self) -> bool {
         self.ready.load(Ordering::Acquire)
+    }
+
+    /// The robots that can be commanded.
+    pub fn robots(&self) -> &RobotRegistry {
+        &self.robots
     }
 
     /// The models served.
@@ -385,6 +405,14 @@ impl Engine {
     ) -> Result<KeypointsResult, EngineError> {
         let started = Instant::now();
         let valid = request.validate()?;
+        let robot = match &request.robot {
+            Some(name) => Some(
+                self.robots
+                    .get(name)
+                    .ok_or_else(|| EngineError::UnknownRobot { name: name.clone() })?,
+            ),
+            None => None,
+        };
         let joints = self
             .fill_frame(
                 &valid.frame,
@@ -392,6 +420,20 @@ impl Engine {
                 started + self.config.request_timeout(),
             )
             .await?;
+        let command = robot.map(|r| {
+            let dt = match (request.timestamp, &request.previous) {
+                (Some(now), Some(p)) => Some(now - p.timestamp),
+                _ => None,
+            };
+            let command = joint_command(r, &joints, request.previous.as_ref(), dt);
+            for kind in command.status.iter().filter(|s| *s != "ok") {
+                self.metrics
+                    .safety_interventions
+                    .with_label_values(&[kind])
+                    .inc();
+            }
+            command
+        });
         let total = started.elapsed();
         self.metrics
             .stage_duration
@@ -400,6 +442,7 @@ impl Engine {
         let ms = total.as_secs_f64() * 1e3;
         Ok(KeypointsResult {
             joints,
+            command,
             timings_ms: IkTimings { ik: ms, total: ms },
         })
     }

@@ -28,6 +28,7 @@ pub const STAGES: &[&str] = &["decode", "detect", "landmarks", "ik", "total"];
 pub const ROUTES: &[&str] = &[
     "/v1/frames",
     "/v1/keypoints",
+    "/v1/robots",
     "/v1/models",
     "/healthz",
     "/readyz",
@@ -46,6 +47,7 @@ pub struct Metrics {
     pub queue_wait: HistogramVec,
     pub rejections: IntCounterVec,
     pub ik_fills: IntCounterVec,
+    pub safety_interventions: IntCounterVec,
     pub ready: IntGauge,
     pub build_info: IntGaugeVec,
 }
@@ -125,6 +127,14 @@ impl Metrics {
                 &["source"],
             )
             .expect("valid counter"),
+            safety_interventions: IntCounterVec::new(
+                Opts::new(
+                    "posebridge_safety_interventions_total",
+                    "Commands the governor changed, by kind.",
+                ),
+                &["kind"],
+            )
+            .expect("valid counter"),
             ready: IntGauge::new(
                 "posebridge_ready",
                 "1 once the models are loaded and warmed.",
@@ -150,6 +160,7 @@ impl Metrics {
             Box::new(m.queue_wait.clone()),
             Box::new(m.rejections.clone()),
             Box::new(m.ik_fills.clone()),
+            Box::new(m.safety_interventions.clone()),
             Box::new(m.ready.clone()),
             Box::new(m.build_info.clone()),
         ];
@@ -171,6 +182,10 @@ impl Metrics {
         for reason in REJECTION_REASONS {
             m.rejections.with_label_values(&[reason]);
         }
+        for kind in crate::safety::governor::Intervention::ALL {
+            m.safety_interventions.with_label_values(&[kind.as_str()]);
+        }
+        m.safety_interventions.with_label_values(&["held"]);
         for source in ["ik_geometric", "ik_mlp", "held"] {
             m.ik_fills.with_label_values(&[source]);
         }

@@ -23,6 +23,16 @@ pub struct KeypointsRequest {
     /// The person's bone lengths, when known (else estimated from shoulder width).
     #[serde(default)]
     pub bones: Option<BonesIn>,
+    /// A robot to command (`GET /v1/robots`); the response then carries `command`.
+    #[serde(default)]
+    pub robot: Option<String>,
+    /// When these keypoints were captured, seconds (the clock of `previous.timestamp`).
+    #[serde(default)]
+    pub timestamp: Option<f64>,
+    /// The robot's previous command; without it the robot is taken to be at home, at rest,
+    /// and nothing moves until a timestamped follow-up arrives.
+    #[serde(default)]
+    pub previous: Option<crate::robot::retarget::PreviousCommand>,
 }
 
 /// One keypoint in.
@@ -152,6 +162,32 @@ impl KeypointsRequest {
                     }
                     bones[k] = Some(bone);
                 }
+            }
+        }
+        if let Some(t) = self.timestamp.filter(|t| !t.is_finite()) {
+            return Err(invalid(
+                "timestamp",
+                format!("{t} is not a finite number of seconds"),
+            ));
+        }
+        if let Some(p) = &self.previous {
+            if !p.timestamp.is_finite() {
+                return Err(invalid(
+                    "previous.timestamp",
+                    "must be a finite number of seconds",
+                ));
+            }
+            if let Some(i) = p.positions.iter().position(|v| !v.is_finite()) {
+                return Err(invalid(
+                    format!("previous.positions[{i}]"),
+                    "must be finite",
+                ));
+            }
+            if let Some(i) = p.velocities.iter().flatten().position(|v| !v.is_finite()) {
+                return Err(invalid(
+                    format!("previous.velocities[{i}]"),
+                    "must be finite",
+                ));
             }
         }
         Ok(Validated { frame, bones })

@@ -4,3 +4,5 @@
 pub mod human;
 pub mod kinematics;
 pub mod model;
+pub mod registry;
+pub mod retarget;

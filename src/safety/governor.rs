@@ -141,6 +141,26 @@ impl Governor {
         }
     }
 
+    /// A governor resuming from a commanded state (e.g. a stateless request's previous
+    /// command). Non-finite values become rest at the nearest valid position; velocities
+    /// are clamped to their limits.
+    pub fn resume(limits: Vec<JointLimits>, options: GovernorOptions, state: &JointState) -> Self {
+        let mut g = Self::new(limits, options, &state.positions);
+        for (v, (l, &given)) in g
+            .state
+            .velocities
+            .iter_mut()
+            .zip(g.limits.iter().zip(&state.velocities))
+        {
+            *v = if given.is_finite() {
+                given.clamp(-l.velocity, l.velocity)
+            } else {
+                0.0
+            };
+        }
+        g
+    }
+
     /// The last commanded state.
     pub fn state(&self) -> &JointState {
         &self.state

@@ -58,6 +58,7 @@ impl ApiError {
                     EngineError::InvalidInput(i) => {
                         (StatusCode::UNPROCESSABLE_ENTITY, Some(i.field.clone()))
                     }
+                    EngineError::UnknownRobot { .. } => (StatusCode::NOT_FOUND, field("robot")),
                     EngineError::Overloaded { .. } | EngineError::InFlightFull { .. } => {
                         (StatusCode::TOO_MANY_REQUESTS, None)
                     }

@@ -3,6 +3,7 @@
 pub mod error;
 pub mod frames;
 pub mod keypoints;
+pub mod robots;
 
 use std::sync::Arc;
 use std::time::Instant;
@@ -31,11 +32,12 @@ pub struct AppState {
 #[openapi(
     info(
         title = "posebridge",
-        description = "Camera frames in; body keypoints out."
+        description = "Camera frames or 3D keypoints in; body keypoints, filled joints and governed robot commands out."
     ),
     paths(
         frames::post_frames,
         keypoints::post_keypoints,
+        robots::list_robots,
         healthz,
         readyz,
         list_models
@@ -50,6 +52,7 @@ pub fn app(state: AppState) -> Router {
         .route("/v1/frames", post(frames::post_frames))
         .route("/v1/keypoints", post(keypoints::post_keypoints))
         .route("/v1/models", get(list_models))
+        .route("/v1/robots", get(robots::list_robots))
         .route("/healthz", get(healthz))
         .route("/readyz", get(readyz))
         .route("/metrics", get(metrics))

@@ -1,0 +1,208 @@
+//! The robots a server knows: each `robots/<name>.toml` names a URDF and adds what URDF
+//! lacks (acceleration limits, a home pose, the human→robot mapping). Users add a robot
+//! by dropping both files in the robots directory; nothing is compiled in.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use super::model::{RobotError, RobotModel};
+use crate::ik::mlp::Side;
+
+/// A human arm angle a robot joint can follow.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize, utoipa::ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum HumanAngle {
+    Flexion,
+    Abduction,
+    InternalRotation,
+    ElbowFlexion,
+}
+
+/// One mapped joint: `target = offset + sign · scale · angle`.
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize, utoipa::ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct JointMapping {
+    pub joint: String,
+    pub angle: HumanAngle,
+    pub sign: f64,
+    #[serde(default)]
+    pub offset: f64,
+    #[serde(default = "one")]
+    pub scale: f64,
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+/// Which human arm drives the robot.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize, utoipa::ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum ArmSide {
+    Left,
+    Right,
+}
+
+impl From<ArmSide> for Side {
+    fn from(a: ArmSide) -> Self {
+        match a {
+            ArmSide::Left => Side::Left,
+            ArmSide::Right => Side::Right,
+        }
+    }
+}
+
+/// `robots/<name>.toml`.
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobotConfig {
+    pub urdf: String,
+    pub arm: ArmSide,
+    pub home: Vec<f64>,
+    pub acceleration: Vec<f64>,
+    pub mapping: Vec<JointMapping>,
+}
+
+/// A loaded robot.
+#[derive(Clone, Debug)]
+pub struct Robot {
+    pub name: String,
+    pub model: RobotModel,
+    pub config: RobotConfig,
+    /// Per joint, its mapping (index into `config.mapping`), if any.
+    pub mapped: Vec<Option<usize>>,
+}
+
+fn invalid(robot: &str, message: String) -> RobotError {
+    RobotError::InvalidJoint {
+        joint: robot.to_string(),
+        message,
+    }
+}
+
+impl Robot {
+    /// Loads `dir/<name>.toml` and the URDF it names, and checks them against each other.
+    pub fn load(dir: &Path, name: &str) -> Result<Self, RobotError> {
+        let read = |file: &str| {
+            std::fs::read_to_string(dir.join(file)).map_err(|e| RobotError::Urdf {
+                message: format!("{file}: {e}"),
+            })
+        };
+        let config: RobotConfig =
+            toml::from_str(&read(&format!("{name}.toml"))?).map_err(|e| RobotError::Urdf {
+                message: format!("{name}.toml: {e}"),
+            })?;
+        let model = RobotModel::from_urdf(&read(&config.urdf)?)?;
+        let n = model.dof();
+        if config.home.len() != n || config.acceleration.len() != n {
+            return Err(invalid(
+                name,
+                format!("home and acceleration need {n} values each"),
+            ));
+        }
+        if let Some(a) = config
+            .acceleration
+            .iter()
+            .find(|a| !(a.is_finite() && **a > 0.0))
+        {
+            return Err(invalid(name, format!("acceleration {a} must be positive")));
+        }
+        for (q, j) in config.home.iter().zip(&model.joints) {
+            if !(j.lower..=j.upper).contains(q) {
+                return Err(invalid(
+                    &j.name,
+                    format!("home {q} is outside [{}, {}]", j.lower, j.upper),
+                ));
+            }
+        }
+        let mut mapped = vec![None; n];
+        for (k, m) in config.mapping.iter().enumerate() {
+            let i = model
+                .joints
+                .iter()
+                .position(|j| j.name == m.joint)
+                .ok_or_else(|| invalid(name, format!("mapping names unknown joint {}", m.joint)))?;
+            if !(m.sign.is_finite() && m.offset.is_finite() && m.scale.is_finite()) {
+                return Err(invalid(
+                    &m.joint,
+                    "mapping values must be finite".to_string(),
+                ));
+            }
+            mapped[i] = Some(k);
+        }
+        Ok(Self {
+            name: name.to_string(),
+            model,
+            config,
+            mapped,
+        })
+    }
+}
+
+/// Every robot in a directory, by name.
+#[derive(Clone, Debug, Default)]
+pub struct RobotRegistry {
+    pub robots: BTreeMap<String, Robot>,
+}
+
+impl RobotRegistry {
+    /// Loads every `*.toml` in `dir`; the first broken robot is an error (fail at start-up,
+    /// not at the first command).
+    pub fn load(dir: &Path) -> Result<Self, RobotError> {
+        let mut robots = BTreeMap::new();
+        let entries = std::fs::read_dir(dir).map_err(|e| RobotError::Urdf {
+            message: format!("{}: {e}", dir.display()),
+        })?;
+        let mut names: Vec<String> = entries
+            .filter_map(|e| e.ok())
+            .filter_map(|e| {
+                e.file_name()
+                    .to_str()
+                    .and_then(|n| n.strip_suffix(".toml"))
+                    .map(str::to_string)
+            })
+            .collect();
+        names.sort();
+        for name in names {
+            robots.insert(name.clone(), Robot::load(dir, &name)?);
+        }
+        Ok(Self { robots })
+    }
+
+    pub fn get(&self, name: &str) -> Option<&Robot> {
+        self.robots.get(name)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn dir() -> std::path::PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("robots")
+    }
+
+    #[test]
+    fn the_shipped_robots_load() {
+        let r = RobotRegistry::load(&dir()).unwrap();
+        let ur = r.get("ur5e").unwrap();
+        assert_eq!(ur.mapped.iter().filter(|m| m.is_some()).count(), 4);
+        assert!(r.get("nope").is_none());
+    }
+
+    #[test]
+    fn a_mapping_to_an_unknown_joint_is_refused_at_load() {
+        let tmp = std::env::temp_dir().join(format!("pb-robots-{}", std::process::id()));
+        std::fs::create_dir_all(&tmp).unwrap();
+        std::fs::copy(dir().join("ur5e.urdf"), tmp.join("ur5e.urdf")).unwrap();
+        let text = std::fs::read_to_string(dir().join("ur5e.toml"))
+            .unwrap()
+            .replace("elbow_joint", "elbow_jiont");
+        std::fs::write(tmp.join("bad.toml"), text).unwrap();
+        let err = Robot::load(&tmp, "bad").unwrap_err();
+        assert!(err.to_string().contains("elbow_jiont"), "{err}");
+        std::fs::remove_dir_all(&tmp).unwrap();
+    }
+}

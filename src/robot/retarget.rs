@@ -1,0 +1,166 @@
+//! Human joints → a governed robot command (joint-mapping mode).
+
+use serde::{Deserialize, Serialize};
+
+use super::human::{arm_angles, ArmAngles, ArmKeypoints};
+use super::registry::{HumanAngle, Robot};
+use crate::ik::fill::{Joint, JointSource};
+use crate::ik::mlp::Side;
+use crate::safety::governor::{Governor, GovernorOptions, Intervention, JointLimits, JointState};
+
+/// Below this driving confidence a robot joint holds. A detected keypoint drives with its
+/// visibility, an IK-filled one with its fill confidence, a held one not at all.
+pub const MIN_DRIVING_CONFIDENCE: f64 = 0.3;
+
+/// The robot's previous command, for stateless requests.
+#[derive(Clone, Debug, Deserialize, utoipa::ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct PreviousCommand {
+    pub positions: Vec<f64>,
+    #[serde(default)]
+    pub velocities: Option<Vec<f64>>,
+    /// Seconds, on the same clock as the request's `timestamp`.
+    pub timestamp: f64,
+}
+
+/// A governed joint command.
+#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+pub struct Command {
+    pub robot: String,
+    pub joint_names: Vec<String>,
+    /// Radians (metres for prismatic joints).
+    pub positions: Vec<f64>,
+    pub velocities: Vec<f64>,
+    /// `ok`, or every intervention kind and `held` that applied to any joint.
+    pub status: Vec<String>,
+    /// Per joint, what limited it.
+    pub limited_by: Vec<Vec<Intervention>>,
+}
+
+fn find<'a>(joints: &'a [Joint], name: &str) -> Option<&'a Joint> {
+    joints.iter().find(|j| j.name == name)
+}
+
+fn driving_confidence(j: Option<&Joint>) -> f64 {
+    match j {
+        None => 0.0,
+        Some(j) => match j.source {
+            JointSource::Detected => j.visibility as f64,
+            JointSource::IkGeometric | JointSource::IkMlp => j.confidence.unwrap_or(0.0) as f64,
+            JointSource::Held => 0.0,
+        },
+    }
+}
+
+fn v(j: &Joint) -> nalgebra::Vector3<f64> {
+    nalgebra::Vector3::new(j.x as f64, j.y as f64, j.z as f64)
+}
+
+/// The arm angles the robot follows, and the confidence of the joints behind them: upper
+/// arm (shoulder, elbow) and forearm (elbow, wrist).
+fn human_arm(robot: &Robot, joints: &[Joint]) -> Option<(ArmAngles, f64, f64)> {
+    let side: Side = robot.config.arm.into();
+    let (s, e, w) = match side {
+        Side::Left => ("left_shoulder", "left_elbow", "left_wrist"),
+        Side::Right => ("right_shoulder", "right_elbow", "right_wrist"),
+    };
+    let get = |n| find(joints, n);
+    let (ls, rs, lh, rh) = (
+        get("left_shoulder")?,
+        get("right_shoulder")?,
+        get("left_hip")?,
+        get("right_hip")?,
+    );
+    let (sj, ej, wj) = (get(s)?, get(e)?, get(w)?);
+    let k = ArmKeypoints {
+        side,
+        left_shoulder: v(ls),
+        right_shoulder: v(rs),
+        left_hip: v(lh),
+        right_hip: v(rh),
+        shoulder: v(sj),
+        elbow: v(ej),
+        wrist: v(wj),
+    };
+    let angles = arm_angles(&k)?;
+    let upper = driving_confidence(Some(sj)).min(driving_confidence(Some(ej)));
+    let fore = upper.min(driving_confidence(Some(wj)));
+    Some((angles, upper, fore))
+}
+
+/// Retargets `joints` onto `robot` and governs the result from `previous` (or from home at
+/// rest). `dt` is the time since `previous`; without it nothing moves.
+pub fn joint_command(
+    robot: &Robot,
+    joints: &[Joint],
+    previous: Option<&PreviousCommand>,
+    dt: Option<f64>,
+) -> Command {
+    let model = &robot.model;
+    let n = model.dof();
+    let limits: Vec<JointLimits> = model
+        .joints
+        .iter()
+        .zip(&robot.config.acceleration)
+        .map(|(j, &a)| JointLimits {
+            lower: j.lower,
+            upper: j.upper,
+            velocity: j.velocity,
+            acceleration: a,
+        })
+        .collect();
+    let start = match previous {
+        Some(p) if p.positions.len() == n => JointState {
+            positions: p.positions.clone(),
+            velocities: p
+                .velocities
+                .clone()
+                .filter(|v| v.len() == n)
+                .unwrap_or_else(|| vec![0.0; n]),
+        },
+        _ => JointState {
+            positions: robot.config.home.clone(),
+            velocities: vec![0.0; n],
+        },
+    };
+    let mut governor = Governor::resume(limits, GovernorOptions::default(), &start);
+    let arm = human_arm(robot, joints);
+    let mut targets = robot.config.home.clone();
+    let mut confident = vec![true; n];
+    for (i, mapped) in robot.mapped.iter().enumerate() {
+        let Some(k) = *mapped else { continue };
+        let m = &robot.config.mapping[k];
+        let Some((angles, upper, fore)) = arm else {
+            targets[i] = f64::NAN;
+            continue;
+        };
+        let (angle, conf) = match m.angle {
+            HumanAngle::Flexion => (angles.flexion, upper),
+            HumanAngle::Abduction => (angles.abduction, upper),
+            HumanAngle::InternalRotation => (angles.internal_rotation, fore),
+            HumanAngle::ElbowFlexion => (angles.elbow_flexion, fore),
+        };
+        targets[i] = m.offset + m.sign * m.scale * angle;
+        confident[i] = conf >= MIN_DRIVING_CONFIDENCE;
+    }
+    let out = governor.step(&targets, &confident, dt.unwrap_or(0.0));
+    let mut status: Vec<String> = Intervention::ALL
+        .iter()
+        .filter(|k| out.interventions.iter().any(|v| v.contains(k)))
+        .map(|k| k.as_str().to_string())
+        .collect();
+    if out.held.iter().any(|h| *h) {
+        status.push("held".to_string());
+    }
+    if status.is_empty() {
+        status.push("ok".to_string());
+    }
+    Command {
+        robot: robot.name.clone(),
+        joint_names: model.joints.iter().map(|j| j.name.clone()).collect(),
+        positions: out.state.positions,
+        velocities: out.state.velocities,
+        status,
+        limited_by: out.interventions,
+    }
+}
