@@ -118,9 +118,10 @@ async fn an_arm_with_no_usable_elbow_holds_and_an_unknown_robot_is_404() {
     let server = common::serve(common::test_config(), true).await;
     let client = Client::new();
     // Elbow and wrist both occluded: nothing to fill from, the arm's joints hold.
+    let home = home(&client, &server).await;
     let mut b = body(
         0.1,
-        json!({"previous": {"positions": [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0], "timestamp": 1.0}, "timestamp": 1.033}),
+        json!({"previous": {"positions": home, "timestamp": 1.0}, "timestamp": 1.033}),
     );
     b["keypoints"][5]["visibility"] = json!(0.1);
     let r: Value = post(&client, &server, &b).await.json().await.unwrap();
