@@ -226,14 +226,7 @@ async fn not_ready_until_warm() {
 async fn models_metrics_and_openapi() {
     let server = common::serve(common::test_config(), true).await;
     let client = Client::new();
-    let models: Value = client
-        .get(server.url("/v1/models"))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let models: Value = common::get_json(&client, &server, "/v1/models").await;
     let names: Vec<&str> = models["models"]
         .as_array()
         .unwrap()
@@ -272,14 +265,7 @@ async fn models_metrics_and_openapi() {
         assert!(text.contains(needle), "metrics lack {needle}");
     }
 
-    let doc: Value = client
-        .get(server.url("/openapi.json"))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let doc: Value = common::get_json(&client, &server, "/openapi.json").await;
     assert!(doc["paths"]["/v1/frames"]["post"].is_object());
     assert!(doc["components"]["schemas"]["FrameAnalysis"].is_object());
     let ui = client.get(server.url("/docs/")).send().await.unwrap();

@@ -24,14 +24,7 @@ fn body(elbow_visibility: f64, extra: Value) -> Value {
 
 /// The robot's home pose, as the server lists it.
 async fn home(client: &Client, server: &common::Server) -> Vec<f64> {
-    let robots: Value = client
-        .get(server.url("/v1/robots"))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let robots: Value = common::get_json(client, server, "/v1/robots").await;
     robots["robots"][0]["joints"]
         .as_array()
         .unwrap()
@@ -53,14 +46,7 @@ async fn post(client: &Client, server: &common::Server, b: &Value) -> reqwest::R
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn robots_are_listed_with_limits() {
     let server = common::serve(common::test_config(), true).await;
-    let robots: Value = Client::new()
-        .get(server.url("/v1/robots"))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let robots: Value = common::get_json(&Client::new(), &server, "/v1/robots").await;
     let ur = &robots["robots"][0];
     assert_eq!(ur["name"], "ur5e");
     assert_eq!(ur["joints"].as_array().unwrap().len(), 6);

@@ -102,3 +102,15 @@ pub async fn post_fixture(
     };
     post_frame(client, server, media_type, fixture(name)).await
 }
+
+/// GETs `path` and parses the JSON body.
+pub async fn get_json(client: &reqwest::Client, server: &Server, path: &str) -> serde_json::Value {
+    client
+        .get(server.url(path))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap()
+}
