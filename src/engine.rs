@@ -22,7 +22,7 @@ use crate::pose::pipeline::{
 };
 use crate::pose::topology::LANDMARK_NAMES;
 use crate::robot::registry::RobotRegistry;
-use crate::robot::retarget::{joint_command, Command};
+use crate::robot::retarget::{command as retarget, Command};
 use crate::runtime::manifest::{Manifest, ModelEntry};
 use crate::runtime::session::{Model, SessionOptions};
 use crate::runtime::{library, RuntimeError};
@@ -420,20 +420,29 @@ impl Engine {
                 started + self.config.request_timeout(),
             )
             .await?;
-        let command = robot.map(|r| {
-            let dt = match (request.timestamp, &request.previous) {
-                (Some(now), Some(p)) => Some(now - p.timestamp),
-                _ => None,
-            };
-            let command = joint_command(r, &joints, request.previous.as_ref(), dt);
-            for kind in command.status.iter().filter(|s| *s != "ok") {
-                self.metrics
-                    .safety_interventions
-                    .with_label_values(&[kind])
-                    .inc();
+        let command = match robot {
+            Some(r) => {
+                let dt = match (request.timestamp, &request.previous) {
+                    (Some(now), Some(p)) => Some(now - p.timestamp),
+                    _ => None,
+                };
+                let command = retarget(r, request.mode, &joints, request.previous.as_ref(), dt)
+                    .ok_or_else(|| {
+                        EngineError::InvalidInput(InvalidInput {
+                            field: "mode".to_string(),
+                            message: format!("robot {} has no {:?} mode", r.name, request.mode),
+                        })
+                    })?;
+                for kind in command.status.iter().filter(|s| *s != "ok") {
+                    self.metrics
+                        .safety_interventions
+                        .with_label_values(&[kind])
+                        .inc();
+                }
+                Some(command)
             }
-            command
-        });
+            None => None,
+        };
         let total = started.elapsed();
         self.metrics
             .stage_duration

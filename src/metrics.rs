@@ -185,7 +185,14 @@ impl Metrics {
         for kind in crate::safety::governor::Intervention::ALL {
             m.safety_interventions.with_label_values(&[kind.as_str()]);
         }
-        m.safety_interventions.with_label_values(&["held"]);
+        for kind in [
+            "held",
+            "unreachable",
+            "singularity_slowdown",
+            "singularity_stop",
+        ] {
+            m.safety_interventions.with_label_values(&[kind]);
+        }
         for source in ["ik_geometric", "ik_mlp", "held"] {
             m.ik_fills.with_label_values(&[source]);
         }

@@ -147,3 +147,62 @@ async fn an_arm_with_no_usable_elbow_holds_and_an_unknown_robot_is_404() {
     .await;
     assert_eq!(bad.status(), StatusCode::UNPROCESSABLE_ENTITY);
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn cartesian_mode_converges_to_the_scaled_wrist_within_limits() {
+    let server = common::serve(common::test_config(), true).await;
+    let client = Client::new();
+    let robot = posebridge::robot::registry::Robot::load(
+        std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/robots")),
+        "ur5e",
+    )
+    .unwrap();
+    // The right wrist relative to its shoulder, in the torso frame (identity here), mapped
+    // as robots/ur5e.toml says: origin + scale · rotation · (wrist − shoulder).
+    let c = robot.config.cartesian.clone().unwrap();
+    let rel = nalgebra::Vector3::new(-0.25 + 0.2, -0.35 + 0.5, -0.45);
+    let rotation = nalgebra::Matrix3::from_fn(|i, j| c.rotation[i][j]);
+    let target = nalgebra::Vector3::from(c.origin) + rotation * rel * c.scale;
+    let mut previous = json!({"positions": home(&client, &server).await, "timestamp": 0.0});
+    let mut t = 0.0;
+    for _ in 0..300 {
+        t += 0.033;
+        let r: Value = post(
+            &client,
+            &server,
+            &body(
+                0.95,
+                json!({"mode": "cartesian", "previous": previous, "timestamp": t}),
+            ),
+        )
+        .await
+        .json()
+        .await
+        .unwrap();
+        let cmd = &r["command"];
+        for (v, j) in cmd["velocities"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .zip(&robot.model.joints)
+        {
+            assert!(v.as_f64().unwrap().abs() <= j.velocity + 1e-9, "{cmd}");
+        }
+        previous =
+            json!({"positions": cmd["positions"], "velocities": cmd["velocities"], "timestamp": t});
+    }
+    let q: Vec<f64> = previous["positions"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    let tip = posebridge::robot::kinematics::forward(&robot.model, &q)
+        .unwrap()
+        .translation
+        .vector;
+    assert!(
+        (tip - target).norm() < 0.005,
+        "tip {tip:?}, target {target:?}"
+    );
+}

@@ -26,6 +26,9 @@ pub struct KeypointsRequest {
     /// A robot to command (`GET /v1/robots`); the response then carries `command`.
     #[serde(default)]
     pub robot: Option<String>,
+    /// How the human arm drives the robot (one of the robot's `modes`).
+    #[serde(default)]
+    pub mode: crate::robot::retarget::RetargetMode,
     /// When these keypoints were captured, seconds (the clock of `previous.timestamp`).
     #[serde(default)]
     pub timestamp: Option<f64>,

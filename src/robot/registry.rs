@@ -63,6 +63,22 @@ pub struct RobotConfig {
     pub home: Vec<f64>,
     pub acceleration: Vec<f64>,
     pub mapping: Vec<JointMapping>,
+    /// Cartesian mode, when the robot offers it.
+    #[serde(default)]
+    pub cartesian: Option<CartesianConfig>,
+}
+
+/// Cartesian mode: the tip target is `origin + scale · rotation · (wrist − shoulder)`, the
+/// human vector taken in the torso frame (x person's left, y down, z backward).
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize, utoipa::ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct CartesianConfig {
+    /// Robot base axes in torso coordinates, one row per robot axis.
+    pub rotation: [[f64; 3]; 3],
+    /// The base-frame point the human shoulder maps to (m).
+    pub origin: [f64; 3],
+    /// Human reach → robot reach.
+    pub scale: f64,
 }
 
 /// A loaded robot.
@@ -115,6 +131,18 @@ impl Robot {
                     &j.name,
                     format!("home {q} is outside [{}, {}]", j.lower, j.upper),
                 ));
+            }
+        }
+        if let Some(c) = &config.cartesian {
+            let r = nalgebra::Matrix3::from_fn(|i, j| c.rotation[i][j]);
+            let orthonormal = (r * r.transpose() - nalgebra::Matrix3::identity()).norm() < 1e-6
+                && (r.determinant() - 1.0).abs() < 1e-6;
+            let valid = orthonormal
+                && c.scale.is_finite()
+                && c.scale > 0.0
+                && c.origin.iter().all(|v| v.is_finite());
+            if !valid {
+                return Err(invalid(name, "cartesian needs a rotation (orthonormal, det 1), a positive scale and a finite origin".to_string()));
             }
         }
         let mut mapped = vec![None; n];

@@ -2,7 +2,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::human::{arm_angles, ArmAngles, ArmKeypoints};
+use super::human::{arm_angles, torso_frame, ArmAngles, ArmKeypoints};
+use super::kinematics::{position_jacobian, solve_position, IkOptions};
 use super::registry::{HumanAngle, Robot};
 use crate::ik::fill::{Joint, JointSource};
 use crate::ik::mlp::Side;
@@ -11,6 +12,21 @@ use crate::safety::governor::{Governor, GovernorOptions, Intervention, JointLimi
 /// Below this driving confidence a robot joint holds. A detected keypoint drives with its
 /// visibility, an IK-filled one with its fill confidence, a held one not at all.
 pub const MIN_DRIVING_CONFIDENCE: f64 = 0.3;
+
+/// How human motion becomes robot joint targets.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize, Serialize, utoipa::ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum RetargetMode {
+    /// Each mapped human angle drives a joint.
+    #[default]
+    Joint,
+    /// The wrist relative to the shoulder, scaled, is the tip target of DLS IK.
+    Cartesian,
+}
+
+/// MoveIt Servo's singularity thresholds on the Jacobian's condition number.
+pub const SLOWDOWN_CONDITION: f64 = 17.0;
+pub const STOP_CONDITION: f64 = 30.0;
 
 /// The robot's previous command, for stateless requests.
 #[derive(Clone, Debug, Deserialize, utoipa::ToSchema)]
@@ -88,14 +104,7 @@ fn human_arm(robot: &Robot, joints: &[Joint]) -> Option<(ArmAngles, f64, f64)> {
     Some((angles, upper, fore))
 }
 
-/// Retargets `joints` onto `robot` and governs the result from `previous` (or from home at
-/// rest). `dt` is the time since `previous`; without it nothing moves.
-pub fn joint_command(
-    robot: &Robot,
-    joints: &[Joint],
-    previous: Option<&PreviousCommand>,
-    dt: Option<f64>,
-) -> Command {
+fn governor_for(robot: &Robot, previous: Option<&PreviousCommand>) -> Governor {
     let model = &robot.model;
     let n = model.dof();
     let limits: Vec<JointLimits> = model
@@ -123,7 +132,66 @@ pub fn joint_command(
             velocities: vec![0.0; n],
         },
     };
-    let mut governor = Governor::resume(limits, GovernorOptions::default(), &start);
+    Governor::resume(limits, GovernorOptions::default(), &start)
+}
+
+/// Governs `targets` and assembles the command; `extra` status flags are appended.
+fn govern(
+    robot: &Robot,
+    mut governor: Governor,
+    targets: &[f64],
+    confident: &[bool],
+    dt: Option<f64>,
+    extra: &[&str],
+) -> Command {
+    let out = governor.step(targets, confident, dt.unwrap_or(0.0));
+    let mut status: Vec<String> = Intervention::ALL
+        .iter()
+        .filter(|k| out.interventions.iter().any(|v| v.contains(k)))
+        .map(|k| k.as_str().to_string())
+        .collect();
+    if out.held.iter().any(|h| *h) {
+        status.push("held".to_string());
+    }
+    status.extend(extra.iter().map(|s| s.to_string()));
+    if status.is_empty() {
+        status.push("ok".to_string());
+    }
+    Command {
+        robot: robot.name.clone(),
+        joint_names: robot.model.joints.iter().map(|j| j.name.clone()).collect(),
+        positions: out.state.positions,
+        velocities: out.state.velocities,
+        status,
+        limited_by: out.interventions,
+    }
+}
+
+/// Retargets `joints` onto `robot` in `mode` and governs the result from `previous` (or
+/// from home at rest). `dt` is the time since `previous`; without it nothing moves.
+/// `None` when the robot does not offer `mode`.
+pub fn command(
+    robot: &Robot,
+    mode: RetargetMode,
+    joints: &[Joint],
+    previous: Option<&PreviousCommand>,
+    dt: Option<f64>,
+) -> Option<Command> {
+    match mode {
+        RetargetMode::Joint => Some(joint_command(robot, joints, previous, dt)),
+        RetargetMode::Cartesian => cartesian_command(robot, joints, previous, dt),
+    }
+}
+
+/// Joint-mapping mode.
+pub fn joint_command(
+    robot: &Robot,
+    joints: &[Joint],
+    previous: Option<&PreviousCommand>,
+    dt: Option<f64>,
+) -> Command {
+    let n = robot.model.dof();
+    let governor = governor_for(robot, previous);
     let arm = human_arm(robot, joints);
     let mut targets = robot.config.home.clone();
     let mut confident = vec![true; n];
@@ -143,24 +211,94 @@ pub fn joint_command(
         targets[i] = m.offset + m.sign * m.scale * angle;
         confident[i] = conf >= MIN_DRIVING_CONFIDENCE;
     }
-    let out = governor.step(&targets, &confident, dt.unwrap_or(0.0));
-    let mut status: Vec<String> = Intervention::ALL
+    govern(robot, governor, &targets, &confident, dt, &[])
+}
+
+/// Cartesian mode: DLS IK (warm-started from the last command) towards the scaled wrist,
+/// slowed as the Jacobian's condition number rises from 17 and stopped at 30.
+pub fn cartesian_command(
+    robot: &Robot,
+    joints: &[Joint],
+    previous: Option<&PreviousCommand>,
+    dt: Option<f64>,
+) -> Option<Command> {
+    let c = robot.config.cartesian.as_ref()?;
+    let governor = governor_for(robot, previous);
+    let start = governor.state().positions.clone();
+    let n = start.len();
+    let side: Side = robot.config.arm.into();
+    let (s_name, w_name) = match side {
+        Side::Left => ("left_shoulder", "left_wrist"),
+        Side::Right => ("right_shoulder", "right_wrist"),
+    };
+    let get = |name| find(joints, name);
+    let torso = match (
+        get("left_shoulder"),
+        get("right_shoulder"),
+        get("left_hip"),
+        get("right_hip"),
+    ) {
+        (Some(a), Some(b), Some(c), Some(d)) => torso_frame(&v(a), &v(b), &v(c), &v(d)),
+        _ => None,
+    };
+    let (Some(frame), Some(s), Some(w)) = (torso, get(s_name), get(w_name)) else {
+        return Some(govern(
+            robot,
+            governor,
+            &vec![f64::NAN; n],
+            &vec![false; n],
+            dt,
+            &[],
+        ));
+    };
+    let confident =
+        driving_confidence(Some(s)).min(driving_confidence(Some(w))) >= MIN_DRIVING_CONFIDENCE;
+    let rel = frame.transpose() * (v(w) - v(s));
+    let rotation = nalgebra::Matrix3::from_fn(|i, j| c.rotation[i][j]);
+    let target =
+        nalgebra::Point3::from(nalgebra::Vector3::from(c.origin) + rotation * rel * c.scale);
+    let Ok(solution) = solve_position(&robot.model, &target, &start, &IkOptions::default()) else {
+        return Some(govern(
+            robot,
+            governor,
+            &vec![f64::NAN; n],
+            &vec![false; n],
+            dt,
+            &[],
+        ));
+    };
+    let mut extra = Vec::new();
+    if !solution.reached {
+        extra.push("unreachable");
+    }
+    let condition = position_jacobian(&robot.model, &solution.q)
+        .ok()
+        .map(|j| {
+            let sv = j.singular_values();
+            sv.max() / sv.min().max(1e-12)
+        })
+        .unwrap_or(f64::INFINITY);
+    let scale =
+        ((STOP_CONDITION - condition) / (STOP_CONDITION - SLOWDOWN_CONDITION)).clamp(0.0, 1.0);
+    if scale < 1.0 {
+        extra.push(if scale == 0.0 {
+            "singularity_stop"
+        } else {
+            "singularity_slowdown"
+        });
+    }
+    let targets: Vec<f64> = start
         .iter()
-        .filter(|k| out.interventions.iter().any(|v| v.contains(k)))
-        .map(|k| k.as_str().to_string())
+        .zip(&solution.q)
+        .map(|(q0, q1)| q0 + (q1 - q0) * scale)
         .collect();
-    if out.held.iter().any(|h| *h) {
-        status.push("held".to_string());
-    }
-    if status.is_empty() {
-        status.push("ok".to_string());
-    }
-    Command {
-        robot: robot.name.clone(),
-        joint_names: model.joints.iter().map(|j| j.name.clone()).collect(),
-        positions: out.state.positions,
-        velocities: out.state.velocities,
-        status,
-        limited_by: out.interventions,
-    }
+    let hold = !confident || scale == 0.0;
+    Some(govern(
+        robot,
+        governor,
+        &targets,
+        &vec![!hold; n],
+        dt,
+        &extra,
+    ))
 }

@@ -45,7 +45,11 @@ pub async fn list_robots(State(state): State<AppState>) -> Json<RobotsResponse> 
         .map(|r| RobotInfo {
             name: r.name.clone(),
             arm: r.config.arm,
-            modes: vec!["joint"],
+            modes: if r.config.cartesian.is_some() {
+                vec!["joint", "cartesian"]
+            } else {
+                vec!["joint"]
+            },
             joints: r
                 .model
                 .joints
