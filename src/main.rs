@@ -38,6 +38,14 @@ enum Command {
     },
     /// Time the pipeline against the bare ONNX sessions on the same frames.
     Bench(bench::BenchArgs),
+    /// Time retargeting + governor per frame, in process, for each robot and mode.
+    BenchRobot {
+        /// Frames timed per robot and mode.
+        #[arg(long, default_value_t = 20_000)]
+        frames: usize,
+        #[command(flatten)]
+        common: CommonArgs,
+    },
     /// Score the occlusion-fill methods on the IK hold-out sets (docs/ik.md).
     IkEval {
         /// Hold-out sets written by tools/ik_data.py.
@@ -226,6 +234,68 @@ async fn pose(image: PathBuf, common: CommonArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+fn bench_robot(frames: usize, common: &CommonArgs) -> anyhow::Result<()> {
+    use posebridge::ik::fill::{Joint, JointSource};
+    use posebridge::robot::registry::RobotRegistry;
+    use posebridge::robot::retarget::{command, PreviousCommand, RetargetMode};
+    let config = common.config()?;
+    let registry = RobotRegistry::load(&config.robots_dir())?;
+    let joint = |name: &'static str, x: f32, y: f32, z: f32| Joint {
+        name,
+        x,
+        y,
+        z,
+        visibility: 0.95,
+        source: JointSource::Detected,
+        confidence: None,
+        clamped: false,
+    };
+    println!("| robot | mode | µs per frame (retarget + governor) |");
+    println!("|---|---|---|");
+    for robot in registry.robots.values() {
+        for mode in [RetargetMode::Joint, RetargetMode::Cartesian] {
+            let mut previous = PreviousCommand {
+                positions: robot.config.home.clone(),
+                velocities: None,
+                timestamp: 0.0,
+            };
+            let started = std::time::Instant::now();
+            let mut done = 0;
+            for i in 0..frames {
+                // A wrist moving in a circle: a new target every frame.
+                let a = i as f32 * 0.05;
+                let joints = [
+                    joint("left_shoulder", 0.2, -0.5, 0.0),
+                    joint("right_shoulder", -0.2, -0.5, 0.0),
+                    joint("left_hip", 0.1, 0.0, 0.0),
+                    joint("right_hip", -0.1, 0.0, 0.0),
+                    joint("right_elbow", -0.22, -0.3, -0.2),
+                    joint(
+                        "right_wrist",
+                        -0.25 + 0.1 * a.cos(),
+                        -0.35 + 0.1 * a.sin(),
+                        -0.45,
+                    ),
+                ];
+                let Some(c) = command(robot, mode, &joints, Some(&previous), Some(0.033)) else {
+                    break;
+                };
+                previous = PreviousCommand {
+                    positions: c.positions,
+                    velocities: Some(c.velocities),
+                    timestamp: 0.0,
+                };
+                done += 1;
+            }
+            if done > 0 {
+                let us = started.elapsed().as_secs_f64() * 1e6 / done as f64;
+                println!("| {} | {mode:?} | {us:.1} |", robot.name);
+            }
+        }
+    }
+    Ok(())
+}
+
 fn ik_eval(sets: &[PathBuf], threshold: f32, common: &CommonArgs) -> anyhow::Result<()> {
     use posebridge::ik::eval::{evaluate, Dataset};
     use posebridge::runtime::{library, manifest::Manifest, session::Model};
@@ -379,6 +449,7 @@ fn main() {
                 threshold,
                 common,
             } => ik_eval(&sets, threshold, &common),
+            Command::BenchRobot { frames, common } => bench_robot(frames, &common),
         }
     });
     if let Err(e) = result {
