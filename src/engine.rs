@@ -21,7 +21,7 @@ use crate::pose::pipeline::{
     PoseError, PoseOptions, PosePipeline, DETECTOR_OUTPUTS, LANDMARK_OUTPUTS,
 };
 use crate::pose::topology::LANDMARK_NAMES;
-use crate::robot::registry::RobotRegistry;
+use crate::robot::registry::{ArmSide, RobotRegistry};
 use crate::robot::retarget::{command as retarget, Command};
 use crate::runtime::manifest::{Manifest, ModelEntry};
 use crate::runtime::session::{Model, SessionOptions};
@@ -426,13 +426,26 @@ impl Engine {
                     (Some(now), Some(p)) => Some(now - p.timestamp),
                     _ => None,
                 };
-                let command = retarget(r, request.mode, &joints, request.previous.as_ref(), dt)
-                    .ok_or_else(|| {
-                        EngineError::InvalidInput(InvalidInput {
-                            field: "mode".to_string(),
-                            message: format!("robot {} has no {:?} mode", r.name, request.mode),
-                        })
-                    })?;
+                let side = match r.config.arm {
+                    ArmSide::Left => 0,
+                    ArmSide::Right => 1,
+                };
+                let reference =
+                    arm_bones(&valid.frame, self.config.ik.threshold, valid.bones[side]);
+                let command = retarget(
+                    r,
+                    request.mode,
+                    &joints,
+                    request.previous.as_ref(),
+                    dt,
+                    &reference,
+                )
+                .ok_or_else(|| {
+                    EngineError::InvalidInput(InvalidInput {
+                        field: "mode".to_string(),
+                        message: format!("robot {} has no {:?} mode", r.name, request.mode),
+                    })
+                })?;
                 for kind in command.status.iter().filter(|s| *s != "ok") {
                     self.metrics
                         .safety_interventions

@@ -235,7 +235,7 @@ async fn pose(image: PathBuf, common: CommonArgs) -> anyhow::Result<()> {
 }
 
 fn bench_robot(frames: usize, common: &CommonArgs) -> anyhow::Result<()> {
-    use posebridge::ik::fill::{Joint, JointSource};
+    use posebridge::ik::fill::{Joint, JointSource, MEAN_BONES};
     use posebridge::robot::registry::RobotRegistry;
     use posebridge::robot::retarget::{command, PreviousCommand, RetargetMode};
     let config = common.config()?;
@@ -277,7 +277,14 @@ fn bench_robot(frames: usize, common: &CommonArgs) -> anyhow::Result<()> {
                         -0.45,
                     ),
                 ];
-                let Some(c) = command(robot, mode, &joints, Some(&previous), Some(0.033)) else {
+                let Some(c) = command(
+                    robot,
+                    mode,
+                    &joints,
+                    Some(&previous),
+                    Some(0.033),
+                    &MEAN_BONES,
+                ) else {
                     break;
                 };
                 previous = PreviousCommand {

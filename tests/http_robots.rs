@@ -206,3 +206,50 @@ async fn cartesian_mode_converges_to_the_scaled_wrist_within_limits() {
         "tip {tip:?}, target {target:?}"
     );
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_arm_with_implausible_bones_holds_the_robot() {
+    let server = common::serve(common::test_config(), true).await;
+    let client = Client::new();
+    let home = home(&client, &server).await;
+    // Given bones of 0.30 / 0.26 m, but the detected wrist is 0.7 m from the elbow: a
+    // swapped joint or another person's hand, not this arm.
+    let mut b = body(
+        0.95,
+        json!({"previous": {"positions": home, "timestamp": 1.0}, "timestamp": 1.033,
+        "bones": {"right": {"upper_arm": 0.30, "forearm": 0.26}}}),
+    );
+    b["keypoints"][5] = json!({"name": "right_wrist", "x": -0.25, "y": -0.3, "z": -0.9});
+    let r: Value = post(&client, &server, &b).await.json().await.unwrap();
+    let cmd = &r["command"];
+    let status: Vec<&str> = cmd["status"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s.as_str().unwrap())
+        .collect();
+    assert!(
+        status.contains(&"implausible") && status.contains(&"held"),
+        "{cmd}"
+    );
+    assert!(
+        cmd["velocities"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|v| v.as_f64().unwrap() == 0.0),
+        "{cmd}"
+    );
+    // The same frame with a plausible wrist moves.
+    b["keypoints"][5] = json!({"name": "right_wrist", "x": -0.25, "y": -0.35, "z": -0.45});
+    let r: Value = post(&client, &server, &b).await.json().await.unwrap();
+    assert!(
+        !r["command"]["status"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|s| s == "implausible"),
+        "{}",
+        r["command"]
+    );
+}

@@ -5,6 +5,7 @@ use serde::{Deserialize, Serialize};
 use super::human::{arm_angles, torso_frame, ArmAngles, ArmKeypoints};
 use super::kinematics::{position_jacobian, solve_position, IkOptions};
 use super::registry::{HumanAngle, Robot};
+use crate::ik::bones::ArmBones;
 use crate::ik::fill::{Joint, JointSource};
 use crate::ik::mlp::Side;
 use crate::safety::governor::{Governor, GovernorOptions, Intervention, JointLimits, JointState};
@@ -167,16 +168,59 @@ fn govern(
     }
 }
 
+/// A measured bone this far from the reference (as a ratio either way) is not a person's
+/// arm: a swapped joint, a depth glitch, another person's hand.
+pub const BONE_TOLERANCE: f64 = 1.3;
+
+/// Whether the driving arm's measured bones are within [`BONE_TOLERANCE`] of `reference`.
+/// Missing joints are not implausible (they hold by confidence instead).
+///
+/// ```text
+/// measured 0.30 vs reference 0.30 → plausible; 0.39 (×1.3) → plausible; 0.40 → not
+/// ```
+pub fn plausible(robot: &Robot, joints: &[Joint], reference: &ArmBones) -> bool {
+    let side: Side = robot.config.arm.into();
+    let (s, e, w) = match side {
+        Side::Left => ("left_shoulder", "left_elbow", "left_wrist"),
+        Side::Right => ("right_shoulder", "right_elbow", "right_wrist"),
+    };
+    let (Some(s), Some(e), Some(w)) = (find(joints, s), find(joints, e), find(joints, w)) else {
+        return true;
+    };
+    let within = |measured: f64, reference: f64| {
+        let ratio = measured / reference;
+        ratio.is_finite() && (1.0 / BONE_TOLERANCE..=BONE_TOLERANCE).contains(&ratio)
+    };
+    within((v(e) - v(s)).norm(), reference.upper_arm as f64)
+        && within((v(w) - v(e)).norm(), reference.forearm as f64)
+}
+
 /// Retargets `joints` onto `robot` in `mode` and governs the result from `previous` (or
-/// from home at rest). `dt` is the time since `previous`; without it nothing moves.
-/// `None` when the robot does not offer `mode`.
+/// from home at rest). `dt` is the time since `previous`; without it nothing moves. An arm
+/// whose bones are implausible against `reference` holds the robot. `None` when the robot
+/// does not offer `mode`.
 pub fn command(
     robot: &Robot,
     mode: RetargetMode,
     joints: &[Joint],
     previous: Option<&PreviousCommand>,
     dt: Option<f64>,
+    reference: &ArmBones,
 ) -> Option<Command> {
+    if !plausible(robot, joints, reference) {
+        let n = robot.model.dof();
+        if mode == RetargetMode::Cartesian && robot.config.cartesian.is_none() {
+            return None;
+        }
+        return Some(govern(
+            robot,
+            governor_for(robot, previous),
+            &vec![f64::NAN; n],
+            &vec![false; n],
+            dt,
+            &["implausible"],
+        ));
+    }
     match mode {
         RetargetMode::Joint => Some(joint_command(robot, joints, previous, dt)),
         RetargetMode::Cartesian => cartesian_command(robot, joints, previous, dt),
