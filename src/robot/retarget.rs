@@ -77,10 +77,7 @@ fn v(j: &Joint) -> nalgebra::Vector3<f64> {
 /// arm (shoulder, elbow) and forearm (elbow, wrist).
 fn human_arm(robot: &Robot, joints: &[Joint]) -> Option<(ArmAngles, f64, f64)> {
     let side: Side = robot.config.arm.into();
-    let (s, e, w) = match side {
-        Side::Left => ("left_shoulder", "left_elbow", "left_wrist"),
-        Side::Right => ("right_shoulder", "right_elbow", "right_wrist"),
-    };
+    let (s, e, w) = arm_names(robot);
     let get = |n| find(joints, n);
     let (ls, rs, lh, rh) = (
         get("left_shoulder")?,
@@ -136,6 +133,27 @@ fn governor_for(robot: &Robot, previous: Option<&PreviousCommand>) -> Governor {
     Governor::resume(limits, GovernorOptions::default(), &start)
 }
 
+/// Holds every joint (each decelerates to rest), with `extra` status flags.
+fn hold_all(robot: &Robot, governor: Governor, dt: Option<f64>, extra: &[&str]) -> Command {
+    let n = robot.model.dof();
+    govern(
+        robot,
+        governor,
+        &vec![f64::NAN; n],
+        &vec![false; n],
+        dt,
+        extra,
+    )
+}
+
+/// The driving arm's shoulder, elbow and wrist landmark names.
+fn arm_names(robot: &Robot) -> (&'static str, &'static str, &'static str) {
+    match Side::from(robot.config.arm) {
+        Side::Left => ("left_shoulder", "left_elbow", "left_wrist"),
+        Side::Right => ("right_shoulder", "right_elbow", "right_wrist"),
+    }
+}
+
 /// Governs `targets` and assembles the command; `extra` status flags are appended.
 fn govern(
     robot: &Robot,
@@ -179,11 +197,7 @@ pub const BONE_TOLERANCE: f64 = 1.3;
 /// measured 0.30 vs reference 0.30 → plausible; 0.39 (×1.3) → plausible; 0.40 → not
 /// ```
 pub fn plausible(robot: &Robot, joints: &[Joint], reference: &ArmBones) -> bool {
-    let side: Side = robot.config.arm.into();
-    let (s, e, w) = match side {
-        Side::Left => ("left_shoulder", "left_elbow", "left_wrist"),
-        Side::Right => ("right_shoulder", "right_elbow", "right_wrist"),
-    };
+    let (s, e, w) = arm_names(robot);
     let (Some(s), Some(e), Some(w)) = (find(joints, s), find(joints, e), find(joints, w)) else {
         return true;
     };
@@ -208,15 +222,12 @@ pub fn command(
     reference: &ArmBones,
 ) -> Option<Command> {
     if !plausible(robot, joints, reference) {
-        let n = robot.model.dof();
         if mode == RetargetMode::Cartesian && robot.config.cartesian.is_none() {
             return None;
         }
-        return Some(govern(
+        return Some(hold_all(
             robot,
             governor_for(robot, previous),
-            &vec![f64::NAN; n],
-            &vec![false; n],
             dt,
             &["implausible"],
         ));
@@ -270,11 +281,7 @@ pub fn cartesian_command(
     let governor = governor_for(robot, previous);
     let start = governor.state().positions.clone();
     let n = start.len();
-    let side: Side = robot.config.arm.into();
-    let (s_name, w_name) = match side {
-        Side::Left => ("left_shoulder", "left_wrist"),
-        Side::Right => ("right_shoulder", "right_wrist"),
-    };
+    let (s_name, _, w_name) = arm_names(robot);
     let get = |name| find(joints, name);
     let torso = match (
         get("left_shoulder"),
@@ -286,14 +293,7 @@ pub fn cartesian_command(
         _ => None,
     };
     let (Some(frame), Some(s), Some(w)) = (torso, get(s_name), get(w_name)) else {
-        return Some(govern(
-            robot,
-            governor,
-            &vec![f64::NAN; n],
-            &vec![false; n],
-            dt,
-            &[],
-        ));
+        return Some(hold_all(robot, governor, dt, &[]));
     };
     let confident =
         driving_confidence(Some(s)).min(driving_confidence(Some(w))) >= MIN_DRIVING_CONFIDENCE;
@@ -302,14 +302,7 @@ pub fn cartesian_command(
     let target =
         nalgebra::Point3::from(nalgebra::Vector3::from(c.origin) + rotation * rel * c.scale);
     let Ok(solution) = solve_position(&robot.model, &target, &start, &IkOptions::default()) else {
-        return Some(govern(
-            robot,
-            governor,
-            &vec![f64::NAN; n],
-            &vec![false; n],
-            dt,
-            &[],
-        ));
+        return Some(hold_all(robot, governor, dt, &[]));
     };
     let mut extra = Vec::new();
     if !solution.reached {
