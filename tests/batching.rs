@@ -136,7 +136,12 @@ async fn overload_is_refused_with_429_and_retry_after() {
     let mut config = common::test_config();
     config.server.max_in_flight = 1;
     let server = common::serve(config, true).await;
-    let client = reqwest::Client::new();
+    // A fresh connection per request: a 429 is sent before the body is read and the
+    // connection closed, which a pooled client could otherwise reuse.
+    let client = reqwest::Client::builder()
+        .pool_max_idle_per_host(0)
+        .build()
+        .unwrap();
     let calls: Vec<_> = (0..12)
         .map(|_| {
             let (client, url) = (client.clone(), server.url("/v1/frames"));

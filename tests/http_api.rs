@@ -51,7 +51,9 @@ async fn every_bad_body_gets_its_status_and_the_server_goes_on() {
     config.server.max_body_bytes = 128 * 1024;
     config.pose.max_pixels = 100_000;
     let server = common::serve(config, true).await;
-    let client = Client::new();
+    // A fresh connection per request: after refusing a body unread the server closes the
+    // connection, and a pooled client could otherwise reuse the closed socket.
+    let client = Client::builder().pool_max_idle_per_host(0).build().unwrap();
     let frames = server.url("/v1/frames");
 
     let raw = |media_type: &str, body: Vec<u8>| {
