@@ -21,8 +21,9 @@ use crate::pose::pipeline::{
     PoseError, PoseOptions, PosePipeline, DETECTOR_OUTPUTS, LANDMARK_OUTPUTS,
 };
 use crate::pose::topology::LANDMARK_NAMES;
-use crate::robot::registry::{ArmSide, RobotRegistry};
-use crate::robot::retarget::{command as retarget, Command};
+use crate::robot::registry::{ArmSide, Robot, RobotRegistry};
+use crate::robot::request::CommandSpec;
+use crate::robot::retarget::{command as retarget, governor_for, Command, Inputs};
 use crate::runtime::manifest::{Manifest, ModelEntry};
 use crate::runtime::session::{Model, SessionOptions};
 use crate::runtime::{library, RuntimeError};
@@ -107,6 +108,9 @@ pub struct FrameAnalysis {
     pub width: u32,
     pub height: u32,
     pub people: Vec<Person>,
+    /// The governed robot command from the first person, when the request named a robot.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub command: Option<Command>,
     pub timings_ms: StageTimings,
 }
 
@@ -397,6 +401,58 @@ impl Engine {
         Ok(joints)
     }
 
+    /// A robot by name, or `UnknownRobot`.
+    pub fn robot(&self, name: &str) -> Result<&Robot, EngineError> {
+        self.robots
+            .get(name)
+            .ok_or_else(|| EngineError::UnknownRobot {
+                name: name.to_string(),
+            })
+    }
+
+    /// Counts a command's interventions and flags.
+    pub fn count_interventions(&self, command: &Command) {
+        for kind in command.status.iter().filter(|s| *s != "ok") {
+            self.metrics
+                .safety_interventions
+                .with_label_values(&[kind])
+                .inc();
+        }
+    }
+
+    /// The stateless command for one frame's joints: governed from `spec.previous` (or from
+    /// home at rest), checked for plausibility against the frame's bones.
+    fn command(
+        &self,
+        robot: &Robot,
+        spec: &CommandSpec,
+        joints: &[Joint],
+        frame: &Frame,
+        bones: [Option<ArmBones>; 2],
+        previous_joints: Option<&[Joint]>,
+    ) -> Result<Command, EngineError> {
+        let side = match robot.config.arm {
+            ArmSide::Left => 0,
+            ArmSide::Right => 1,
+        };
+        let reference = arm_bones(frame, self.config.ik.threshold, bones[side]);
+        let mut governor = governor_for(robot, spec.previous);
+        let inputs = Inputs {
+            joints,
+            previous_joints,
+            dt: spec.dt(),
+            reference: &reference,
+        };
+        let command = retarget(robot, spec.mode, &mut governor, &inputs).ok_or_else(|| {
+            EngineError::InvalidInput(InvalidInput {
+                field: "mode".to_string(),
+                message: format!("robot {} has no {:?} mode", robot.name, spec.mode),
+            })
+        })?;
+        self.count_interventions(&command);
+        Ok(command)
+    }
+
     /// Validates 3D keypoints and fills their occluded arm joints.
     pub async fn fill_keypoints(
         &self,
@@ -405,14 +461,11 @@ impl Engine {
     ) -> Result<KeypointsResult, EngineError> {
         let started = Instant::now();
         let valid = request.validate()?;
-        let robot = match &request.robot {
-            Some(name) => Some(
-                self.robots
-                    .get(name)
-                    .ok_or_else(|| EngineError::UnknownRobot { name: name.clone() })?,
-            ),
-            None => None,
-        };
+        let robot = request
+            .robot
+            .as_deref()
+            .map(|name| self.robot(name))
+            .transpose()?;
         let joints = self
             .fill_frame(
                 &valid.frame,
@@ -421,39 +474,14 @@ impl Engine {
             )
             .await?;
         let command = match robot {
-            Some(r) => {
-                let dt = match (request.timestamp, &request.previous) {
-                    (Some(now), Some(p)) => Some(now - p.timestamp),
-                    _ => None,
-                };
-                let side = match r.config.arm {
-                    ArmSide::Left => 0,
-                    ArmSide::Right => 1,
-                };
-                let reference =
-                    arm_bones(&valid.frame, self.config.ik.threshold, valid.bones[side]);
-                let command = retarget(
-                    r,
-                    request.mode,
-                    &joints,
-                    request.previous.as_ref(),
-                    dt,
-                    &reference,
-                )
-                .ok_or_else(|| {
-                    EngineError::InvalidInput(InvalidInput {
-                        field: "mode".to_string(),
-                        message: format!("robot {} has no {:?} mode", r.name, request.mode),
-                    })
-                })?;
-                for kind in command.status.iter().filter(|s| *s != "ok") {
-                    self.metrics
-                        .safety_interventions
-                        .with_label_values(&[kind])
-                        .inc();
-                }
-                Some(command)
-            }
+            Some(r) => Some(self.command(
+                r,
+                &request.command_spec(&r.name),
+                &joints,
+                &valid.frame,
+                valid.bones,
+                valid.previous_joints.as_deref(),
+            )?),
             None => None,
         };
         let total = started.elapsed();
@@ -475,8 +503,12 @@ impl Engine {
         _admission: &Admission,
         bytes: bytes::Bytes,
         format: FrameFormat,
+        spec: Option<&CommandSpec<'_>>,
     ) -> Result<FrameAnalysis, EngineError> {
         let started = Instant::now();
+        // Refuse a bad robot request before paying for inference.
+        let robot = spec.map(|s| self.robot(s.robot)).transpose()?;
+        let previous_joints = spec.map(|s| s.validate()).transpose()?.flatten();
         let deadline = started + self.config.request_timeout();
         let max_pixels = self.config.pose.max_pixels;
         let image = tokio::task::spawn_blocking(move || decode(&bytes, format, max_pixels))
@@ -489,7 +521,8 @@ impl Engine {
         let (people, t) = self.pose.estimate(image.clone(), deadline).await?;
         let ik_started = Instant::now();
         let mut out = Vec::with_capacity(people.len());
-        for p in &people {
+        let mut command = None;
+        for (k, p) in people.iter().enumerate() {
             let frame: Frame = std::array::from_fn(|i| {
                 Some(Observed {
                     position: Point::from(p.world[i]),
@@ -497,7 +530,24 @@ impl Engine {
                 })
             });
             let joints = self.fill_frame(&frame, [None, None], deadline).await?;
+            if let (0, Some(r), Some(s)) = (k, robot, spec) {
+                command = Some(self.command(
+                    r,
+                    s,
+                    &joints,
+                    &frame,
+                    [None, None],
+                    previous_joints.as_deref(),
+                )?);
+            }
             out.push(person(p, image.width, image.height, joints));
+        }
+        // Nobody in view: the robot holds, decelerating from its previous command.
+        if let (None, Some(r), Some(s)) = (&command, robot, spec) {
+            let mut governor = governor_for(r, s.previous);
+            let held = crate::robot::retarget::hold_all(r, &mut governor, s.dt(), &[]);
+            self.count_interventions(&held);
+            command = Some(held);
         }
         let ik_time = ik_started.elapsed();
         let total = started.elapsed();
@@ -526,6 +576,7 @@ impl Engine {
             width: image.width,
             height: image.height,
             people: out,
+            command,
             timings_ms: timings,
         })
     }

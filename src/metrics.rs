@@ -185,13 +185,8 @@ impl Metrics {
         for kind in crate::safety::governor::Intervention::ALL {
             m.safety_interventions.with_label_values(&[kind.as_str()]);
         }
-        for kind in [
-            "held",
-            "unreachable",
-            "singularity_slowdown",
-            "singularity_stop",
-        ] {
-            m.safety_interventions.with_label_values(&[kind]);
+        for flag in crate::robot::retarget::Flag::ALL {
+            m.safety_interventions.with_label_values(&[flag.as_str()]);
         }
         for source in ["ik_geometric", "ik_mlp", "held"] {
             m.ik_fills.with_label_values(&[source]);

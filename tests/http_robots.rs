@@ -22,10 +22,20 @@ fn body(elbow_visibility: f64, extra: Value) -> Value {
     b
 }
 
+/// The UR5e's entry in `GET /v1/robots`.
+fn ur5e(robots: &Value) -> &Value {
+    robots["robots"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|r| r["name"] == "ur5e")
+        .unwrap()
+}
+
 /// The robot's home pose, as the server lists it.
 async fn home(client: &Client, server: &common::Server) -> Vec<f64> {
     let robots: Value = common::get_json(client, server, "/v1/robots").await;
-    robots["robots"][0]["joints"]
+    ur5e(&robots)["joints"]
         .as_array()
         .unwrap()
         .iter()
@@ -47,8 +57,15 @@ async fn post(client: &Client, server: &common::Server, b: &Value) -> reqwest::R
 async fn robots_are_listed_with_limits() {
     let server = common::serve(common::test_config(), true).await;
     let robots: Value = common::get_json(&Client::new(), &server, "/v1/robots").await;
-    let ur = &robots["robots"][0];
-    assert_eq!(ur["name"], "ur5e");
+    let ur = ur5e(&robots);
+    let so = robots["robots"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|r| r["name"] == "so101")
+        .expect("the 5-DOF arm with a gripper is shipped");
+    assert_eq!(so["joints"][5]["name"], "gripper");
+    assert_eq!(so["modes"], json!(["joint", "cartesian"]));
     assert_eq!(ur["joints"].as_array().unwrap().len(), 6);
     assert_eq!(ur["joints"][2]["name"], "elbow_joint");
     assert!(ur["joints"][0]["acceleration"].as_f64().unwrap() > 0.0);
@@ -252,4 +269,129 @@ async fn an_arm_with_implausible_bones_holds_the_robot() {
         "{}",
         r["command"]
     );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_keypoint_that_moved_faster_than_a_person_holds_the_robot() {
+    let server = common::serve(common::test_config(), true).await;
+    let client = Client::new();
+    let home = home(&client, &server).await;
+    // 33 ms ago the right wrist was 0.5 m lower: 15 m/s, beyond any operator.
+    let previous = |wrist_y: f64| {
+        json!({"previous": {"positions": home, "timestamp": 1.0, "keypoints": [
+            {"name": "right_wrist", "x": -0.25, "y": wrist_y, "z": -0.45}]}, "timestamp": 1.033})
+    };
+    let r: Value = post(&client, &server, &body(0.95, previous(0.15)))
+        .await
+        .json()
+        .await
+        .unwrap();
+    let status = r["command"]["status"].as_array().unwrap().clone();
+    assert!(
+        status.contains(&json!("implausible_speed")) && status.contains(&json!("held")),
+        "{status:?}"
+    );
+    // 3 cm: a plausible move, the robot follows.
+    let r: Value = post(&client, &server, &body(0.95, previous(-0.32)))
+        .await
+        .json()
+        .await
+        .unwrap();
+    assert!(
+        !r["command"]["status"]
+            .as_array()
+            .unwrap()
+            .contains(&json!("implausible_speed")),
+        "{}",
+        r["command"]
+    );
+    // Garbage in the previous keypoints is refused, naming the field.
+    let mut b = body(0.95, previous(0.15));
+    b["previous"]["keypoints"][0]["z"] = json!(1e6);
+    let r = post(&client, &server, &b).await;
+    assert_eq!(r.status(), StatusCode::UNPROCESSABLE_ENTITY);
+    let err: Value = r.json().await.unwrap();
+    assert_eq!(err["field"], "previous.keypoints[0].z");
+    let text = common::metrics_text(&client, &server).await;
+    assert!(
+        text.contains(r#"posebridge_safety_interventions_total{kind="implausible_speed"} 1"#),
+        "counted once"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn frames_carry_a_command_for_the_named_robot() {
+    let server = common::serve(common::test_config(), true).await;
+    let client = Client::new();
+    let image = common::fixture("astronaut.jpg");
+    let post_frame = |query: &'static str| {
+        client
+            .post(server.url(&format!("/v1/frames{query}")))
+            .header("content-type", "image/jpeg")
+            .body(image.clone())
+            .send()
+    };
+    let r: Value = post_frame("?robot=so101&mode=cartesian")
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    let cmd = &r["command"];
+    assert_eq!(cmd["robot"], "so101");
+    assert_eq!(cmd["joint_names"].as_array().unwrap().len(), 6);
+    assert!(!r["people"].as_array().unwrap().is_empty());
+    // Without a robot there is no command.
+    let r: Value = post_frame("").await.unwrap().json().await.unwrap();
+    assert!(r.get("command").is_none());
+    for (query, status, field) in [
+        ("?robot=so102", StatusCode::NOT_FOUND, "robot"),
+        (
+            "?robot=so101&mode=sideways",
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "mode",
+        ),
+        (
+            "?robot=so101&timestamp=soon",
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "timestamp",
+        ),
+        ("?robt=so101", StatusCode::UNPROCESSABLE_ENTITY, "robt"),
+    ] {
+        let r = post_frame(query).await.unwrap();
+        assert_eq!(r.status(), status, "{query}");
+        let err: Value = r.json().await.unwrap();
+        assert_eq!(err["field"], field, "{query}: {err}");
+    }
+    // Multipart with the previous command: governed from there, 33 ms on.
+    let home: Vec<f64> = vec![0.0; 6];
+    let form = reqwest::multipart::Form::new()
+        .part(
+            "image",
+            reqwest::multipart::Part::bytes(image.clone())
+                .mime_str("image/jpeg")
+                .unwrap(),
+        )
+        .text(
+            "previous",
+            json!({"positions": home, "timestamp": 5.0}).to_string(),
+        );
+    let r: Value = client
+        .post(server.url("/v1/frames?robot=so101&timestamp=5.033"))
+        .multipart(form)
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    let v = r["command"]["velocities"].as_array().unwrap();
+    assert!(
+        v.iter().any(|v| v.as_f64().unwrap() != 0.0),
+        "moved from the previous command: {}",
+        r["command"]
+    );
+    assert!(v
+        .iter()
+        .all(|v| v.as_f64().unwrap().abs() <= 20.0 * 0.033 + 1e-9));
 }

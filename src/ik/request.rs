@@ -88,9 +88,21 @@ fn invalid(field: impl Into<String>, message: impl Into<String>) -> InvalidInput
 pub struct Validated {
     pub frame: Frame,
     pub bones: [Option<ArmBones>; 2],
+    /// `previous.keypoints`, for the robot's speed check.
+    pub previous_joints: Option<Vec<crate::ik::fill::Joint>>,
 }
 
 impl KeypointsRequest {
+    /// The robot part of the request.
+    pub fn command_spec<'a>(&'a self, robot: &'a str) -> crate::robot::request::CommandSpec<'a> {
+        crate::robot::request::CommandSpec {
+            robot,
+            mode: self.mode,
+            timestamp: self.timestamp,
+            previous: self.previous.as_ref(),
+        }
+    }
+
     /// Checks every rule; the first violation is returned.
     ///
     /// ```
@@ -167,33 +179,15 @@ impl KeypointsRequest {
                 }
             }
         }
-        if let Some(t) = self.timestamp.filter(|t| !t.is_finite()) {
-            return Err(invalid(
-                "timestamp",
-                format!("{t} is not a finite number of seconds"),
-            ));
-        }
-        if let Some(p) = &self.previous {
-            if !p.timestamp.is_finite() {
-                return Err(invalid(
-                    "previous.timestamp",
-                    "must be a finite number of seconds",
-                ));
-            }
-            if let Some(i) = p.positions.iter().position(|v| !v.is_finite()) {
-                return Err(invalid(
-                    format!("previous.positions[{i}]"),
-                    "must be finite",
-                ));
-            }
-            if let Some(i) = p.velocities.iter().flatten().position(|v| !v.is_finite()) {
-                return Err(invalid(
-                    format!("previous.velocities[{i}]"),
-                    "must be finite",
-                ));
-            }
-        }
-        Ok(Validated { frame, bones })
+        let previous_joints = match &self.robot {
+            Some(robot) => self.command_spec(robot).validate()?,
+            None => None,
+        };
+        Ok(Validated {
+            frame,
+            bones,
+            previous_joints,
+        })
     }
 }
 

@@ -14,6 +14,16 @@
 //! - internal rotation ρ: the forearm plane turned about the upper arm. With the arm frame
 //!   R = Rx(−φ)·Rz(−α), f = R·Ry(ρ)·(0, cos θ, −sin θ); 0 with the forearm pointing forward
 //!   when the arm hangs, positive turning the hand towards the body.
+//!
+//! **Wrist angles**, where the hand's index and pinky knuckles are known (BlazePose's own
+//! `*_index`/`*_pinky`, or a hand model's MCPs). The forearm frame is G = R·Ry(ρ)·Rx(−θ)
+//! (its y axis is the forearm); in it the neutral hand continues the forearm with the palm
+//! facing −x (towards the body when the forearm points forward) and the thumb towards −z.
+//! The hand frame is H = G·Ry(π)·Rz(β)·Rx(−γ):
+//! - pronation π: the palm turned about the forearm; positive turns the palm down when the
+//!   forearm points forward; ⊥ at θ = 0 (like ρ) and at β = ±π/2.
+//! - wrist flexion β: the hand bent towards the palm (palmar flexion), negative for extension.
+//! - deviation γ: the hand bent towards the thumb (radial), negative towards the pinky.
 
 use nalgebra::{Matrix3, Rotation3, Vector3};
 
@@ -44,6 +54,21 @@ pub struct ArmAngles {
     pub elbow_flexion: f64,
 }
 
+/// The wrist's angles (radians), conventions in the module docs.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct WristAngles {
+    pub flexion: f64,
+    pub deviation: f64,
+    pub pronation: f64,
+}
+
+/// The hand's index and pinky knuckles, world coordinates.
+#[derive(Clone, Copy, Debug)]
+pub struct HandKeypoints {
+    pub index: V,
+    pub pinky: V,
+}
+
 /// The torso frame's axes as the columns of a rotation (world ← torso); `None` when the
 /// shoulders coincide or the trunk is parallel to them.
 pub fn torso_frame(
@@ -64,8 +89,15 @@ fn arm_frame(flexion: f64, abduction: f64) -> Rotation3<f64> {
         * Rotation3::from_axis_angle(&V::z_axis(), -abduction)
 }
 
-/// The arm's angles; `None` for degenerate input (coincident joints, no torso frame).
-pub fn arm_angles(k: &ArmKeypoints) -> Option<ArmAngles> {
+/// The forearm frame G for given arm angles (its y axis is the forearm).
+fn forearm_frame(a: &ArmAngles) -> Rotation3<f64> {
+    arm_frame(a.flexion, a.abduction)
+        * Rotation3::from_axis_angle(&V::y_axis(), a.internal_rotation)
+        * Rotation3::from_axis_angle(&V::x_axis(), -a.elbow_flexion)
+}
+
+/// World → the (mirrored) torso coordinates both arms share.
+fn torso_coordinates(k: &ArmKeypoints) -> Option<impl Fn(V) -> V> {
     let frame = torso_frame(
         &k.left_shoulder,
         &k.right_shoulder,
@@ -76,7 +108,47 @@ pub fn arm_angles(k: &ArmKeypoints) -> Option<ArmAngles> {
         Side::Left => V::new(1.0, 1.0, 1.0),
         Side::Right => V::new(-1.0, 1.0, 1.0),
     };
-    let to_torso = |v: V| (frame.transpose() * v).component_mul(&mirror);
+    Some(move |v: V| (frame.transpose() * v).component_mul(&mirror))
+}
+
+/// The wrist's angles given the arm's; `None` for degenerate input (coincident knuckles,
+/// a hand folded onto the forearm's axis).
+///
+/// ```
+/// use posebridge::robot::human::*;
+/// use nalgebra::Rotation3;
+/// let arm = ArmAngles { flexion: 0.0, abduction: 0.0, internal_rotation: 0.0, elbow_flexion: 1.2 };
+/// let wrist = WristAngles { flexion: 0.4, deviation: -0.2, pronation: 0.7 };
+/// let (k, hand) = synthesize_hand(Side::Right, &arm, &wrist, &Rotation3::identity());
+/// let got = wrist_angles(&k, &arm, &hand).unwrap();
+/// assert!((got.flexion - 0.4).abs() < 1e-9 && (got.pronation - 0.7).abs() < 1e-9);
+/// ```
+pub fn wrist_angles(
+    k: &ArmKeypoints,
+    arm: &ArmAngles,
+    hand: &HandKeypoints,
+) -> Option<WristAngles> {
+    let to_torso = torso_coordinates(k)?;
+    let g = forearm_frame(arm).inverse();
+    let (i, p) = (
+        g * to_torso(hand.index - k.wrist),
+        g * to_torso(hand.pinky - k.wrist),
+    );
+    let h = (i + p).try_normalize(1e-9)?;
+    // The palm normal: pinky × index points out of the palm (−x at neutral).
+    let n = p.cross(&i).try_normalize(1e-9)?;
+    let pronation = n.z.atan2(-n.x);
+    let h = Rotation3::from_axis_angle(&V::y_axis(), -pronation) * h;
+    Some(WristAngles {
+        flexion: (-h.x).atan2(h.y),
+        deviation: (-h.z).clamp(-1.0, 1.0).asin(),
+        pronation,
+    })
+}
+
+/// The arm's angles; `None` for degenerate input (coincident joints, no torso frame).
+pub fn arm_angles(k: &ArmKeypoints) -> Option<ArmAngles> {
+    let to_torso = torso_coordinates(k)?;
     let u = to_torso(k.elbow - k.shoulder).try_normalize(1e-9)?;
     let f = to_torso(k.wrist - k.elbow).try_normalize(1e-9)?;
     let abduction = u.x.clamp(-1.0, 1.0).asin();
@@ -131,6 +203,31 @@ pub fn synthesize(
     }
 }
 
+/// A standard arm (shoulders 0.4 m apart, bones 0.3 and 0.25 m) with a hand (knuckles
+/// 0.09 m past the wrist, 0.04 m apart) at the given angles, for tests and tools.
+pub fn synthesize_hand(
+    side: Side,
+    arm: &ArmAngles,
+    wrist: &WristAngles,
+    torso: &Rotation3<f64>,
+) -> (ArmKeypoints, HandKeypoints) {
+    let k = synthesize(side, arm, torso, 0.4, 0.3, 0.25);
+    let h = forearm_frame(arm)
+        * Rotation3::from_axis_angle(&V::y_axis(), wrist.pronation)
+        * Rotation3::from_axis_angle(&V::z_axis(), wrist.flexion)
+        * Rotation3::from_axis_angle(&V::x_axis(), -wrist.deviation);
+    let sign = match side {
+        Side::Left => 1.0,
+        Side::Right => -1.0,
+    };
+    let world = |v: V| k.wrist + torso * (h * v).component_mul(&V::new(sign, 1.0, 1.0));
+    let hand = HandKeypoints {
+        index: world(V::new(0.0, 0.09, -0.02)),
+        pinky: world(V::new(0.0, 0.09, 0.02)),
+    };
+    (k, hand)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -177,6 +274,90 @@ mod tests {
         }
         println!("worst angle error over 4000 arms: {worst:e}°");
         assert!(worst < 0.5, "worst error {worst}°");
+    }
+
+    #[test]
+    fn known_wrist_angles_are_recovered_within_half_a_degree() {
+        let mut worst: f64 = 0.0;
+        let mut s: u64 = 5;
+        let mut rnd = |lo: f64, hi: f64| {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            lo + (hi - lo) * ((s >> 11) as f64 / (1u64 << 53) as f64)
+        };
+        for _ in 0..2000 {
+            let arm = ArmAngles {
+                flexion: rnd(-0.9, 2.9),
+                abduction: rnd(-0.5, 1.3),
+                internal_rotation: rnd(-1.2, 1.2),
+                elbow_flexion: rnd(0.2, 2.5),
+            };
+            // The human wrist's range of motion: flexion 80°, extension 70°, radial 20°,
+            // ulnar 30°, pronation and supination about 85° each.
+            let w = WristAngles {
+                flexion: rnd(-1.2, 1.4),
+                deviation: rnd(-0.5, 0.35),
+                pronation: rnd(-1.5, 1.5),
+            };
+            let torso =
+                Rotation3::from_euler_angles(rnd(-0.6, 0.6), rnd(-3.0, 3.0), rnd(-0.6, 0.6));
+            for side in [Side::Left, Side::Right] {
+                let (k, hand) = synthesize_hand(side, &arm, &w, &torso);
+                let measured = arm_angles(&k).unwrap();
+                let got = wrist_angles(&k, &measured, &hand).unwrap();
+                for (x, y) in [
+                    (got.flexion, w.flexion),
+                    (got.deviation, w.deviation),
+                    (got.pronation, w.pronation),
+                ] {
+                    worst = worst.max((x - y).abs().to_degrees());
+                }
+            }
+        }
+        println!("worst wrist angle error over 4000 hands: {worst:e}°");
+        assert!(worst < 0.5, "worst error {worst}°");
+    }
+
+    #[test]
+    fn wrist_conventions_at_their_landmarks() {
+        use std::f64::consts::FRAC_PI_2;
+        // Forearm forward (hanging upper arm, elbow 90°), neutral wrist: the hand points
+        // forward (−z) and its knuckles line up vertically, index above pinky.
+        let arm = ArmAngles {
+            flexion: 0.0,
+            abduction: 0.0,
+            internal_rotation: 0.0,
+            elbow_flexion: FRAC_PI_2,
+        };
+        let at = |flexion, deviation, pronation| {
+            synthesize_hand(
+                Side::Left,
+                &arm,
+                &WristAngles {
+                    flexion,
+                    deviation,
+                    pronation,
+                },
+                &Rotation3::identity(),
+            )
+        };
+        let (k, h) = at(0.0, 0.0, 0.0);
+        let mid = (h.index + h.pinky) / 2.0 - k.wrist;
+        assert!((mid - V::new(0.0, 0.0, -0.09)).norm() < 1e-9);
+        assert!(h.index.y < h.pinky.y, "index above pinky (y is down)");
+        // Palmar flexion 90°: the hand bends towards the palm, i.e. towards the body (−x).
+        let (k, h) = at(FRAC_PI_2, 0.0, 0.0);
+        let mid = (h.index + h.pinky) / 2.0 - k.wrist;
+        assert!((mid - V::new(-0.09, 0.0, 0.0)).norm() < 1e-9);
+        // Pronation 90°: the palm faces down, so the index knuckle is on the body's side.
+        let (_, h) = at(0.0, 0.0, FRAC_PI_2);
+        assert!((h.index.y - h.pinky.y).abs() < 1e-9 && h.index.x < h.pinky.x);
+        // Knuckles on the wrist: no angles.
+        let (k, mut h) = at(0.0, 0.0, 0.0);
+        h.index = k.wrist;
+        h.pinky = k.wrist;
+        assert!(wrist_angles(&k, &arm, &h).is_none());
     }
 
     #[test]

@@ -1,8 +1,8 @@
-//! Robot arms: URDF models and their kinematics (issue 5; retargeting and the safety
-//! governor build on this).
-
+//! Robots: URDF chains, kinematics, human arm angles, and retargeting human motion onto
+//! a robot's joints.
 pub mod human;
 pub mod kinematics;
 pub mod model;
 pub mod registry;
+pub mod request;
 pub mod retarget;

@@ -148,6 +148,26 @@ impl RobotModel {
         })
     }
 
+    /// The chain's first `joints` joints, its tip at the origin of the next joint.
+    ///
+    /// ```
+    /// # use posebridge::robot::model::RobotModel;
+    /// let arm = RobotModel::from_urdf(include_str!("../../robots/ur5e.urdf")).unwrap();
+    /// assert_eq!(arm.truncated(3).dof(), 3);
+    /// assert_eq!(arm.truncated(6), arm); // the whole chain is itself
+    /// ```
+    pub fn truncated(&self, joints: usize) -> RobotModel {
+        if joints >= self.dof() {
+            return self.clone();
+        }
+        RobotModel {
+            name: self.name.clone(),
+            joints: self.joints[..joints].to_vec(),
+            tip: self.joints[joints].origin,
+            tip_link: format!("{}:origin", self.joints[joints].name),
+        }
+    }
+
     /// Joints in the chain.
     pub fn dof(&self) -> usize {
         self.joints.len()

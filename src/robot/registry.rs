@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 use super::model::{RobotError, RobotModel};
 use crate::ik::mlp::Side;
 
-/// A human arm angle a robot joint can follow.
+/// A human arm angle a robot joint can follow (conventions in [`crate::robot::human`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize, utoipa::ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum HumanAngle {
@@ -18,6 +18,12 @@ pub enum HumanAngle {
     Abduction,
     InternalRotation,
     ElbowFlexion,
+    /// Needs the hand's index and pinky keypoints.
+    WristFlexion,
+    WristDeviation,
+    WristPronation,
+    /// Thumb-to-index distance in metres, for a gripper (0 closed).
+    GripAperture,
 }
 
 /// One mapped joint: `target = offset + sign · scale · angle`.
@@ -79,6 +85,13 @@ pub struct CartesianConfig {
     pub origin: [f64; 3],
     /// Human reach → robot reach.
     pub scale: f64,
+    /// The IK solves for this joint's origin with the joints before it; it and the joints
+    /// after it (a gripper, say) follow their mappings. Default: the whole chain to the tip.
+    #[serde(default)]
+    pub tip_joint: Option<String>,
+    /// The tool point in `tip_joint`'s frame (m).
+    #[serde(default)]
+    pub tip_offset: [f64; 3],
 }
 
 /// A loaded robot.
@@ -89,6 +102,30 @@ pub struct Robot {
     pub config: RobotConfig,
     /// Per joint, its mapping (index into `config.mapping`), if any.
     pub mapped: Vec<Option<usize>>,
+    /// The chain Cartesian mode solves for (its first joints; see `tip_joint`).
+    pub ik_model: Option<RobotModel>,
+}
+
+/// One joint as listed.
+#[derive(Clone, Debug, Serialize, utoipa::ToSchema)]
+pub struct JointInfo {
+    pub name: String,
+    pub lower: f64,
+    pub upper: f64,
+    pub velocity: f64,
+    pub acceleration: f64,
+    pub home: f64,
+}
+
+/// A robot as `GET /v1/robots` and the gRPC `ListRobots` describe it.
+#[derive(Clone, Debug, Serialize, utoipa::ToSchema)]
+pub struct RobotInfo {
+    pub name: String,
+    /// The human arm that drives it.
+    pub arm: ArmSide,
+    pub modes: Vec<&'static str>,
+    pub joints: Vec<JointInfo>,
+    pub mapping: Vec<JointMapping>,
 }
 
 fn invalid(robot: &str, message: String) -> RobotError {
@@ -138,6 +175,7 @@ impl Robot {
             let orthonormal = (r * r.transpose() - nalgebra::Matrix3::identity()).norm() < 1e-6
                 && (r.determinant() - 1.0).abs() < 1e-6;
             let valid = orthonormal
+                && c.tip_offset.iter().all(|v| v.is_finite())
                 && c.scale.is_finite()
                 && c.scale > 0.0
                 && c.origin.iter().all(|v| v.is_finite());
@@ -145,6 +183,30 @@ impl Robot {
                 return Err(invalid(name, "cartesian needs a rotation (orthonormal, det 1), a positive scale and a finite origin".to_string()));
             }
         }
+        let ik_model = match config
+            .cartesian
+            .as_ref()
+            .map(|c| (&c.tip_joint, c.tip_offset))
+        {
+            None => None,
+            Some((None, _)) => Some(model.clone()),
+            Some((Some(tip), offset)) => {
+                let k = model
+                    .joints
+                    .iter()
+                    .position(|j| &j.name == tip)
+                    .filter(|k| *k > 0)
+                    .ok_or_else(|| {
+                        invalid(
+                            name,
+                            format!("tip_joint {tip} is not a joint after the first"),
+                        )
+                    })?;
+                let mut chain = model.truncated(k);
+                chain.tip *= nalgebra::Translation3::from(nalgebra::Vector3::from(offset));
+                Some(chain)
+            }
+        };
         let mut mapped = vec![None; n];
         for (k, m) in config.mapping.iter().enumerate() {
             let i = model
@@ -165,7 +227,37 @@ impl Robot {
             model,
             config,
             mapped,
+            ik_model,
         })
+    }
+
+    /// The robot's description for clients.
+    pub fn info(&self) -> RobotInfo {
+        RobotInfo {
+            name: self.name.clone(),
+            arm: self.config.arm,
+            modes: if self.config.cartesian.is_some() {
+                vec!["joint", "cartesian"]
+            } else {
+                vec!["joint"]
+            },
+            joints: self
+                .model
+                .joints
+                .iter()
+                .zip(&self.config.acceleration)
+                .zip(&self.config.home)
+                .map(|((j, &acceleration), &home)| JointInfo {
+                    name: j.name.clone(),
+                    lower: j.lower,
+                    upper: j.upper,
+                    velocity: j.velocity,
+                    acceleration,
+                    home,
+                })
+                .collect(),
+            mapping: self.config.mapping.clone(),
+        }
     }
 }
 
@@ -216,7 +308,15 @@ mod tests {
     fn the_shipped_robots_load() {
         let r = RobotRegistry::load(&dir()).unwrap();
         let ur = r.get("ur5e").unwrap();
-        assert_eq!(ur.mapped.iter().filter(|m| m.is_some()).count(), 4);
+        assert_eq!(ur.mapped.iter().filter(|m| m.is_some()).count(), 5);
+        let so = r.get("so101").unwrap();
+        assert_eq!(so.model.dof(), 6, "five arm joints and the gripper");
+        assert!(so.mapped.iter().all(|m| m.is_some()));
+        assert_eq!(
+            so.ik_model.as_ref().unwrap().dof(),
+            5,
+            "the IK leaves the gripper out"
+        );
         assert!(r.get("nope").is_none());
     }
 

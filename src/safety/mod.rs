@@ -1,3 +1,4 @@
-//! Safety: the governor between every computed joint command and the wire (issue 5).
-
+//! The safety layer: the governor every command passes, and the plausibility checks that
+//! refuse frames no person could produce.
 pub mod governor;
+pub mod plausibility;

@@ -11,7 +11,10 @@ use http_body_util::{BodyExt, LengthLimitError, Limited};
 use super::error::{ApiError, ErrorBody};
 use super::AppState;
 use crate::engine::{FrameAnalysis, StageTimings};
+use crate::robot::request::CommandSpec;
+use crate::robot::retarget::{PreviousCommand, RetargetMode};
 use crate::vision::image::FrameFormat;
+use serde::Deserialize;
 
 fn content_type(headers: &HeaderMap) -> String {
     headers
@@ -33,8 +36,40 @@ pub(super) async fn read_limited(body: Body, limit: usize) -> Result<Bytes, ApiE
     }
 }
 
-/// The image in a request, and its format.
-async fn extract_image(request: Request, limit: usize) -> Result<(Bytes, FrameFormat), ApiError> {
+/// `POST /v1/frames` query parameters.
+#[derive(Debug, Default, Deserialize, utoipa::IntoParams)]
+#[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
+pub struct FramesQuery {
+    /// A robot to command (`GET /v1/robots`); the response then carries `command`.
+    pub robot: Option<String>,
+    /// `joint` (default) or `cartesian`.
+    #[param(value_type = Option<String>)]
+    pub mode: Option<RetargetMode>,
+    /// When the frame was captured, seconds (the clock of the `previous` part's timestamp).
+    pub timestamp: Option<f64>,
+}
+
+fn parse_query(query: &str) -> Result<FramesQuery, ApiError> {
+    let de = serde_urlencoded::Deserializer::new(form_urlencoded::parse(query.as_bytes()));
+    serde_path_to_error::deserialize(de).map_err(|e| ApiError::JsonShape {
+        field: match e.path().to_string() {
+            p if p == "." => "query".to_string(),
+            p => p,
+        },
+        message: e.into_inner().to_string(),
+    })
+}
+
+/// What a frames request carries: the image, and in multipart the optional `previous`.
+struct FrameRequest {
+    bytes: Bytes,
+    format: FrameFormat,
+    previous: Option<PreviousCommand>,
+}
+
+/// The image in a request, its format, and the multipart `previous` part.
+async fn extract_image(request: Request, limit: usize) -> Result<FrameRequest, ApiError> {
     let ct = content_type(request.headers());
     let declared = request
         .headers()
@@ -49,7 +84,11 @@ async fn extract_image(request: Request, limit: usize) -> Result<(Bytes, FrameFo
         if bytes.is_empty() {
             return Err(ApiError::EmptyBody);
         }
-        return Ok((bytes, format));
+        return Ok(FrameRequest {
+            bytes,
+            format,
+            previous: None,
+        });
     }
     if !ct.to_ascii_lowercase().starts_with("multipart/form-data") {
         return Err(ApiError::UnsupportedMediaType { got: ct });
@@ -62,10 +101,19 @@ async fn extract_image(request: Request, limit: usize) -> Result<(Bytes, FrameFo
         .map_err(|e| ApiError::Multipart {
             message: e.body_text(),
         })?;
+    let mut image = None;
+    let mut previous = None;
     loop {
         let field = match multipart.next_field().await {
             Ok(Some(field)) => field,
-            Ok(None) => return Err(ApiError::MissingImagePart),
+            Ok(None) => {
+                let (bytes, format) = image.ok_or(ApiError::MissingImagePart)?;
+                return Ok(FrameRequest {
+                    bytes,
+                    format,
+                    previous,
+                });
+            }
             Err(e) if e.status() == axum::http::StatusCode::PAYLOAD_TOO_LARGE => {
                 return Err(ApiError::PayloadTooLarge { limit })
             }
@@ -75,7 +123,21 @@ async fn extract_image(request: Request, limit: usize) -> Result<(Bytes, FrameFo
                 })
             }
         };
-        if field.name() != Some("image") {
+        let name = field.name().unwrap_or("").to_string();
+        if name == "previous" {
+            let text = field.bytes().await.map_err(|e| ApiError::Multipart {
+                message: e.body_text(),
+            })?;
+            let mut de = serde_json::Deserializer::from_slice(&text);
+            previous = Some(serde_path_to_error::deserialize(&mut de).map_err(|e| {
+                ApiError::JsonShape {
+                    field: format!("previous.{}", e.path()),
+                    message: e.into_inner().to_string(),
+                }
+            })?);
+            continue;
+        }
+        if name != "image" || image.is_some() {
             continue;
         }
         let part_type = field.content_type().unwrap_or("").to_string();
@@ -103,7 +165,7 @@ async fn extract_image(request: Request, limit: usize) -> Result<(Bytes, FrameFo
         if bytes.is_empty() {
             return Err(ApiError::EmptyBody);
         }
-        return Ok((bytes, format));
+        image = Some((bytes, format));
     }
 }
 
@@ -121,8 +183,9 @@ pub fn server_timing(t: &StageTimings) -> HeaderValue {
 #[utoipa::path(
     post,
     path = "/v1/frames",
+    params(FramesQuery),
     request_body(
-        description = "A JPEG or PNG image, or multipart/form-data with an `image` part.",
+        description = "A JPEG or PNG image, or multipart/form-data with an `image` part and, for a robot command, an optional `previous` part (JSON: the previous command, as in `/v1/keypoints`).",
         content(
             (Vec<u8> = "image/jpeg"),
             (Vec<u8> = "image/png"),
@@ -134,6 +197,7 @@ pub fn server_timing(t: &StageTimings) -> HeaderValue {
             headers(("server-timing" = String, description = "Milliseconds per stage"))),
         (status = 400, description = "Malformed multipart body or no `image` part.", body = ErrorBody),
         (status = 413, description = "Body over the size limit.", body = ErrorBody),
+        (status = 404, description = "Unknown robot.", body = ErrorBody),
         (status = 415, description = "Not JPEG, PNG or multipart.", body = ErrorBody),
         (status = 422, description = "Undecodable image, or too many pixels.", body = ErrorBody),
         (status = 429, description = "Overloaded; retry after the Retry-After header.", body = ErrorBody),
@@ -147,11 +211,18 @@ pub async fn post_frames(
 ) -> Result<Response, ApiError> {
     // Refuse before reading the body: under overload a 429 costs next to nothing.
     let admission = state.engine.admit()?;
+    let query = parse_query(request.uri().query().unwrap_or(""))?;
     let limit = state.engine.config().server.max_body_bytes;
-    let (bytes, format) = extract_image(request, limit).await?;
+    let frame = extract_image(request, limit).await?;
+    let spec = query.robot.as_deref().map(|robot| CommandSpec {
+        robot,
+        mode: query.mode.unwrap_or_default(),
+        timestamp: query.timestamp,
+        previous: frame.previous.as_ref(),
+    });
     let analysis = state
         .engine
-        .analyze_frame(&admission, bytes, format)
+        .analyze_frame(&admission, frame.bytes, frame.format, spec.as_ref())
         .await?;
     let timing = server_timing(&analysis.timings_ms);
     let mut response = Json(analysis).into_response();
