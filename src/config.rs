@@ -20,7 +20,39 @@ pub struct Config {
     pub pose: PoseConfig,
     pub ik: IkConfig,
     pub robots: RobotsConfig,
+    pub teleop: TeleopConfig,
     pub logging: LoggingConfig,
+}
+
+/// Teleop streams: the defaults a session gets and the bounds a client may choose within.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TeleopConfig {
+    /// No valid input for this long holds the robot (MoveIt Servo's
+    /// `incoming_command_timeout`, 100 ms).
+    pub hold_timeout_ms: u64,
+    /// The range a session may set its own hold timeout within.
+    pub min_hold_timeout_ms: u64,
+    pub max_hold_timeout_ms: u64,
+    /// The watchdog's period: a hold arrives at most this late after the timeout.
+    pub tick_ms: u64,
+    /// Streams open at once; beyond it a new stream is refused (RESOURCE_EXHAUSTED).
+    pub max_sessions: usize,
+    /// A stream must send its configuration within this long.
+    pub config_timeout_ms: u64,
+}
+
+impl Default for TeleopConfig {
+    fn default() -> Self {
+        Self {
+            hold_timeout_ms: 100,
+            min_hold_timeout_ms: 20,
+            max_hold_timeout_ms: 1_000,
+            tick_ms: 10,
+            max_sessions: 8,
+            config_timeout_ms: 5_000,
+        }
+    }
 }
 
 /// Where robot definitions (`<name>.toml` + URDF) are read from.
@@ -54,6 +86,10 @@ impl Default for IkConfig {
 pub struct ServerConfig {
     /// REST listener.
     pub http_addr: SocketAddr,
+    /// Unary gRPC (`posebridge.v1.Inference`), health and reflection.
+    pub grpc_addr: SocketAddr,
+    /// The teleop stream (`posebridge.v1.Teleop`), health and reflection.
+    pub teleop_addr: SocketAddr,
     /// Largest request body accepted, in bytes.
     pub max_body_bytes: usize,
     /// How long a request may wait for inference before it is dropped, in milliseconds.
@@ -138,6 +174,8 @@ impl Default for ServerConfig {
     fn default() -> Self {
         Self {
             http_addr: SocketAddr::from(([0, 0, 0, 0], 8080)),
+            grpc_addr: SocketAddr::from(([0, 0, 0, 0], 50051)),
+            teleop_addr: SocketAddr::from(([0, 0, 0, 0], 50052)),
             max_body_bytes: 16 << 20,
             request_timeout_ms: 2_000,
             max_in_flight: 16,
@@ -289,6 +327,37 @@ impl Config {
             "batching.queue_capacity",
             b.queue_capacity,
             "must be 1..=100000",
+        )?;
+        let t = &self.teleop;
+        check(
+            t.min_hold_timeout_ms >= 1 && t.min_hold_timeout_ms <= t.max_hold_timeout_ms,
+            "teleop.min_hold_timeout_ms",
+            t.min_hold_timeout_ms,
+            "must be at least 1 and at most teleop.max_hold_timeout_ms",
+        )?;
+        check(
+            (t.min_hold_timeout_ms..=t.max_hold_timeout_ms).contains(&t.hold_timeout_ms),
+            "teleop.hold_timeout_ms",
+            t.hold_timeout_ms,
+            "must be within [min_hold_timeout_ms, max_hold_timeout_ms]",
+        )?;
+        check(
+            (1..=t.min_hold_timeout_ms).contains(&t.tick_ms),
+            "teleop.tick_ms",
+            t.tick_ms,
+            "must be 1..=teleop.min_hold_timeout_ms",
+        )?;
+        check(
+            (1..=1024).contains(&t.max_sessions),
+            "teleop.max_sessions",
+            t.max_sessions,
+            "must be 1..=1024",
+        )?;
+        check(
+            (1..=600_000).contains(&t.config_timeout_ms),
+            "teleop.config_timeout_ms",
+            t.config_timeout_ms,
+            "must be 1..=600000",
         )?;
         let p = &self.pose;
         let unit = |v: f32| (0.0..=1.0).contains(&v);

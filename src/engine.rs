@@ -359,9 +359,76 @@ impl Engine {
         }
     }
 
+    /// The service's metrics.
+    pub fn metrics(&self) -> &Arc<Metrics> {
+        &self.metrics
+    }
+
+    /// Decodes an encoded (JPEG/PNG, by signature) frame off the async threads, within the
+    /// pixel limit.
+    pub async fn decode_frame(&self, bytes: bytes::Bytes) -> Result<RgbImage, EngineError> {
+        let format = FrameFormat::sniff(&bytes).ok_or(DecodeError::Undecodable {
+            format: "image",
+            message: "neither a JPEG nor a PNG signature".to_string(),
+        })?;
+        let max_pixels = self.config.pose.max_pixels;
+        Ok(
+            tokio::task::spawn_blocking(move || decode(&bytes, format, max_pixels))
+                .await
+                .map_err(|e| EngineError::Internal {
+                    message: format!("decode task failed: {e}"),
+                })??,
+        )
+    }
+
+    /// Checks a raw RGB frame against its declared size and the pixel limit.
+    pub fn raw_frame(
+        &self,
+        width: u32,
+        height: u32,
+        rgb: Vec<u8>,
+    ) -> Result<RgbImage, EngineError> {
+        crate::vision::image::check_size(width, height, self.config.pose.max_pixels)?;
+        let pixels = width as u64 * height as u64;
+        if rgb.len() as u64 != pixels * 3 {
+            return Err(DecodeError::Undecodable {
+                format: "raw RGB",
+                message: format!(
+                    "{width}x{height} needs {} bytes, got {}",
+                    pixels * 3,
+                    rgb.len()
+                ),
+            }
+            .into());
+        }
+        Ok(RgbImage {
+            width,
+            height,
+            pixels: rgb,
+        })
+    }
+
+    /// One person in a stream frame: the landmark model on the tracked ROI, the detector
+    /// only when there is none or the person was lost (see [`PosePipeline::estimate_tracked`]).
+    pub async fn track_person(
+        &self,
+        image: Arc<RgbImage>,
+        roi: Option<NormRect>,
+        deadline: Instant,
+    ) -> Result<
+        (
+            Option<PoseLandmarks>,
+            crate::pose::pipeline::PoseTimings,
+            bool,
+        ),
+        EngineError,
+    > {
+        Ok(self.pose.estimate_tracked(image, roi, deadline).await?)
+    }
+
     /// Fills the occluded arm joints of one frame of world keypoints, the network's rows
     /// going through its batcher.
-    async fn fill_frame(
+    pub async fn fill_frame(
         &self,
         frame: &Frame,
         given: [Option<ArmBones>; 2],
@@ -506,16 +573,32 @@ impl Engine {
         spec: Option<&CommandSpec<'_>>,
     ) -> Result<FrameAnalysis, EngineError> {
         let started = Instant::now();
-        // Refuse a bad robot request before paying for inference.
-        let robot = spec.map(|s| self.robot(s.robot)).transpose()?;
-        let previous_joints = spec.map(|s| s.validate()).transpose()?.flatten();
-        let deadline = started + self.config.request_timeout();
+        // Refuse a bad robot request before paying for decoding and inference.
+        if let Some(s) = spec {
+            self.robot(s.robot)?;
+            s.validate()?;
+        }
         let max_pixels = self.config.pose.max_pixels;
         let image = tokio::task::spawn_blocking(move || decode(&bytes, format, max_pixels))
             .await
             .map_err(|e| EngineError::Internal {
                 message: format!("decode task failed: {e}"),
             })??;
+        self.analyze_image(_admission, image, started, spec).await
+    }
+
+    /// [`Engine::analyze_frame`] for an already decoded image; `started` is when the
+    /// request arrived (decoding counts from there).
+    pub async fn analyze_image(
+        &self,
+        _admission: &Admission,
+        image: RgbImage,
+        started: Instant,
+        spec: Option<&CommandSpec<'_>>,
+    ) -> Result<FrameAnalysis, EngineError> {
+        let robot = spec.map(|s| self.robot(s.robot)).transpose()?;
+        let previous_joints = spec.map(|s| s.validate()).transpose()?.flatten();
+        let deadline = started + self.config.request_timeout();
         let image = Arc::new(image);
         let decode_time = started.elapsed();
         let (people, t) = self.pose.estimate(image.clone(), deadline).await?;

@@ -1,8 +1,10 @@
-//! posebridge: camera frames or 3D keypoints in; body keypoints and (as the pipeline grows)
-//! IK-filled joints and safe robot commands out.
+//! posebridge: camera frames or 3D keypoints in; body keypoints, IK-filled joints and
+//! safe robot commands out.
 //!
 //! Layout: [`vision`] (image maths), [`runtime`] (ONNX Runtime), [`batch`] (the dynamic
-//! batcher), [`pose`] (BlazePose), [`engine`] (the transport-neutral core), [`api`] (HTTP),
+//! batcher), [`pose`] (BlazePose), [`ik`] (occlusion fill), [`robot`] (URDF, kinematics,
+//! retargeting), [`safety`] (the governor and plausibility checks), [`teleop`] (stream
+//! sessions), [`engine`] (the transport-neutral core), [`api`] (HTTP and gRPC), [`server`] (the listeners),
 //! [`config`], [`metrics`].
 
 pub mod api;
@@ -15,4 +17,6 @@ pub mod pose;
 pub mod robot;
 pub mod runtime;
 pub mod safety;
+pub mod server;
+pub mod teleop;
 pub mod vision;

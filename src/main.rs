@@ -8,7 +8,6 @@ use std::sync::Arc;
 
 use anyhow::Context;
 use clap::{Args, Parser, Subcommand};
-use posebridge::api::http::{app, AppState};
 use posebridge::config::{Config, LogFormat, ThreadPool};
 use posebridge::engine::{Engine, POSE_DETECTOR, POSE_LANDMARKS};
 use posebridge::metrics::Metrics;
@@ -108,6 +107,12 @@ struct ServeArgs {
     /// REST listen address.
     #[arg(long, env = "POSEBRIDGE_HTTP_ADDR")]
     http_addr: Option<SocketAddr>,
+    /// Unary gRPC listen address (default 0.0.0.0:50051).
+    #[arg(long, env = "POSEBRIDGE_GRPC_ADDR")]
+    grpc_addr: Option<SocketAddr>,
+    /// Teleop stream listen address (default 0.0.0.0:50052).
+    #[arg(long, env = "POSEBRIDGE_TELEOP_ADDR")]
+    teleop_addr: Option<SocketAddr>,
     #[command(flatten)]
     common: CommonArgs,
 }
@@ -187,13 +192,16 @@ async fn shutdown_signal() {
 async fn serve(args: ServeArgs) -> anyhow::Result<()> {
     let mut config = args.common.config()?;
     set(&mut config.server.http_addr, args.http_addr);
+    set(&mut config.server.grpc_addr, args.grpc_addr);
+    set(&mut config.server.teleop_addr, args.teleop_addr);
     init_logging(&config);
     tracing::info!(config = %serde_json::to_string(&config)?, "starting posebridge {}", env!("CARGO_PKG_VERSION"));
     let (engine, metrics) = load_engine(&config)?;
-    let listener = tokio::net::TcpListener::bind(config.server.http_addr)
+    let listeners = posebridge::server::Listeners::bind(&config)
         .await
-        .with_context(|| format!("binding {}", config.server.http_addr))?;
-    tracing::info!(addr = %listener.local_addr()?, "HTTP listening");
+        .context("binding the listeners (server.http_addr, grpc_addr, teleop_addr)")?;
+    let (http, grpc, teleop) = listeners.addrs()?;
+    tracing::info!(%http, %grpc, %teleop, "listening (REST, gRPC, teleop)");
     let warm = engine.clone();
     tokio::spawn(async move {
         let started = std::time::Instant::now();
@@ -205,9 +213,14 @@ async fn serve(args: ServeArgs) -> anyhow::Result<()> {
             Err(e) => tracing::error!(error = %e, "warm-up failed; staying not ready"),
         }
     });
-    axum::serve(listener, app(AppState { engine, metrics }))
-        .with_graceful_shutdown(shutdown_signal())
-        .await?;
+    let shutdown = tokio_util::sync::CancellationToken::new();
+    let signal = shutdown.clone();
+    tokio::spawn(async move {
+        shutdown_signal().await;
+        signal.cancel();
+    });
+    posebridge::server::serve(engine, metrics, listeners, shutdown).await?;
+    tracing::info!("stopped");
     Ok(())
 }
 

@@ -50,7 +50,31 @@ pub struct Metrics {
     pub safety_interventions: IntCounterVec,
     pub ready: IntGauge,
     pub build_info: IntGaugeVec,
+    pub grpc_requests: IntCounterVec,
+    pub teleop_sessions: IntGauge,
+    pub teleop_latency: HistogramVec,
+    pub teleop_dropped: IntCounterVec,
+    pub teleop_events: IntCounterVec,
 }
+
+/// gRPC methods, pre-initialised with code `ok`.
+pub const GRPC_METHODS: &[&str] = &[
+    "AnalyzeFrame",
+    "FillKeypoints",
+    "ListRobots",
+    "ListModels",
+    "Teleop.Stream",
+];
+/// Teleop session events, pre-initialised.
+pub const TELEOP_EVENTS: &[&str] = &[
+    "tracking_lost",
+    "tracking_found",
+    "watchdog",
+    "estop",
+    "resumed",
+    "shutdown",
+    "input_rejected",
+];
 
 fn histogram(name: &str, help: &str, labels: &[&str], buckets: &[f64]) -> HistogramVec {
     HistogramVec::new(
@@ -148,6 +172,41 @@ impl Metrics {
                 &["version"],
             )
             .expect("valid gauge"),
+            grpc_requests: IntCounterVec::new(
+                Opts::new(
+                    "posebridge_grpc_requests_total",
+                    "gRPC calls by method and status code.",
+                ),
+                &["method", "code"],
+            )
+            .expect("valid counter"),
+            teleop_sessions: IntGauge::new(
+                "posebridge_teleop_active_sessions",
+                "Teleop streams currently open.",
+            )
+            .expect("valid gauge"),
+            teleop_latency: histogram(
+                "posebridge_teleop_latency_seconds",
+                "Per-stream time from an input's receipt to its command being sent, by whether the ROI was tracked.",
+                &["tracked"],
+                LATENCY_BUCKETS,
+            ),
+            teleop_dropped: IntCounterVec::new(
+                Opts::new(
+                    "posebridge_teleop_dropped_inputs_total",
+                    "Teleop inputs replaced by a newer one before they were processed.",
+                ),
+                &["kind"],
+            )
+            .expect("valid counter"),
+            teleop_events: IntCounterVec::new(
+                Opts::new(
+                    "posebridge_teleop_events_total",
+                    "Teleop session events, by kind.",
+                ),
+                &["kind"],
+            )
+            .expect("valid counter"),
             registry,
         };
         let collectors: Vec<Box<dyn prometheus::core::Collector>> = vec![
@@ -163,6 +222,11 @@ impl Metrics {
             Box::new(m.safety_interventions.clone()),
             Box::new(m.ready.clone()),
             Box::new(m.build_info.clone()),
+            Box::new(m.grpc_requests.clone()),
+            Box::new(m.teleop_sessions.clone()),
+            Box::new(m.teleop_latency.clone()),
+            Box::new(m.teleop_dropped.clone()),
+            Box::new(m.teleop_events.clone()),
         ];
         for c in collectors {
             m.registry.register(c).expect("unique metric names");
@@ -187,6 +251,18 @@ impl Metrics {
         }
         for flag in crate::robot::retarget::Flag::ALL {
             m.safety_interventions.with_label_values(&[flag.as_str()]);
+        }
+        for method in GRPC_METHODS {
+            m.grpc_requests.with_label_values(&[method, "ok"]);
+        }
+        for tracked in ["true", "false"] {
+            m.teleop_latency.with_label_values(&[tracked]);
+        }
+        for kind in ["frame", "keypoints"] {
+            m.teleop_dropped.with_label_values(&[kind]);
+        }
+        for kind in TELEOP_EVENTS {
+            m.teleop_events.with_label_values(&[kind]);
         }
         for source in ["ik_geometric", "ik_mlp", "held"] {
             m.ik_fills.with_label_values(&[source]);

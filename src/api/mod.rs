@@ -1,3 +1,5 @@
-//! Transports. Only this module imports axum (and, later, tonic).
+//! Transports. Only this module imports axum and tonic; both translate their types and
+//! errors to and from the engine's.
 
+pub mod grpc;
 pub mod http;

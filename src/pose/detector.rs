@@ -88,9 +88,17 @@ impl PoseDetector {
 /// to kp1, rotated so kp0→kp1 points up, then ×1.25 and squared on the long side.
 /// Distances and angles are taken in pixels.
 pub fn detection_to_roi(d: &Detection, width: u32, height: u32) -> NormRect {
+    alignment_roi(d.keypoints[0], d.keypoints[1], width, height)
+}
+
+/// The ROI from two alignment points in normalised coordinates: the centre and the scale
+/// point. The detector's first two keypoints give the first frame's ROI; the landmark
+/// model's two auxiliary landmarks give the next frame's (MediaPipe's
+/// `pose_landmarks_to_roi`: the same alignment, ×1.25, squared on the long side).
+pub fn alignment_roi(center: [f32; 2], scale: [f32; 2], width: u32, height: u32) -> NormRect {
     let (w, h) = (width as f32, height as f32);
-    let [x0, y0] = [d.keypoints[0][0] * w, d.keypoints[0][1] * h];
-    let [x1, y1] = [d.keypoints[1][0] * w, d.keypoints[1][1] * h];
+    let [x0, y0] = [center[0] * w, center[1] * h];
+    let [x1, y1] = [scale[0] * w, scale[1] * h];
     let size = ((x1 - x0).powi(2) + (y1 - y0).powi(2)).sqrt() * 2.0;
     let rotation = normalize_radians(TARGET_ANGLE - (-(y1 - y0)).atan2(x1 - x0));
     let raw = NormRect {

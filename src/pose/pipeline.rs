@@ -6,8 +6,9 @@ use std::time::{Duration, Instant};
 use crate::batch::{BatchError, Batcher, ItemResult};
 use crate::vision::image::RgbImage;
 
-use super::detector::{detection_to_roi, PoseDetector};
+use super::detector::{alignment_roi, detection_to_roi, PoseDetector};
 use super::landmarks::{self, PoseLandmarks, RawLandmarks};
+use crate::vision::rect::NormRect;
 
 /// Detector outputs, in the order the batcher returns them.
 pub const DETECTOR_OUTPUTS: &[&str] = &["boxes", "scores"];
@@ -89,6 +90,55 @@ impl PosePipeline {
         deadline: Instant,
     ) -> Result<(Vec<PoseLandmarks>, PoseTimings), PoseError> {
         let mut timings = PoseTimings::default();
+        let rois = self.detect(&image, deadline, &mut timings).await?;
+        let people = self.landmarks(&image, rois, deadline, &mut timings).await?;
+        Ok((people, timings))
+    }
+
+    /// One person in a stream: the landmark model runs on `tracked` (the ROI from the
+    /// previous frame's landmarks) and the detector only when there is none or the person
+    /// was lost in it. Returns whether the ROI was tracked.
+    pub async fn estimate_tracked(
+        &self,
+        image: Arc<RgbImage>,
+        tracked: Option<NormRect>,
+        deadline: Instant,
+    ) -> Result<(Option<PoseLandmarks>, PoseTimings, bool), PoseError> {
+        let mut timings = PoseTimings::default();
+        if let Some(roi) = tracked {
+            let mut found = self
+                .landmarks(&image, vec![roi], deadline, &mut timings)
+                .await?;
+            if !found.is_empty() {
+                return Ok((Some(found.remove(0)), timings, true));
+            }
+        }
+        let rois = self.detect(&image, deadline, &mut timings).await?;
+        let mut found = self
+            .landmarks(
+                &image,
+                rois.into_iter().take(1).collect(),
+                deadline,
+                &mut timings,
+            )
+            .await?;
+        let person = (!found.is_empty()).then(|| found.remove(0));
+        Ok((person, timings, false))
+    }
+
+    /// The next frame's ROI from a person's auxiliary landmarks.
+    pub fn next_roi(person: &PoseLandmarks, width: u32, height: u32) -> Option<NormRect> {
+        let [c, s] = [person.auxiliary.first()?, person.auxiliary.get(1)?];
+        Some(alignment_roi([c.x, c.y], [s.x, s.y], width, height))
+    }
+
+    /// The detector's ROIs, best first, at most `max_people`.
+    async fn detect(
+        &self,
+        image: &Arc<RgbImage>,
+        deadline: Instant,
+        timings: &mut PoseTimings,
+    ) -> Result<Vec<NormRect>, PoseError> {
         let started = Instant::now();
         let (detector, img) = (self.detector.clone(), image.clone());
         let (tensor, padding) = blocking(move || detector.preprocess(&img)).await?;
@@ -99,14 +149,23 @@ impl PosePipeline {
             output(&mut item, 1, "detector")?,
         );
         let detections = self.detector.postprocess(&boxes, &scores, &padding);
-        timings.detect = started.elapsed() - item.queue_wait;
-
-        let started = Instant::now();
-        let rois: Vec<_> = detections
+        timings.detect += started.elapsed().saturating_sub(item.queue_wait);
+        Ok(detections
             .iter()
             .take(self.options.max_people)
             .map(|d| detection_to_roi(d, image.width, image.height))
-            .collect();
+            .collect())
+    }
+
+    /// Landmarks in each ROI; ROIs where the pose flag is below threshold yield nobody.
+    async fn landmarks(
+        &self,
+        image: &Arc<RgbImage>,
+        rois: Vec<NormRect>,
+        deadline: Instant,
+        timings: &mut PoseTimings,
+    ) -> Result<Vec<PoseLandmarks>, PoseError> {
+        let started = Instant::now();
         let runs = rois.into_iter().map(|roi| {
             let img = image.clone();
             async move {
@@ -138,7 +197,7 @@ impl PosePipeline {
             people.extend(person);
         }
         timings.queue += queued;
-        timings.landmarks = started.elapsed().saturating_sub(queued);
-        Ok((people, timings))
+        timings.landmarks += started.elapsed().saturating_sub(queued);
+        Ok(people)
     }
 }

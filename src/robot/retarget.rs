@@ -254,6 +254,21 @@ fn human_state(robot: &Robot, joints: &[Joint]) -> HumanState {
 
 /// A governor for `robot` resuming from `previous` (or from home at rest).
 pub fn governor_for(robot: &Robot, previous: Option<&PreviousCommand>) -> Governor {
+    scaled_governor_for(robot, previous, 1.0)
+}
+
+/// [`governor_for`] with every velocity and acceleration limit scaled by `speed_scale`
+/// (a stream's choice, in (0, 1]; anything else counts as 1).
+pub fn scaled_governor_for(
+    robot: &Robot,
+    previous: Option<&PreviousCommand>,
+    speed_scale: f64,
+) -> Governor {
+    let scale = if speed_scale > 0.0 && speed_scale <= 1.0 {
+        speed_scale
+    } else {
+        1.0
+    };
     let model = &robot.model;
     let n = model.dof();
     let limits: Vec<JointLimits> = model
@@ -263,8 +278,8 @@ pub fn governor_for(robot: &Robot, previous: Option<&PreviousCommand>) -> Govern
         .map(|(j, &a)| JointLimits {
             lower: j.lower,
             upper: j.upper,
-            velocity: j.velocity,
-            acceleration: a,
+            velocity: j.velocity * scale,
+            acceleration: a * scale,
         })
         .collect();
     let start = match previous {

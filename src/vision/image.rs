@@ -28,6 +28,24 @@ impl FrameFormat {
     /// assert_eq!(FrameFormat::from_media_type("Image/PNG; q=1"), Some(FrameFormat::Png));
     /// assert_eq!(FrameFormat::from_media_type("image/gif"), None);
     /// ```
+    /// The format from the file signature (JPEG `FF D8 FF`, PNG `89 50 4E 47 …`).
+    ///
+    /// ```
+    /// use posebridge::vision::image::FrameFormat;
+    /// assert_eq!(FrameFormat::sniff(&[0xFF, 0xD8, 0xFF, 0xE0]), Some(FrameFormat::Jpeg));
+    /// assert_eq!(FrameFormat::sniff(b"\x89PNG\r\n\x1a\n...."), Some(FrameFormat::Png));
+    /// assert_eq!(FrameFormat::sniff(b"GIF89a"), None);
+    /// ```
+    pub fn sniff(bytes: &[u8]) -> Option<Self> {
+        if bytes.starts_with(&[0xFF, 0xD8, 0xFF]) {
+            Some(Self::Jpeg)
+        } else if bytes.starts_with(b"\x89PNG\r\n\x1a\n") {
+            Some(Self::Png)
+        } else {
+            None
+        }
+    }
+
     pub fn from_media_type(media_type: &str) -> Option<Self> {
         let essence = media_type.split(';').next()?.trim().to_ascii_lowercase();
         match essence.as_str() {
@@ -72,7 +90,8 @@ pub fn decode(bytes: &[u8], format: FrameFormat, max_pixels: u64) -> Result<RgbI
     }
 }
 
-fn check_size(width: u32, height: u32, max_pixels: u64) -> Result<(), DecodeError> {
+/// Refuses an image over `max_pixels` or with a zero side.
+pub fn check_size(width: u32, height: u32, max_pixels: u64) -> Result<(), DecodeError> {
     let pixels = width as u64 * height as u64;
     if pixels > max_pixels {
         return Err(DecodeError::TooManyPixels {

@@ -114,3 +114,62 @@ pub async fn get_json(client: &reqwest::Client, server: &Server, path: &str) -> 
         .await
         .unwrap()
 }
+
+/// The whole service (REST, gRPC, teleop) on three loopback port-0 listeners.
+pub struct FullServer {
+    pub http: SocketAddr,
+    pub grpc: SocketAddr,
+    pub teleop: SocketAddr,
+    pub engine: Arc<Engine>,
+    pub metrics: Arc<Metrics>,
+    pub shutdown: tokio_util::sync::CancellationToken,
+    pub done: tokio::task::JoinHandle<Result<(), posebridge::server::ServeError>>,
+}
+
+impl FullServer {
+    pub fn grpc_url(&self) -> String {
+        format!("http://{}", self.grpc)
+    }
+
+    pub fn teleop_url(&self) -> String {
+        format!("http://{}", self.teleop)
+    }
+}
+
+/// Starts every listener through `posebridge::server::serve`, as `main` does.
+pub async fn serve_all(config: Config, warm: bool) -> FullServer {
+    let metrics = Arc::new(Metrics::new(&[POSE_DETECTOR, POSE_LANDMARKS]));
+    let engine = Arc::new(
+        Engine::load(&config, metrics.clone()).expect("engine loads (run `make setup` first)"),
+    );
+    if warm {
+        engine.warm_up().await.expect("warm-up");
+    }
+    let loopback: SocketAddr = "127.0.0.1:0".parse().unwrap();
+    let listeners = posebridge::server::Listeners::bind_addrs(loopback, loopback, loopback)
+        .await
+        .unwrap();
+    let (http, grpc, teleop) = listeners.addrs().unwrap();
+    let shutdown = tokio_util::sync::CancellationToken::new();
+    let done = tokio::spawn(posebridge::server::serve(
+        engine.clone(),
+        metrics.clone(),
+        listeners,
+        shutdown.clone(),
+    ));
+    FullServer {
+        http,
+        grpc,
+        teleop,
+        engine,
+        metrics,
+        shutdown,
+        done,
+    }
+}
+
+/// The value of a metric line (`name{labels} value`) in `/metrics` text.
+pub fn metric_value(text: &str, series: &str) -> Option<f64> {
+    text.lines()
+        .find_map(|l| l.strip_prefix(series)?.trim().parse().ok())
+}

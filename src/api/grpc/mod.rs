@@ -1,0 +1,134 @@
+//! The gRPC transport: the unary `Inference` service on one port and the `Teleop` stream
+//! on another, each with `grpc.health.v1` (NOT_SERVING until the models are warm) and
+//! server reflection.
+
+pub mod convert;
+pub mod error;
+pub mod inference;
+pub mod teleop;
+
+use std::future::Future;
+use std::sync::Arc;
+
+use tokio::net::TcpListener;
+use tokio_stream::wrappers::TcpListenerStream;
+use tokio_util::sync::CancellationToken;
+use tonic_health::server::HealthReporter;
+use tonic_health::ServingStatus;
+
+use crate::engine::Engine;
+use crate::metrics::Metrics;
+
+/// The generated protobuf types and services.
+pub mod pb {
+    #![allow(clippy::all, missing_docs)]
+    tonic::include_proto!("posebridge.v1");
+
+    /// The encoded descriptor set, for reflection.
+    pub const FILE_DESCRIPTOR_SET: &[u8] =
+        tonic::include_file_descriptor_set!("posebridge_descriptor");
+}
+
+/// Counts a call by method and status code.
+pub(crate) async fn observe<T>(
+    metrics: &Metrics,
+    method: &str,
+    call: impl Future<Output = Result<T, tonic::Status>>,
+) -> Result<T, tonic::Status> {
+    let result = call.await;
+    let code = match &result {
+        Ok(_) => tonic::Code::Ok,
+        Err(s) => s.code(),
+    };
+    metrics
+        .grpc_requests
+        .with_label_values(&[method, error::code_label(code)])
+        .inc();
+    result
+}
+
+/// Health for one gRPC port: the overall status ("") and the port's service.
+#[derive(Clone)]
+pub struct Health {
+    reporter: HealthReporter,
+    service: &'static str,
+}
+
+impl Health {
+    /// Marks the port serving (models warm) or not.
+    pub async fn set(&self, serving: bool) {
+        let status = if serving {
+            ServingStatus::Serving
+        } else {
+            ServingStatus::NotServing
+        };
+        self.reporter.set_service_status("", status).await;
+        self.reporter.set_service_status(self.service, status).await;
+    }
+}
+
+fn reflection() -> tonic_reflection::server::v1::ServerReflectionServer<
+    impl tonic_reflection::server::v1::ServerReflection,
+> {
+    tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(pb::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1()
+        .expect("the embedded descriptor sets are valid")
+}
+
+/// A gRPC port's health service and its reporter, NOT_SERVING to start with.
+pub async fn health(
+    service: &'static str,
+) -> (
+    Health,
+    tonic_health::pb::health_server::HealthServer<impl tonic_health::pb::health_server::Health>,
+) {
+    let (reporter, server) = tonic_health::server::health_reporter();
+    let health = Health { reporter, service };
+    health.set(false).await;
+    (health, server)
+}
+
+/// Serves `posebridge.v1.Inference` (plus health and reflection) until `shutdown`.
+pub async fn serve_inference(
+    listener: TcpListener,
+    engine: Arc<Engine>,
+    health: tonic_health::pb::health_server::HealthServer<
+        impl tonic_health::pb::health_server::Health,
+    >,
+    shutdown: CancellationToken,
+) -> Result<(), tonic::transport::Error> {
+    let limit = engine.config().server.max_body_bytes;
+    let service =
+        pb::inference_server::InferenceServer::new(inference::InferenceService { engine })
+            .max_decoding_message_size(limit);
+    tonic::transport::Server::builder()
+        .add_service(health)
+        .add_service(reflection())
+        .add_service(service)
+        .serve_with_incoming_shutdown(TcpListenerStream::new(listener), shutdown.cancelled_owned())
+        .await
+}
+
+/// Serves `posebridge.v1.Teleop` (plus health and reflection) until `shutdown`; open
+/// streams get a final HOLD and end first.
+pub async fn serve_teleop(
+    listener: TcpListener,
+    engine: Arc<Engine>,
+    health: tonic_health::pb::health_server::HealthServer<
+        impl tonic_health::pb::health_server::Health,
+    >,
+    shutdown: CancellationToken,
+) -> Result<(), tonic::transport::Error> {
+    let limit = engine.config().server.max_body_bytes;
+    let service =
+        pb::teleop_server::TeleopServer::new(teleop::TeleopService::new(engine, shutdown.clone()))
+            .max_decoding_message_size(limit);
+    tonic::transport::Server::builder()
+        .add_service(health)
+        .add_service(reflection())
+        .add_service(service)
+        .serve_with_incoming_shutdown(TcpListenerStream::new(listener), shutdown.cancelled_owned())
+        .await
+}
