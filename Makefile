@@ -5,7 +5,7 @@ CARGO ?= cargo
 PYTHON ?= python3
 BIN := target/release/posebridge
 
-.PHONY: setup build run test lint bench bench-mediapipe models fixtures ik-data ik-train ik-eval clean
+.PHONY: setup grpc-venv build run test lint bench bench-mediapipe models fixtures ik-data ik-train ik-eval clean
 
 ## Install the ONNX Runtime shared library (from the PyPI onnxruntime wheel) into .local/.
 setup:
@@ -19,10 +19,18 @@ run: build
 	$(BIN) serve
 
 ## Formatting, lints and the whole test suite (unit, doc and integration tests on the real models).
-test: setup
+test: setup grpc-venv
 	$(CARGO) fmt --all -- --check
 	$(CARGO) clippy --workspace --all-targets --locked -- -D warnings
 	$(CARGO) test --workspace --locked
+
+## The Python grpcio client the gRPC tests drive (tests/grpc_python.rs).
+grpc-venv: tools/.venv-grpc/.done
+
+tools/.venv-grpc/.done: tools/requirements-grpc.txt
+	$(PYTHON) -m venv tools/.venv-grpc
+	tools/.venv-grpc/bin/pip install -q -r tools/requirements-grpc.txt
+	touch $@
 
 lint:
 	$(CARGO) fmt --all -- --check

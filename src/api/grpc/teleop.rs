@@ -386,7 +386,7 @@ fn hold(session: &mut Session, flags: &[Flag], events: Vec<SessionEvent>) -> Opt
 
 /// What the processor does next.
 enum Flow {
-    Send(Step, Option<Instant>),
+    Send(Box<Step>, Option<Instant>),
     Continue,
     Stop,
 }
@@ -421,7 +421,7 @@ impl Processor {
             Vec::new()
         };
         match hold(&mut self.session, &[Flag::EStop], events) {
-            Some(step) => Flow::Send(step, None),
+            Some(step) => Flow::Send(Box::new(step), None),
             None => Flow::Continue,
         }
     }
@@ -463,7 +463,7 @@ impl Processor {
             return Flow::Continue;
         };
         match self.session.process(input, received).await {
-            Ok(step) => Flow::Send(step, Some(received)),
+            Ok(step) => Flow::Send(Box::new(step), Some(received)),
             Err(e) => {
                 let message = e.to_string();
                 if self
@@ -491,7 +491,7 @@ impl Processor {
                 None => None,
             }
         };
-        step.map_or(Flow::Continue, |s| Flow::Send(s, None))
+        step.map_or(Flow::Continue, |s| Flow::Send(Box::new(s), None))
     }
 }
 
@@ -538,14 +538,14 @@ async fn run(
             }
         };
         let (step, received) = match flow {
-            Flow::Send(step, received) => (step, received),
+            Flow::Send(step, received) => (*step, received),
             Flow::Continue => continue,
             Flow::Stop => break,
         };
         // An e-stop that arrived while this input was processed wins over its command.
         let step = match control.try_recv() {
             Ok(Control::EStop(reason)) => match p.estop(reason) {
-                Flow::Send(hold, _) => hold,
+                Flow::Send(hold, _) => *hold,
                 Flow::Continue | Flow::Stop => continue,
             },
             Ok(other) => {

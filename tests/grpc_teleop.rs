@@ -1,0 +1,413 @@
+//! The teleop stream over a real socket: configuration, one command per input in `seq`
+//! order, ROI tracking, the newest-input policy under a flood, the watchdog, the e-stop
+//! latch, refused inputs, disconnect cleanup, and the final HOLD on shutdown.
+
+mod common;
+
+use std::time::{Duration, Instant};
+
+use pb::teleop_client::TeleopClient;
+use pb::teleop_reply::Msg as Reply;
+use pb::teleop_request::Msg;
+use posebridge::api::grpc::pb;
+use tokio::sync::mpsc;
+use tokio_stream::wrappers::ReceiverStream;
+use tonic::{Code, Streaming};
+
+fn right_arm(wrist_x: f32) -> Vec<pb::Keypoint3> {
+    let k = |name: &str, x, y, z| pb::Keypoint3 {
+        name: name.to_string(),
+        x,
+        y,
+        z,
+        visibility: None,
+    };
+    vec![
+        k("left_shoulder", 0.2, -0.5, 0.0),
+        k("right_shoulder", -0.2, -0.5, 0.0),
+        k("left_hip", 0.1, 0.0, 0.0),
+        k("right_hip", -0.1, 0.0, 0.0),
+        k("right_elbow", -0.22, -0.3, -0.2),
+        k("right_wrist", wrist_x, -0.35, -0.45),
+    ]
+}
+
+fn config(robot: &str) -> pb::TeleopRequest {
+    pb::TeleopRequest {
+        msg: Some(Msg::Config(pb::SessionConfig {
+            robot: robot.to_string(),
+            client_id: "test".into(),
+            ..Default::default()
+        })),
+    }
+}
+
+fn keypoints(wrist_x: f32, capture_time_us: u64) -> pb::TeleopRequest {
+    pb::TeleopRequest {
+        msg: Some(Msg::Keypoints(pb::KeypointsInput {
+            keypoints: right_arm(wrist_x),
+            capture_time_us,
+        })),
+    }
+}
+
+fn frame(bytes: Vec<u8>, capture_time_us: u64) -> pb::TeleopRequest {
+    pb::TeleopRequest {
+        msg: Some(Msg::Frame(pb::FrameInput {
+            image: Some(pb::Image {
+                data: Some(pb::image::Data::Encoded(bytes)),
+            }),
+            capture_time_us,
+        })),
+    }
+}
+
+struct Stream {
+    tx: mpsc::Sender<pb::TeleopRequest>,
+    rx: Streaming<pb::TeleopReply>,
+}
+
+impl Stream {
+    async fn send(&self, m: pb::TeleopRequest) {
+        self.tx.send(m).await.unwrap();
+    }
+
+    async fn next(&mut self) -> Reply {
+        tokio::time::timeout(Duration::from_secs(10), self.rx.message())
+            .await
+            .expect("a reply within 10 s")
+            .unwrap()
+            .expect("the stream is open")
+            .msg
+            .unwrap()
+    }
+
+    /// The detail of the next INPUT_REJECTED event.
+    async fn rejection(&mut self) -> String {
+        loop {
+            if let Reply::Event(e) = self.next().await {
+                if e.kind == pb::session_event::Kind::InputRejected as i32 {
+                    return e.detail;
+                }
+            }
+        }
+    }
+
+    /// The next command, skipping events (returned too).
+    async fn command(&mut self) -> (pb::JointCommand, Vec<pb::SessionEvent>) {
+        let mut events = Vec::new();
+        loop {
+            match self.next().await {
+                Reply::Command(c) => return (c, events),
+                Reply::Event(e) => events.push(e),
+                Reply::Started(_) | Reply::Heartbeat(_) => {}
+            }
+        }
+    }
+}
+
+async fn open(
+    server: &common::FullServer,
+    first: pb::TeleopRequest,
+) -> Result<Stream, tonic::Status> {
+    let mut client = TeleopClient::connect(server.teleop_url()).await.unwrap();
+    let (tx, rx) = mpsc::channel(256);
+    tx.send(first).await.unwrap();
+    let rx = client.stream(ReceiverStream::new(rx)).await?.into_inner();
+    Ok(Stream { tx, rx })
+}
+
+async fn started(server: &common::FullServer, robot: &str) -> Stream {
+    let mut s = open(server, config(robot)).await.unwrap();
+    let Reply::Started(st) = s.next().await else {
+        panic!("the first reply is SessionStarted")
+    };
+    assert_eq!(st.robot, robot);
+    assert_eq!(st.config.unwrap().hold_timeout_ms, 100, "the default");
+    s
+}
+
+fn has(c: &pb::JointCommand, status: &str) -> bool {
+    c.status.iter().any(|s| s == status)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn frames_get_one_command_each_in_seq_order_and_the_roi_is_tracked() {
+    let server = common::serve_all(common::test_config(), true).await;
+    let mut s = started(&server, "so101").await;
+    let jpeg = common::fixture("astronaut.jpg");
+    let mut seqs = Vec::new();
+    let mut tracked = Vec::new();
+    for i in 1..=5u64 {
+        s.send(frame(jpeg.clone(), i * 1000)).await;
+        let (c, events) = s.command().await;
+        assert_eq!(c.capture_time_us, i * 1000, "the capture time is echoed");
+        assert_eq!(c.positions.len(), 6);
+        if i == 1 {
+            assert!(
+                events
+                    .iter()
+                    .any(|e| e.kind == pb::session_event::Kind::TrackingFound as i32),
+                "{events:?}"
+            );
+        }
+        assert!(c.received_time_us <= c.sent_time_us);
+        seqs.push(c.seq);
+        tracked.push(c.tracked);
+    }
+    assert_eq!(seqs, [1, 2, 3, 4, 5]);
+    assert_eq!(
+        tracked,
+        [false, true, true, true, true],
+        "the detector runs once"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_flood_processes_the_newest_input_and_drops_the_rest() {
+    let server = common::serve_all(common::test_config(), true).await;
+    let mut s = started(&server, "so101").await;
+    let jpeg = common::fixture("astronaut.jpg");
+    let n = 40u64;
+    for i in 1..=n {
+        s.send(frame(jpeg.clone(), i)).await;
+    }
+    let mut last = 0;
+    let mut seq = 0;
+    let mut commands = 0;
+    while last != n {
+        let (c, _) = s.command().await;
+        assert!(
+            c.capture_time_us > last,
+            "never an older frame after a newer one"
+        );
+        assert_eq!(c.seq, seq + 1, "seq increases by one");
+        seq = c.seq;
+        last = c.capture_time_us;
+        commands += 1;
+        if last == n {
+            assert!(c.dropped_inputs > 0, "frames were dropped");
+            assert_eq!(
+                c.dropped_inputs + commands,
+                n,
+                "each frame processed or dropped"
+            );
+        }
+    }
+    assert!(commands < n, "{commands} commands for {n} frames");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_watchdog_holds_within_the_timeout_plus_a_tick_and_fresh_input_resumes() {
+    let server = common::serve_all(common::test_config(), true).await;
+    let mut s = started(&server, "ur5e").await;
+    // Moving: inputs every 33 ms for a while, the wrist sweeping.
+    let mut last = None;
+    for i in 0..15 {
+        s.send(keypoints(-0.25 + 0.01 * i as f32, i)).await;
+        let (c, _) = s.command().await;
+        assert!(!has(&c, "watchdog"));
+        last = Some((Instant::now(), c));
+        tokio::time::sleep(Duration::from_millis(33)).await;
+    }
+    let (t_last, c_last) = last.unwrap();
+    assert!(c_last.velocities.iter().any(|v| *v != 0.0), "moving");
+    // Input stops. The first HOLD comes after hold_timeout (100 ms), within one tick (10 ms)
+    // of it, plus scheduling slack on a shared machine.
+    let (hold, events) = s.command().await;
+    let waited = t_last.elapsed();
+    assert!(
+        has(&hold, "watchdog") && has(&hold, "held"),
+        "{:?}",
+        hold.status
+    );
+    assert!(events
+        .iter()
+        .any(|e| e.kind == pb::session_event::Kind::Watchdog as i32));
+    assert!(
+        waited >= Duration::from_millis(100 - 33) && waited <= Duration::from_millis(100 + 10 + 40),
+        "HOLD after {waited:?} (the last input was 33 ms before the sleep ended)"
+    );
+    // It decelerates within the acceleration limits (UR5e: 4 and 8 rad/s²) to rest.
+    let accel = [4.0, 4.0, 4.0, 8.0, 8.0, 8.0];
+    let mut v = hold.velocities.clone();
+    let mut t = Instant::now();
+    loop {
+        let (c, _) = s.command().await;
+        let dt = t.elapsed().as_secs_f64().min(0.1) + 0.002;
+        for ((a, b), lim) in v.iter().zip(&c.velocities).zip(accel) {
+            assert!(
+                (a - b).abs() <= lim * (dt + 0.02),
+                "decelerating within limits"
+            );
+        }
+        v = c.velocities.clone();
+        t = Instant::now();
+        if v.iter().all(|x| *x == 0.0) {
+            break;
+        }
+    }
+    // At rest, holding: nothing more is sent until input resumes.
+    assert!(
+        tokio::time::timeout(Duration::from_millis(200), s.rx.message())
+            .await
+            .is_err()
+    );
+    s.send(keypoints(-0.2, 99)).await;
+    let (c, _) = s.command().await;
+    assert!(!has(&c, "watchdog"), "fresh input resumes: {:?}", c.status);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_estop_latches_until_resume() {
+    let server = common::serve_all(common::test_config(), true).await;
+    let mut s = started(&server, "ur5e").await;
+    s.send(keypoints(-0.25, 1)).await;
+    s.command().await;
+    s.send(pb::TeleopRequest {
+        msg: Some(Msg::Estop(pb::EStop {
+            reason: "operator button".into(),
+        })),
+    })
+    .await;
+    let (c, events) = s.command().await;
+    assert!(has(&c, "estop"), "{:?}", c.status);
+    let e = events
+        .iter()
+        .find(|e| e.kind == pb::session_event::Kind::Estop as i32)
+        .expect("an ESTOP event");
+    assert_eq!(e.detail, "operator button");
+    // Inputs keep coming: still stopped.
+    for i in 2..6 {
+        s.send(keypoints(-0.1, i)).await;
+        let (c, _) = s.command().await;
+        assert!(has(&c, "estop") && has(&c, "held"), "{:?}", c.status);
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    s.send(pb::TeleopRequest {
+        msg: Some(Msg::Resume(pb::Resume {})),
+    })
+    .await;
+    loop {
+        match s.next().await {
+            Reply::Event(e) if e.kind == pb::session_event::Kind::Resumed as i32 => break,
+            _ => {}
+        }
+    }
+    s.send(keypoints(-0.1, 10)).await;
+    let (c, _) = s.command().await;
+    assert!(!has(&c, "estop"), "{:?}", c.status);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_first_messages_and_bad_inputs_are_refused() {
+    let mut cfg = common::test_config();
+    cfg.server.max_body_bytes = 256 << 10;
+    let server = common::serve_all(cfg, true).await;
+    // Not a config first.
+    let e = open(&server, keypoints(-0.2, 1)).await.err().unwrap();
+    assert_eq!(e.code(), Code::InvalidArgument);
+    // Out of the server's bounds.
+    let mut c = config("ur5e");
+    if let Some(Msg::Config(c)) = &mut c.msg {
+        c.hold_timeout_ms = 5000;
+    }
+    let e = open(&server, c).await.err().unwrap();
+    assert_eq!(e.code(), Code::InvalidArgument);
+    assert_eq!(
+        e.metadata().get("posebridge-field").unwrap(),
+        "config.hold_timeout_ms"
+    );
+    // An unknown robot.
+    let e = open(&server, config("ur6")).await.err().unwrap();
+    assert_eq!(e.code(), Code::NotFound);
+
+    // Bad inputs are rejected as events and the stream goes on.
+    let mut s = started(&server, "ur5e").await;
+    let mut bad = keypoints(-0.2, 1);
+    if let Some(Msg::Keypoints(k)) = &mut bad.msg {
+        k.keypoints[5].z = f32::INFINITY;
+    }
+    // One at a time: back to back, the newer input would replace the older unprocessed.
+    s.send(bad).await;
+    let mut rejected = vec![s.rejection().await];
+    s.send(pb::TeleopRequest {
+        msg: Some(Msg::Frame(pb::FrameInput {
+            image: Some(pb::Image {
+                data: Some(pb::image::Data::Raw(pb::RawImage {
+                    width: 100,
+                    height: 100,
+                    rgb: vec![0; 10],
+                })),
+            }),
+            capture_time_us: 2,
+        })),
+    })
+    .await;
+    rejected.push(s.rejection().await);
+    assert!(rejected[0].contains("keypoints[5].z"), "{rejected:?}");
+    assert!(rejected[1].contains("needs 30000 bytes"), "{rejected:?}");
+    s.send(keypoints(-0.2, 3)).await;
+    let (c, _) = s.command().await;
+    assert_eq!(c.capture_time_us, 3, "still serving");
+    // An oversized frame ends the stream with an error status.
+    s.send(frame(vec![0xFF; 300 << 10], 4)).await;
+    let end = loop {
+        match tokio::time::timeout(Duration::from_secs(10), s.rx.message())
+            .await
+            .unwrap()
+        {
+            Ok(Some(_)) => continue,
+            Ok(None) => panic!("closed without a status"),
+            Err(status) => break status,
+        }
+    };
+    assert!(
+        matches!(end.code(), Code::OutOfRange | Code::ResourceExhausted),
+        "{end:?}"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_client_leaving_ends_its_session_and_frees_it() {
+    let server = common::serve_all(common::test_config(), true).await;
+    let gauge = || server.metrics.teleop_sessions.get();
+    let mut streams = Vec::new();
+    for _ in 0..3 {
+        let mut s = started(&server, "so101").await;
+        s.send(keypoints(-0.2, 1)).await;
+        s.command().await;
+        streams.push(s);
+    }
+    assert_eq!(gauge(), 3);
+    drop(streams);
+    let t = Instant::now();
+    while gauge() != 0 && t.elapsed() < Duration::from_secs(5) {
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    assert_eq!(gauge(), 0, "every session's tasks ended");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn shutdown_sends_a_final_hold_then_closes() {
+    let server = common::serve_all(common::test_config(), true).await;
+    let mut s = started(&server, "ur5e").await;
+    s.send(keypoints(-0.25, 1)).await;
+    s.command().await;
+    server.shutdown.cancel();
+    let (c, events) = s.command().await;
+    assert!(
+        has(&c, "held") || c.velocities.iter().all(|v| *v == 0.0),
+        "{:?}",
+        c.status
+    );
+    assert!(events
+        .iter()
+        .any(|e| e.kind == pb::session_event::Kind::Shutdown as i32));
+    let end = tokio::time::timeout(Duration::from_secs(10), s.rx.message())
+        .await
+        .unwrap();
+    assert!(matches!(end, Ok(None)), "{end:?}");
+    let done = tokio::time::timeout(Duration::from_secs(10), server.done).await;
+    assert!(matches!(done, Ok(Ok(Ok(())))), "the server stopped cleanly");
+}
