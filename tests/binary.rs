@@ -65,6 +65,10 @@ fn serve_on_defaults_then_drain_on_sigterm() {
             "serve",
             "--http-addr",
             "127.0.0.1:0",
+            "--grpc-addr",
+            "127.0.0.1:0",
+            "--teleop-addr",
+            "127.0.0.1:0",
             "--workers",
             "1",
             "--log-format",
@@ -92,8 +96,8 @@ fn serve_on_defaults_then_drain_on_sigterm() {
         let Ok(v) = serde_json::from_str::<serde_json::Value>(&line) else {
             continue;
         };
-        if v["fields"]["message"] == "HTTP listening" {
-            addr = v["fields"]["addr"].as_str().map(str::to_string);
+        if v["fields"]["message"] == "listening (REST, gRPC, teleop)" {
+            addr = v["fields"]["http"].as_str().map(str::to_string);
         }
         ready |= v["fields"]["message"]
             .as_str()
