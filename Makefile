@@ -5,7 +5,7 @@ CARGO ?= cargo
 PYTHON ?= python3
 BIN := target/release/posebridge
 
-.PHONY: setup grpc-venv build run test lint bench bench-mediapipe models fixtures ik-data ik-train ik-eval clean
+.PHONY: setup grpc-venv build run test lint bench bench-teleop bench-mediapipe models fixtures ik-data ik-train ik-eval clean
 
 ## Install the ONNX Runtime shared library (from the PyPI onnxruntime wheel) into .local/.
 setup:
@@ -39,6 +39,10 @@ lint:
 ## In-process pipeline against the bare ONNX sessions, side by side (docs/performance.md).
 bench: build
 	$(BIN) bench --frames tests/fixtures/pose
+
+## Teleop stream latency: 1, 2, 4 streams at 30 fps, tracked vs detector every frame.
+bench-teleop: setup
+	loadtest/teleop.sh 10
 
 ## MediaPipe's own Python package on the same frames (needs the reference venv: make fixtures).
 bench-mediapipe: tools/.venv-reference/.done
