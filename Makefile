@@ -5,7 +5,7 @@ CARGO ?= cargo
 PYTHON ?= python3
 BIN := target/release/posebridge
 
-.PHONY: setup grpc-venv build run test lint bench bench-teleop bench-mediapipe models fixtures ik-data ik-train ik-eval clean
+.PHONY: setup grpc-venv deploy-venv verify-deploy build run test lint bench bench-teleop bench-mediapipe models fixtures ik-data ik-train ik-eval clean
 
 ## Install the ONNX Runtime shared library (from the PyPI onnxruntime wheel) into .local/.
 setup:
@@ -19,10 +19,24 @@ run: build
 	$(BIN) serve
 
 ## Formatting, lints and the whole test suite (unit, doc and integration tests on the real models).
-test: setup grpc-venv
+test: setup grpc-venv deploy-venv
 	$(CARGO) fmt --all -- --check
 	$(CARGO) clippy --workspace --all-targets --locked -- -D warnings
 	$(CARGO) test --workspace --locked
+	deploy/verify.sh
+
+## The container layout, promtool, a real Prometheus scrape, dashboard/alert metric names,
+## and the Kubernetes manifests against the API schemas (deploy/verify.sh).
+verify-deploy: setup deploy-venv
+	$(CARGO) build --locked --bin posebridge
+	deploy/verify.sh
+
+deploy-venv: tools/.venv-deploy/.done
+
+tools/.venv-deploy/.done: tools/requirements-deploy.txt
+	$(PYTHON) -m venv tools/.venv-deploy
+	tools/.venv-deploy/bin/pip install -q -r tools/requirements-deploy.txt
+	touch $@
 
 ## The Python grpcio client the gRPC tests drive (tests/grpc_python.rs).
 grpc-venv: tools/.venv-grpc/.done

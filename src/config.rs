@@ -271,6 +271,20 @@ impl Config {
         })
     }
 
+    /// The configuration as JSON for the start-up log, with the value of every field
+    /// whose name suggests a secret replaced. None exists today; this keeps a future
+    /// token or password out of the logs by default.
+    ///
+    /// ```
+    /// let c = posebridge::config::Config::default();
+    /// assert_eq!(c.redacted()["server"]["grpc_addr"], "0.0.0.0:50051");
+    /// let v = serde_json::json!({"a": {"api_token": "s3cret", "port": 1}});
+    /// assert_eq!(posebridge::config::redact(v)["a"]["api_token"], "<redacted>");
+    /// ```
+    pub fn redacted(&self) -> serde_json::Value {
+        redact(serde_json::to_value(self).unwrap_or_default())
+    }
+
     /// Checks every bound; the first violation is returned.
     ///
     /// ```
@@ -426,6 +440,29 @@ impl Config {
 
 /// A configured directory, else the first of `./<name>`, `<exe>/<name>`,
 /// `<exe>/../share/posebridge/<name>` and the source tree's `<name>` that `ok` accepts.
+/// Replaces the values of keys that name secrets (`password`, `secret`, `token`, `key`,
+/// `credential`), recursively.
+pub fn redact(value: serde_json::Value) -> serde_json::Value {
+    use serde_json::Value;
+    const SECRET: [&str; 5] = ["password", "secret", "token", "key", "credential"];
+    match value {
+        Value::Object(map) => Value::Object(
+            map.into_iter()
+                .map(|(k, v)| {
+                    let lower = k.to_ascii_lowercase();
+                    if SECRET.iter().any(|s| lower.contains(s)) && !v.is_null() {
+                        (k, Value::String("<redacted>".to_string()))
+                    } else {
+                        (k, redact(v))
+                    }
+                })
+                .collect(),
+        ),
+        Value::Array(items) => Value::Array(items.into_iter().map(redact).collect()),
+        other => other,
+    }
+}
+
 fn find_dir(configured: Option<&Path>, name: &str, ok: impl Fn(&Path) -> bool) -> PathBuf {
     if let Some(dir) = configured {
         return dir.to_path_buf();

@@ -238,6 +238,10 @@ fn spawn_batcher(
         workers: r.workers,
         entry: manifest.entry(name)?.clone(),
     };
+    metrics
+        .queue_capacity
+        .with_label_values(&[name])
+        .set(b.queue_capacity as i64);
     Ok((Batcher::spawn(name, sessions, batch, metrics.clone()), info))
 }
 

@@ -27,8 +27,21 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Serve the REST API.
+    /// Serve REST, unary gRPC and the teleop stream.
     Serve(ServeArgs),
+    /// Validate the configuration (file, flags, env) and print it as JSON, secrets redacted.
+    CheckConfig {
+        #[command(flatten)]
+        common: CommonArgs,
+    },
+    /// Exit 0 if `url` answers HTTP 200 within the timeout (a container HEALTHCHECK that
+    /// needs no curl in the image).
+    Probe {
+        #[arg(long, default_value = "http://127.0.0.1:8080/readyz")]
+        url: String,
+        #[arg(long, default_value_t = 2000)]
+        timeout_ms: u64,
+    },
     /// Print the keypoints of one image as JSON.
     Pose {
         image: PathBuf,
@@ -146,6 +159,27 @@ impl CommonArgs {
     }
 }
 
+/// A plain HTTP/1.0 GET of `url` (http://host:port/path); Ok when the status is 200.
+fn probe(url: &str, timeout: std::time::Duration) -> anyhow::Result<()> {
+    use std::io::{Read, Write};
+    let rest = url
+        .strip_prefix("http://")
+        .context("probe: only http:// URLs")?;
+    let (host, path) = rest.split_once('/').unwrap_or((rest, ""));
+    let addr = std::net::ToSocketAddrs::to_socket_addrs(host)?
+        .next()
+        .context("probe: no address")?;
+    let mut stream = std::net::TcpStream::connect_timeout(&addr, timeout)?;
+    stream.set_read_timeout(Some(timeout))?;
+    stream.set_write_timeout(Some(timeout))?;
+    write!(stream, "GET /{path} HTTP/1.0\r\nHost: {host}\r\n\r\n")?;
+    let mut head = [0u8; 12];
+    stream.read_exact(&mut head)?;
+    let line = String::from_utf8_lossy(&head);
+    anyhow::ensure!(line.ends_with(" 200"), "probe: {url} answered {line:?}");
+    Ok(())
+}
+
 fn set<T>(field: &mut T, value: Option<T>) {
     if let Some(v) = value {
         *field = v;
@@ -195,7 +229,7 @@ async fn serve(args: ServeArgs) -> anyhow::Result<()> {
     set(&mut config.server.grpc_addr, args.grpc_addr);
     set(&mut config.server.teleop_addr, args.teleop_addr);
     init_logging(&config);
-    tracing::info!(config = %serde_json::to_string(&config)?, "starting posebridge {}", env!("CARGO_PKG_VERSION"));
+    tracing::info!(config = %serde_json::to_string(&config.redacted())?, "starting posebridge {}", env!("CARGO_PKG_VERSION"));
     let (engine, metrics) = load_engine(&config)?;
     let listeners = posebridge::server::Listeners::bind(&config)
         .await
@@ -462,6 +496,13 @@ fn main() {
                 common,
             } => ik_eval(&sets, threshold, &common),
             Command::BenchRobot { frames, common } => bench_robot(frames, &common),
+            Command::CheckConfig { common } => common.config().and_then(|c| {
+                println!("{}", serde_json::to_string_pretty(&c.redacted())?);
+                Ok(())
+            }),
+            Command::Probe { url, timeout_ms } => {
+                probe(&url, std::time::Duration::from_millis(timeout_ms))
+            }
         }
     });
     if let Err(e) = result {

@@ -44,6 +44,7 @@ pub struct Metrics {
     pub inference_duration: HistogramVec,
     pub batch_size: HistogramVec,
     pub queue_depth: IntGaugeVec,
+    pub queue_capacity: IntGaugeVec,
     pub queue_wait: HistogramVec,
     pub rejections: IntCounterVec,
     pub ik_fills: IntCounterVec,
@@ -125,6 +126,14 @@ impl Metrics {
                 Opts::new(
                     "posebridge_queue_depth",
                     "Items waiting in a model's batch queue.",
+                ),
+                &["model"],
+            )
+            .expect("valid gauge"),
+            queue_capacity: IntGaugeVec::new(
+                Opts::new(
+                    "posebridge_queue_capacity",
+                    "Items a model's batch queue holds before refusing (batching.queue_capacity).",
                 ),
                 &["model"],
             )
@@ -216,6 +225,7 @@ impl Metrics {
             Box::new(m.inference_duration.clone()),
             Box::new(m.batch_size.clone()),
             Box::new(m.queue_depth.clone()),
+            Box::new(m.queue_capacity.clone()),
             Box::new(m.queue_wait.clone()),
             Box::new(m.rejections.clone()),
             Box::new(m.ik_fills.clone()),

@@ -301,3 +301,27 @@ fn a_corrupt_model_is_refused_at_load() {
     );
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_response_carries_a_request_id_and_a_sane_client_id_is_kept() {
+    let server = common::serve(common::test_config(), true).await;
+    let client = reqwest::Client::new();
+    let a = client.get(server.url("/healthz")).send().await.unwrap();
+    let b = client.get(server.url("/healthz")).send().await.unwrap();
+    let id = |r: &reqwest::Response| r.headers()["x-request-id"].to_str().unwrap().to_string();
+    assert_ne!(id(&a), id(&b), "a new id per request");
+    let mine = client
+        .get(server.url("/readyz"))
+        .header("x-request-id", "op-station-7/frame-42")
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(id(&mine), "op-station-7/frame-42");
+    let bad = client
+        .get(server.url("/readyz"))
+        .header("x-request-id", "x".repeat(200))
+        .send()
+        .await
+        .unwrap();
+    assert!(id(&bad).len() < 40, "an unusable id is replaced");
+}

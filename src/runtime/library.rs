@@ -42,7 +42,7 @@ pub fn candidates(explicit: Option<&Path>) -> Vec<PathBuf> {
     if let Ok(cwd) = std::env::current_dir() {
         dirs.push(cwd.join(".local/onnxruntime/lib"));
     }
-    dirs.push(Path::new(env!("CARGO_MANIFEST_DIR")).join(".local/onnxruntime/lib"));
+    // An installed layout (bin/ beside lib/, as in the container) before the build tree.
     if let Some(exe_dir) = std::env::current_exe()
         .ok()
         .and_then(|p| p.parent().map(Path::to_path_buf))
@@ -50,6 +50,7 @@ pub fn candidates(explicit: Option<&Path>) -> Vec<PathBuf> {
         dirs.push(exe_dir.join("../lib"));
         dirs.push(exe_dir);
     }
+    dirs.push(Path::new(env!("CARGO_MANIFEST_DIR")).join(".local/onnxruntime/lib"));
     for dir in dirs {
         for name in lib_names() {
             out.push(dir.join(name));

@@ -29,6 +29,15 @@ pub mod pb {
         tonic::include_file_descriptor_set!("posebridge_descriptor");
 }
 
+/// Every call's span: its request id (the client's `x-request-id`, or a new one) and path,
+/// so every log line of the call carries them.
+fn request_span(request: &axum::http::Request<()>) -> tracing::Span {
+    let id = crate::api::request_id::of(request.headers())
+        .map(str::to_string)
+        .unwrap_or_else(crate::api::request_id::new_id);
+    tracing::info_span!("grpc", id = %id, path = %request.uri().path())
+}
+
 /// Counts a call by method and status code.
 pub(crate) async fn observe<T>(
     metrics: &Metrics,
@@ -104,6 +113,7 @@ pub async fn serve_inference(
         pb::inference_server::InferenceServer::new(inference::InferenceService { engine })
             .max_decoding_message_size(limit);
     tonic::transport::Server::builder()
+        .trace_fn(request_span)
         .add_service(health)
         .add_service(reflection())
         .add_service(service)
@@ -126,6 +136,7 @@ pub async fn serve_teleop(
         pb::teleop_server::TeleopServer::new(teleop::TeleopService::new(engine, shutdown.clone()))
             .max_decoding_message_size(limit);
     tonic::transport::Server::builder()
+        .trace_fn(request_span)
         .add_service(health)
         .add_service(reflection())
         .add_service(service)

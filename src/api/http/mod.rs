@@ -64,16 +64,36 @@ pub fn app(state: AppState) -> Router {
         .with_state(state)
 }
 
-/// Counts and times every request by matched route (bounded labels) and status.
-async fn track(State(state): State<AppState>, request: Request, next: Next) -> Response {
+/// Counts and times every request by matched route (bounded labels) and status, inside a
+/// span carrying the request id.
+async fn track(State(state): State<AppState>, mut request: Request, next: Next) -> Response {
+    use crate::api::request_id;
+    use tracing::Instrument;
     let route = request
         .extensions()
         .get::<MatchedPath>()
         .map(|p| p.as_str().to_string());
+    let id = request_id::of(request.headers())
+        .map(str::to_string)
+        .unwrap_or_else(request_id::new_id);
+    let header = axum::http::HeaderValue::from_str(&id).expect("ids are visible ASCII");
+    request
+        .headers_mut()
+        .insert(request_id::HEADER, header.clone());
+    let span = tracing::info_span!("request", id = %id, method = %request.method(), path = %request.uri().path());
     let started = Instant::now();
-    let response = next.run(request).await;
+    let mut response = next.run(request).instrument(span.clone()).await;
+    response.headers_mut().insert(request_id::HEADER, header);
     let route = route.unwrap_or_else(|| "unmatched".to_string());
     let status = response.status().as_u16().to_string();
+    let ms = started.elapsed().as_secs_f64() * 1e3;
+    span.in_scope(|| {
+        if response.status().is_server_error() {
+            tracing::warn!(%status, ms, "request failed");
+        } else {
+            tracing::debug!(%status, ms, "request");
+        }
+    });
     state
         .metrics
         .http_requests

@@ -1,0 +1,10 @@
+apiVersion: v1
+kind: Service
+metadata:
+  name: posebridge-api
+  labels: {app.kubernetes.io/name: posebridge, app.kubernetes.io/component: api}
+spec:
+  selector: {app.kubernetes.io/name: posebridge, app.kubernetes.io/component: api}
+  ports:
+    - {name: http, port: 8080, targetPort: http}
+    - {name: grpc, port: 50051, targetPort: grpc, appProtocol: kubernetes.io/h2c}

@@ -1,0 +1,108 @@
+#!/usr/bin/env bash
+# Verifies deploy/ for real, here and in CI (issue 8):
+#  1. assembles the container's runtime layout (deploy/docker/assemble.sh) and starts the
+#     service from it, read-only and as an unprivileged user, proving the entrypoint,
+#     paths and library discovery;
+#  2. `promtool check metrics` on its /metrics, `check config` and `check rules` on deploy/;
+#  3. a real Prometheus (Debian's package) scrapes it until `up == 1`;
+#  4. every metric the dashboard and the alert rules name exists in /metrics;
+#  5. the Kubernetes manifests validate against the API schemas (kubernetes-validate) and
+#     the ConfigMap's config passes `posebridge check-config`;
+#  6. SIGTERM stops it cleanly.
+# Needs promtool/prometheus (installed from Debian's packages when missing and root) and
+# the venv tools/.venv-deploy (make deploy-venv).
+set -euo pipefail
+root="$(cd "$(dirname "$0")/.." && pwd)"
+cd "$root"
+work="$root/target/deploy-verify"
+[ -e "$work" ] && chmod -R u+w "$work"
+rm -rf "$work"; mkdir -p "$work"
+say() { printf '[verify] %s\n' "$*"; }
+fail() { printf '[verify] FAILED: %s\n' "$*" >&2; exit 1; }
+
+if ! command -v promtool >/dev/null || ! command -v prometheus >/dev/null; then
+  [ "$(id -u)" = 0 ] || fail "promtool/prometheus missing: apt-get install prometheus (needs root)"
+  say "installing prometheus from Debian's packages"
+  DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends prometheus >/dev/null \
+    || { apt-get update -q >/dev/null && DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends prometheus >/dev/null; }
+fi
+py="$root/tools/.venv-deploy/bin/python"
+[ -x "$py" ] || fail "tools/.venv-deploy missing: make deploy-venv"
+
+free_port() { python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])'; }
+http=$(free_port); grpc=$(free_port); teleop=$(free_port); prom=$(free_port)
+
+# Any build of the binary proves the layout; `make test` has the debug one at hand.
+bin="${POSEBRIDGE_BIN:-$root/target/debug/posebridge}"
+[ -x "$bin" ] || cargo build --locked --bin posebridge
+say "assembling the runtime layout ($bin)"
+POSEBRIDGE_BIN="$bin" deploy/docker/assemble.sh "$work/rootfs" >/dev/null
+# As the image: an unprivileged user, from the install tree (read-only), no source tree.
+as_user=()
+if [ "$(id -u)" = 0 ] && id nobody >/dev/null 2>&1; then as_user=(setpriv --reuid=nobody --regid=nogroup --clear-groups); fi
+chmod a+rx "$root" "$root/target" "$work" 2>/dev/null || true
+# The image's ENTRYPOINT and WORKDIR, with nothing of the source tree in reach.
+(cd "$work/rootfs/opt/posebridge" && exec env -i PATH=/usr/bin:/bin POSEBRIDGE_LOG_FORMAT=json \
+  "${as_user[@]}" ./bin/posebridge serve \
+  --http-addr "127.0.0.1:$http" --grpc-addr "127.0.0.1:$grpc" --teleop-addr "127.0.0.1:$teleop") \
+  > "$work/service.log" 2>&1 &
+pid=$!
+cleanup() { kill -TERM "$pid" 2>/dev/null || true; [ -n "${ppid_:-}" ] && kill "$ppid_" 2>/dev/null || true; }
+trap cleanup EXIT
+for _ in $(seq 1 300); do
+  curl -sf "127.0.0.1:$http/readyz" >/dev/null && break
+  kill -0 "$pid" 2>/dev/null || { cat "$work/service.log"; fail "the service exited"; }
+  sleep 0.1
+done
+curl -sf "127.0.0.1:$http/readyz" >/dev/null || { cat "$work/service.log"; fail "not ready"; }
+lib=$(grep -o '"library":"[^"]*"' "$work/service.log" | head -1 | cut -d'"' -f4)
+lib=$(realpath "$lib")
+case "$lib" in "$work/rootfs/opt/posebridge/lib/"*) say "library found in the layout: $lib" ;;
+  *) fail "library loaded from $lib, not the assembled layout" ;; esac
+models=$(curl -sf "127.0.0.1:$http/v1/models" | "$py" -c 'import json,sys; print(json.load(sys.stdin)["models"][0]["path"])')
+case "$models" in *"/share/posebridge/models/"*) say "models found in the layout: $models" ;;
+  *) fail "models loaded from $models" ;; esac
+"$bin" probe --url "http://127.0.0.1:$http/readyz" || fail "probe (the HEALTHCHECK) failed"
+
+say "promtool"
+curl -sf "127.0.0.1:$http/metrics" > "$work/metrics.txt"
+promtool check metrics < "$work/metrics.txt" || fail "promtool check metrics"
+promtool check config deploy/prometheus/prometheus.yml >/dev/null || fail "promtool check config"
+promtool check rules deploy/prometheus/alerts.yml >/dev/null || fail "promtool check rules"
+
+say "prometheus scrapes the service"
+cat > "$work/prometheus.yml" <<YAML
+global: {scrape_interval: 1s, evaluation_interval: 1s}
+rule_files: ["$root/deploy/prometheus/alerts.yml"]
+scrape_configs:
+  - job_name: posebridge
+    static_configs: [{targets: ["127.0.0.1:$http"]}]
+YAML
+prometheus --config.file="$work/prometheus.yml" --storage.tsdb.path="$work/tsdb" \
+  --web.listen-address="127.0.0.1:$prom" > "$work/prometheus.log" 2>&1 &
+ppid_=$!
+up=""
+for _ in $(seq 1 60); do
+  up=$(curl -sf "127.0.0.1:$prom/api/v1/query" --data-urlencode 'query=up{job="posebridge"}' \
+    | "$py" -c 'import json,sys; r=json.load(sys.stdin)["data"]["result"]; print(r[0]["value"][1] if r else "")' 2>/dev/null || true)
+  [ "$up" = 1 ] && break
+  sleep 0.5
+done
+[ "$up" = 1 ] || { tail -20 "$work/prometheus.log"; fail "prometheus never saw up == 1"; }
+ready=$(curl -sf "127.0.0.1:$prom/api/v1/query" --data-urlencode 'query=posebridge_ready' \
+  | "$py" -c 'import json,sys; print(json.load(sys.stdin)["data"]["result"][0]["value"][1])')
+[ "$ready" = 1 ] || fail "posebridge_ready scraped as $ready"
+rules=$(curl -sf "127.0.0.1:$prom/api/v1/rules" | "$py" -c 'import json,sys; print(sum(len(g["rules"]) for g in json.load(sys.stdin)["data"]["groups"]))')
+say "prometheus: up == 1, posebridge_ready == 1, $rules alert rules loaded"
+
+say "dashboard and alerts name only metrics that exist"
+"$py" deploy/check_metric_names.py "$work/metrics.txt" deploy/grafana/dashboards/posebridge.json deploy/prometheus/alerts.yml
+
+say "kubernetes manifests"
+"$py" deploy/check_k8s.py deploy/k8s "$bin"
+
+kill -TERM "$pid"
+for _ in $(seq 1 100); do kill -0 "$pid" 2>/dev/null || break; sleep 0.1; done
+kill -0 "$pid" 2>/dev/null && fail "the service did not stop on SIGTERM"
+wait "$pid" || fail "the service exited non-zero after SIGTERM"
+say "all checks passed"
