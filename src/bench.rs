@@ -102,7 +102,7 @@ pub async fn run(args: BenchArgs) -> anyhow::Result<()> {
         };
         let bytes = bytes::Bytes::from(std::fs::read(&path)?);
         let analysis = engine
-            .analyze_frame(&engine.admit()?, bytes.clone(), format, None)
+            .analyze_frame(&engine.admit()?, bytes.clone(), format, &Default::default())
             .await?;
         let Some(person) = analysis.people.first() else {
             continue;
@@ -139,7 +139,12 @@ pub async fn run(args: BenchArgs) -> anyhow::Result<()> {
             bare_lm.run(&f.landmark_input)?;
             s.bare_landmarks += t.elapsed();
             let a = engine
-                .analyze_frame(&engine.admit()?, f.bytes.clone(), f.format, None)
+                .analyze_frame(
+                    &engine.admit()?,
+                    f.bytes.clone(),
+                    f.format,
+                    &Default::default(),
+                )
                 .await?;
             let t = a.timings_ms;
             (s.decode, s.detect, s.landmarks, s.queue, s.total) = (
@@ -252,7 +257,12 @@ async fn throughput(
                 while started.elapsed() < window {
                     let f = &frames[(i + done) % frames.len()];
                     engine
-                        .analyze_frame(&engine.admit()?, f.bytes.clone(), f.format, None)
+                        .analyze_frame(
+                            &engine.admit()?,
+                            f.bytes.clone(),
+                            f.format,
+                            &Default::default(),
+                        )
                         .await?;
                     done += 1;
                 }

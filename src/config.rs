@@ -21,7 +21,18 @@ pub struct Config {
     pub ik: IkConfig,
     pub robots: RobotsConfig,
     pub teleop: TeleopConfig,
+    pub hands: HandsConfig,
     pub logging: LoggingConfig,
+}
+
+/// Hands in `/v1/frames` responses.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct HandsConfig {
+    /// Always return hands (else only with `?hands=true`).
+    pub enabled: bool,
+    /// The robot hand commanded when a request names `hand_robot` (none by default).
+    pub robot: Option<String>,
 }
 
 /// Teleop streams: the defaults a session gets and the bounds a client may choose within.

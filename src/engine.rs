@@ -34,6 +34,9 @@ use crate::vision::rect::NormRect;
 pub const POSE_DETECTOR: &str = "pose_detection";
 /// The landmark model's manifest name (`model_complexity=1`).
 pub const POSE_LANDMARKS: &str = "pose_landmark_full";
+/// MediaPipe Hands' palm detector and landmark model (`model_complexity=1`).
+pub const PALM_DETECTOR: &str = "palm_detection_full";
+pub const HAND_LANDMARKS: &str = "hand_landmark_full";
 /// The elbow MLP used for occlusion fill.
 pub const IK_MLP: &str = "ik_mlp_posebridge";
 
@@ -56,6 +59,44 @@ pub struct WorldKeypoint {
     pub x: f32,
     pub y: f32,
     pub z: f32,
+}
+
+/// A hand keypoint: x, y in pixels, z on the scale of x (relative to the wrist).
+#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+pub struct HandKeypoint {
+    pub name: &'static str,
+    pub x: f32,
+    pub y: f32,
+    pub z: f32,
+}
+
+/// Where a hand's region came from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, utoipa::ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum HandSource {
+    /// The body's wrist, index and pinky: the palm detector was skipped.
+    Pose,
+    PalmDetector,
+}
+
+/// One hand.
+#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+pub struct Hand {
+    /// MediaPipe's label, which assumes a mirrored image: on a plain camera image `left`
+    /// is the person's right hand.
+    #[schema(value_type = String)]
+    pub handedness: crate::hands::landmarks::Handedness,
+    pub handedness_score: f32,
+    /// The hand flag.
+    pub score: f32,
+    pub source: HandSource,
+    pub roi: NormRect,
+    pub keypoints: Vec<HandKeypoint>,
+    /// Metres, origin near the hand's centre.
+    pub world_keypoints: Vec<WorldKeypoint>,
+    /// The governed command for the configured robot hand, when one was asked for.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub command: Option<Command>,
 }
 
 /// One person.
@@ -97,6 +138,8 @@ pub struct StageTimings {
     pub landmarks: f64,
     /// Occlusion fill of the world keypoints.
     pub ik: f64,
+    /// The hand pipeline (when hands were asked for).
+    pub hands: f64,
     /// Time spent queued for the models (not included in detect or landmarks).
     pub queue: f64,
     pub total: f64,
@@ -108,10 +151,36 @@ pub struct FrameAnalysis {
     pub width: u32,
     pub height: u32,
     pub people: Vec<Person>,
+    /// Hands, when asked for (`?hands=true` or `hands.enabled`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub hands: Option<Vec<Hand>>,
     /// The governed robot command from the first person, when the request named a robot.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub command: Option<Command>,
     pub timings_ms: StageTimings,
+}
+
+/// What a frame request asks for beyond the body keypoints.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct FrameOptions<'a> {
+    /// A robot command from the first person.
+    pub command: Option<&'a CommandSpec<'a>>,
+    /// Hands (also on when `hands.enabled`).
+    pub hands: bool,
+    /// A robot-hand command from one of the hands (implies `hands`).
+    pub hand: Option<HandSpec<'a>>,
+}
+
+/// A robot-hand command request.
+#[derive(Clone, Copy, Debug)]
+pub struct HandSpec<'a> {
+    pub robot: &'a str,
+    pub mode: crate::robot::hand::HandMode,
+    /// The person's hand that drives it: right (`true`) or left.
+    pub right: bool,
+    /// The previous hand command and the time since it, for the governor.
+    pub previous: Option<&'a crate::safety::governor::JointState>,
+    pub dt: Option<f64>,
 }
 
 /// A model as `GET /v1/models` lists it.
@@ -200,8 +269,10 @@ pub struct Engine {
     admission: Arc<tokio::sync::Semaphore>,
     config: Config,
     pose: PosePipeline,
+    hands: crate::hands::pipeline::HandPipeline,
     ik: Batcher,
     robots: RobotRegistry,
+    robot_hands: std::collections::BTreeMap<String, crate::robot::hand::RobotHand>,
     models: Vec<ModelInfo>,
     metrics: Arc<Metrics>,
     ready: AtomicBool,
@@ -272,9 +343,32 @@ impl Engine {
             LANDMARK_OUTPUTS,
             &metrics,
         )?;
+        let (palm, palm_info) = spawn_batcher(
+            &env,
+            config,
+            &dir,
+            &manifest,
+            PALM_DETECTOR,
+            crate::hands::pipeline::PALM_OUTPUTS,
+            &metrics,
+        )?;
+        let (hand, hand_info) = spawn_batcher(
+            &env,
+            config,
+            &dir,
+            &manifest,
+            HAND_LANDMARKS,
+            crate::hands::pipeline::HAND_OUTPUTS,
+            &metrics,
+        )?;
         let robots =
             RobotRegistry::load(&config.robots_dir()).map_err(|e| RuntimeError::Session {
                 model: "robots".into(),
+                message: e.to_string(),
+            })?;
+        let robot_hands = crate::robot::hand::load_hands(&config.robots_dir().join("hands"))
+            .map_err(|e| RuntimeError::Session {
+                model: "robot hands".into(),
                 message: e.to_string(),
             })?;
         let (ik, ik_info) =
@@ -289,9 +383,19 @@ impl Engine {
             admission: Arc::new(tokio::sync::Semaphore::new(config.server.max_in_flight)),
             config: config.clone(),
             pose: PosePipeline::new(detect, landmarks, options),
+            hands: crate::hands::pipeline::HandPipeline::new(
+                palm,
+                hand,
+                crate::hands::pipeline::HandOptions {
+                    min_detection_confidence: p.min_detection_confidence,
+                    min_presence_confidence: p.min_presence_confidence,
+                    max_hands: 2,
+                },
+            ),
             ik,
             robots,
-            models: vec![det_info, lm_info, ik_info],
+            robot_hands,
+            models: vec![det_info, lm_info, palm_info, hand_info, ik_info],
             metrics,
             ready: AtomicBool::new(false),
         })
@@ -310,7 +414,13 @@ impl Engine {
         let deadline = Instant::now() + Duration::from_secs(60);
         for _ in 0..self.config.runtime.workers {
             self.pose.estimate(image.clone(), deadline).await?;
-            for b in self.pose.batchers().into_iter().chain([&self.ik]) {
+            for b in self
+                .pose
+                .batchers()
+                .into_iter()
+                .chain(self.hands.batchers())
+                .chain([&self.ik])
+            {
                 b.infer(vec![0.0; b.item_len()], deadline).await?;
             }
         }
@@ -472,6 +582,22 @@ impl Engine {
         Ok(joints)
     }
 
+    /// The robot hands that can be commanded.
+    pub fn robot_hands(
+        &self,
+    ) -> &std::collections::BTreeMap<String, crate::robot::hand::RobotHand> {
+        &self.robot_hands
+    }
+
+    /// A robot hand by name, or `UnknownRobot`.
+    pub fn robot_hand(&self, name: &str) -> Result<&crate::robot::hand::RobotHand, EngineError> {
+        self.robot_hands
+            .get(name)
+            .ok_or_else(|| EngineError::UnknownRobot {
+                name: name.to_string(),
+            })
+    }
+
     /// A robot by name, or `UnknownRobot`.
     pub fn robot(&self, name: &str) -> Result<&Robot, EngineError> {
         self.robots
@@ -568,19 +694,24 @@ impl Engine {
         })
     }
 
-    /// Decodes an admitted frame and returns every person's keypoints.
+    /// Decodes an admitted frame and returns every person's keypoints (and, as `options`
+    /// ask, hands and a robot command).
     pub async fn analyze_frame(
         &self,
         _admission: &Admission,
         bytes: bytes::Bytes,
         format: FrameFormat,
-        spec: Option<&CommandSpec<'_>>,
+        options: &FrameOptions<'_>,
     ) -> Result<FrameAnalysis, EngineError> {
         let started = Instant::now();
+        let spec = options.command;
         // Refuse a bad robot request before paying for decoding and inference.
         if let Some(s) = spec {
             self.robot(s.robot)?;
             s.validate()?;
+        }
+        if let Some(h) = &options.hand {
+            self.robot_hand(h.robot)?;
         }
         let max_pixels = self.config.pose.max_pixels;
         let image = tokio::task::spawn_blocking(move || decode(&bytes, format, max_pixels))
@@ -588,7 +719,8 @@ impl Engine {
             .map_err(|e| EngineError::Internal {
                 message: format!("decode task failed: {e}"),
             })??;
-        self.analyze_image(_admission, image, started, spec).await
+        self.analyze_image(_admission, image, started, options)
+            .await
     }
 
     /// [`Engine::analyze_frame`] for an already decoded image; `started` is when the
@@ -598,8 +730,9 @@ impl Engine {
         _admission: &Admission,
         image: RgbImage,
         started: Instant,
-        spec: Option<&CommandSpec<'_>>,
+        options: &FrameOptions<'_>,
     ) -> Result<FrameAnalysis, EngineError> {
+        let spec = options.command;
         let robot = spec.map(|s| self.robot(s.robot)).transpose()?;
         let previous_joints = spec.map(|s| s.validate()).transpose()?.flatten();
         let deadline = started + self.config.request_timeout();
@@ -637,6 +770,17 @@ impl Engine {
             command = Some(held);
         }
         let ik_time = ik_started.elapsed();
+        let hands_started = Instant::now();
+        let hands = if options.hands || options.hand.is_some() || self.config.hands.enabled {
+            let mut hands = self.find_hands(&image, people.first(), deadline).await?;
+            if let Some(h) = &options.hand {
+                self.command_hand(h, &mut hands)?;
+            }
+            Some(hands)
+        } else {
+            None
+        };
+        let hands_time = hands_started.elapsed();
         let total = started.elapsed();
         let ms = |d: Duration| d.as_secs_f64() * 1e3;
         let timings = StageTimings {
@@ -644,6 +788,7 @@ impl Engine {
             detect: ms(t.detect),
             landmarks: ms(t.landmarks),
             ik: ms(ik_time),
+            hands: ms(hands_time),
             queue: ms(t.queue),
             total: ms(total),
         };
@@ -652,6 +797,7 @@ impl Engine {
             ("detect", t.detect),
             ("landmarks", t.landmarks),
             ("ik", ik_time),
+            ("hands", hands_time),
             ("total", total),
         ] {
             self.metrics
@@ -663,9 +809,146 @@ impl Engine {
             width: image.width,
             height: image.height,
             people: out,
+            hands,
             command,
             timings_ms: timings,
         })
+    }
+}
+
+impl Engine {
+    /// Commands the robot hand from the person's chosen hand (MediaPipe labels assume a
+    /// mirrored image, so the person's right hand is labelled `Left`); with no such hand
+    /// the robot hand holds, reported on no hand.
+    fn command_hand(&self, spec: &HandSpec, hands: &mut [Hand]) -> Result<(), EngineError> {
+        use crate::hands::landmarks::Handedness;
+        let robot = self.robot_hand(spec.robot)?;
+        let label = if spec.right {
+            Handedness::Left
+        } else {
+            Handedness::Right
+        };
+        let mut governor = robot.governor(spec.previous);
+        if let Some(hand) = hands.iter_mut().find(|h| h.handedness == label) {
+            let world: Vec<[f32; 3]> = hand
+                .world_keypoints
+                .iter()
+                .map(|k| [k.x, k.y, k.z])
+                .collect();
+            let command = crate::robot::hand::hand_command(
+                robot,
+                spec.mode,
+                &world,
+                hand.score,
+                !spec.right,
+                &mut governor,
+                spec.dt,
+            );
+            self.count_interventions(&command);
+            hand.command = Some(command);
+        }
+        Ok(())
+    }
+
+    /// Hands in given ROIs (the palm detector skipped): from a body's wrists, or tracked.
+    pub async fn hands_in(
+        &self,
+        image: Arc<RgbImage>,
+        rois: Vec<NormRect>,
+        deadline: Instant,
+    ) -> Result<Vec<crate::hands::landmarks::HandLandmarks>, EngineError> {
+        let mut t = crate::hands::pipeline::HandTimings::default();
+        Ok(self.hands.in_rois(image, rois, deadline, &mut t).await?)
+    }
+
+    /// Hands in ROIs placed from a body: one landmark run in each, then a second in the
+    /// ROI its landmarks give (`landmarks_to_roi`), which re-centres and re-sizes the crop
+    /// on the hand as MediaPipe's tracking does (Holistic uses a recrop model for this
+    /// step, which the 0.10.14 wheel's hand models do not include).
+    pub async fn hands_from_body(
+        &self,
+        image: Arc<RgbImage>,
+        rois: Vec<NormRect>,
+        deadline: Instant,
+    ) -> Result<Vec<crate::hands::landmarks::HandLandmarks>, EngineError> {
+        use crate::hands::detector::landmarks_to_roi;
+        let first = self.hands_in(image.clone(), rois, deadline).await?;
+        let refined: Vec<NormRect> = first
+            .iter()
+            .filter_map(|h| landmarks_to_roi(&h.landmarks, image.width, image.height))
+            .collect();
+        if refined.len() != first.len() {
+            return Ok(first);
+        }
+        self.hands_in(image, refined, deadline).await
+    }
+
+    /// Hands in a frame: from the first person's wrists when there is one (the palm
+    /// detector skipped), else (or when that finds none) from the palm detector.
+    async fn find_hands(
+        &self,
+        image: &Arc<RgbImage>,
+        person: Option<&PoseLandmarks>,
+        deadline: Instant,
+    ) -> Result<Vec<Hand>, EngineError> {
+        use crate::hands::detector::pose_to_roi;
+        // Wrist, pinky, index per side; MediaPipe Holistic needs the wrist's visibility > 0.1.
+        let rois: Vec<NormRect> = person
+            .map(|p| {
+                [(15, 17, 19), (16, 18, 20)]
+                    .into_iter()
+                    .filter(|&(w, _, _)| p.landmarks[w].visibility > 0.1)
+                    .map(|(w, pk, ix)| {
+                        let xy = |i: usize| [p.landmarks[i].x, p.landmarks[i].y];
+                        pose_to_roi(xy(w), xy(pk), xy(ix), image.width, image.height)
+                    })
+                    .collect()
+            })
+            .unwrap_or_default();
+        let mut found = Vec::new();
+        if !rois.is_empty() {
+            found = self.hands_from_body(image.clone(), rois, deadline).await?;
+        }
+        let source = if found.is_empty() {
+            found = self.hands.estimate(image.clone(), deadline).await?.0;
+            HandSource::PalmDetector
+        } else {
+            HandSource::Pose
+        };
+        let (w, h) = (image.width as f32, image.height as f32);
+        Ok(found
+            .into_iter()
+            .map(|hand| Hand {
+                handedness: hand.handedness,
+                handedness_score: hand.handedness_score,
+                score: hand.score,
+                source,
+                roi: hand.roi,
+                keypoints: hand
+                    .landmarks
+                    .iter()
+                    .zip(crate::hands::topology::NAMES)
+                    .map(|(p, name)| HandKeypoint {
+                        name,
+                        x: p[0] * w,
+                        y: p[1] * h,
+                        z: p[2] * w,
+                    })
+                    .collect(),
+                world_keypoints: hand
+                    .world
+                    .iter()
+                    .zip(crate::hands::topology::NAMES)
+                    .map(|(v, name)| WorldKeypoint {
+                        name,
+                        x: v[0],
+                        y: v[1],
+                        z: v[2],
+                    })
+                    .collect(),
+                command: None,
+            })
+            .collect())
     }
 }
 

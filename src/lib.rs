@@ -11,6 +11,7 @@ pub mod api;
 pub mod batch;
 pub mod config;
 pub mod engine;
+pub mod hands;
 pub mod ik;
 pub mod metrics;
 pub mod pose;

@@ -29,6 +29,14 @@ struct Cli {
 enum Command {
     /// Serve REST, unary gRPC and the teleop stream.
     Serve(ServeArgs),
+    /// Score hand retargeting on synthetic hands with known angles (docs/hands.md).
+    HandEval {
+        /// Hands per set.
+        #[arg(long, default_value_t = 2000)]
+        hands: usize,
+        #[command(flatten)]
+        common: CommonArgs,
+    },
     /// Validate the configuration (file, flags, env) and print it as JSON, secrets redacted.
     CheckConfig {
         #[command(flatten)]
@@ -159,6 +167,42 @@ impl CommonArgs {
     }
 }
 
+fn hand_eval(n: usize, common: &CommonArgs) -> anyhow::Result<()> {
+    use posebridge::robot::hand::load_hands;
+    use posebridge::robot::hand_eval::{evaluate, stream_time};
+    let config = common.config()?;
+    let hands = load_hands(&config.robots_dir().join("hands"))?;
+    for hand in hands.values() {
+        println!(
+            "## {} ({} joints), {n} synthetic hands per set\n",
+            hand.name,
+            hand.model.dof()
+        );
+        println!("| landmark noise | method | joint angle error mean / p95 (°) | fingertip error mean / p95 (mm) | silhouette IoU | µs per frame |");
+        println!("|---|---|---|---|---|---|");
+        for noise in [0.0, 0.003] {
+            for s in evaluate(&hand.model, n, 11, noise) {
+                println!(
+                    "| {:.0} mm | {} | {:.2} / {:.2} | {:.1} / {:.1} | {:.3} | {:.1} |",
+                    noise * 1e3,
+                    s.method,
+                    s.angle_mean_deg,
+                    s.angle_p95_deg,
+                    s.tip_mean_mm,
+                    s.tip_p95_mm,
+                    s.silhouette_iou,
+                    s.us_per_frame
+                );
+            }
+        }
+        println!(
+            "\nThe optimiser on a stream (warm-started from the last frame): {:.1} µs per frame\n",
+            stream_time(&hand.model, 5000)
+        );
+    }
+    Ok(())
+}
+
 /// A plain HTTP/1.0 GET of `url` (http://host:port/path); Ok when the status is 200.
 fn probe(url: &str, timeout: std::time::Duration) -> anyhow::Result<()> {
     use std::io::{Read, Write};
@@ -275,7 +319,7 @@ async fn pose(image: PathBuf, common: CommonArgs) -> anyhow::Result<()> {
     let (engine, _) = load_engine(&config)?;
     engine.warm_up().await?;
     let analysis = engine
-        .analyze_frame(&engine.admit()?, bytes.into(), format, None)
+        .analyze_frame(&engine.admit()?, bytes.into(), format, &Default::default())
         .await?;
     println!("{}", serde_json::to_string_pretty(&analysis)?);
     Ok(())
@@ -496,6 +540,7 @@ fn main() {
                 common,
             } => ik_eval(&sets, threshold, &common),
             Command::BenchRobot { frames, common } => bench_robot(frames, &common),
+            Command::HandEval { hands, common } => hand_eval(hands, &common),
             Command::CheckConfig { common } => common.config().and_then(|c| {
                 println!("{}", serde_json::to_string_pretty(&c.redacted())?);
                 Ok(())

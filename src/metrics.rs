@@ -23,7 +23,7 @@ pub const REJECTION_REASONS: &[&str] = &[
     "not_ready",
 ];
 /// Pipeline stages timed per request.
-pub const STAGES: &[&str] = &["decode", "detect", "landmarks", "ik", "total"];
+pub const STAGES: &[&str] = &["decode", "detect", "landmarks", "ik", "hands", "total"];
 /// HTTP routes (matched paths), pre-initialised with status 200.
 pub const ROUTES: &[&str] = &[
     "/v1/frames",

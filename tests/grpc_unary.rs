@@ -108,6 +108,7 @@ async fn unary_calls_mirror_rest() {
                 data: Some(pb::image::Data::Encoded(jpeg.clone())),
             }),
             command: command.clone(),
+            hands: false,
         })
         .await
         .unwrap()
@@ -127,6 +128,7 @@ async fn unary_calls_mirror_rest() {
                 })),
             }),
             command: None,
+            hands: false,
         })
         .await
         .unwrap()
@@ -150,6 +152,27 @@ async fn unary_calls_mirror_rest() {
         (nose_rest - nose_raw).abs() < 2.0,
         "raw {nose_raw} vs REST {nose_rest} (decoders differ slightly)"
     );
+
+    // Hands, on a hand photo.
+    let photo = std::fs::read(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/hands/nocurl.jpg"
+    ))
+    .unwrap();
+    let r = client
+        .analyze_frame(pb::AnalyzeFrameRequest {
+            image: Some(pb::Image {
+                data: Some(pb::image::Data::Encoded(photo)),
+            }),
+            command: None,
+            hands: true,
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(r.hands.len(), 1);
+    assert_eq!(r.hands[0].keypoints.len(), 21);
+    assert_eq!(r.hands[0].source, "palm_detector");
 
     // Keypoints → joints and a command.
     let r = client
@@ -222,6 +245,7 @@ async fn errors_map_to_the_issue_s_codes_with_the_field() {
             .analyze_frame(pb::AnalyzeFrameRequest {
                 image: image.map(|d| pb::Image { data: Some(d) }),
                 command: None,
+                hands: false,
             })
             .await
             .unwrap_err();

@@ -237,12 +237,18 @@ async fn models_metrics_and_openapi() {
         .collect();
     assert_eq!(
         names,
-        ["pose_detection", "pose_landmark_full", "ik_mlp_posebridge"]
+        [
+            "pose_detection",
+            "pose_landmark_full",
+            "palm_detection_full",
+            "hand_landmark_full",
+            "ik_mlp_posebridge"
+        ]
     );
     for m in models["models"].as_array().unwrap() {
         assert_eq!(m["sha256"].as_str().unwrap().len(), 64);
         assert_eq!(m["licence"], "Apache-2.0");
-        if m["name"].as_str().unwrap().starts_with("pose_") {
+        if !m["name"].as_str().unwrap().starts_with("ik_") {
             assert_eq!(m["source"]["wheel"], "mediapipe==0.10.14");
         } else {
             assert_eq!(m["source"]["trained_by"], "tools/train_ik_mlp.py");

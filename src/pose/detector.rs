@@ -96,10 +96,24 @@ pub fn detection_to_roi(d: &Detection, width: u32, height: u32) -> NormRect {
 /// model's two auxiliary landmarks give the next frame's (MediaPipe's
 /// `pose_landmarks_to_roi`: the same alignment, ×1.25, squared on the long side).
 pub fn alignment_roi(center: [f32; 2], scale: [f32; 2], width: u32, height: u32) -> NormRect {
+    alignment_roi_with(center, scale, 2.0, width, height, &ROI_TRANSFORM)
+}
+
+/// A ROI centred on `center`, `side_factor` × |scale − center| on a side (pixels), rotated
+/// so that center → scale points up, then `transform`ed. The pose's ROI (`side_factor` 2,
+/// ×1.25) and the hand's from a palm (kp0 → kp2, ×2.6, shift −0.5) are both this.
+pub fn alignment_roi_with(
+    center: [f32; 2],
+    scale: [f32; 2],
+    side_factor: f32,
+    width: u32,
+    height: u32,
+    transform: &RectTransform,
+) -> NormRect {
     let (w, h) = (width as f32, height as f32);
     let [x0, y0] = [center[0] * w, center[1] * h];
     let [x1, y1] = [scale[0] * w, scale[1] * h];
-    let size = ((x1 - x0).powi(2) + (y1 - y0).powi(2)).sqrt() * 2.0;
+    let size = ((x1 - x0).powi(2) + (y1 - y0).powi(2)).sqrt() * side_factor;
     let rotation = normalize_radians(TARGET_ANGLE - (-(y1 - y0)).atan2(x1 - x0));
     let raw = NormRect {
         x_center: x0 / w,
@@ -108,7 +122,7 @@ pub fn alignment_roi(center: [f32; 2], scale: [f32; 2], width: u32, height: u32)
         height: size / h,
         rotation,
     };
-    raw.transform(width, height, &ROI_TRANSFORM)
+    raw.transform(width, height, transform)
 }
 
 #[cfg(test)]

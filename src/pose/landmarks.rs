@@ -93,25 +93,14 @@ pub fn decode(
         })
         .collect();
     refine_from_heatmap(&mut lms, raw.heatmap);
-    let (sx, sy) = (
-        1.0 - padding.left - padding.right,
-        1.0 - padding.top - padding.bottom,
-    );
-    let (sin, cos) = roi.rotation.sin_cos();
     for lm in &mut lms {
-        // Letterbox removal, then rotation and scale into the image.
-        let x = (lm.x - padding.left) / sx - 0.5;
-        let y = (lm.y - padding.top) / sy - 0.5;
-        let z = lm.z / sx;
-        lm.x = (cos * x - sin * y) * roi.width + roi.x_center;
-        lm.y = (sin * x + cos * y) * roi.height + roi.y_center;
-        lm.z = z * roi.width;
+        [lm.x, lm.y, lm.z] = roi.project([lm.x, lm.y, lm.z], padding);
     }
     let world = raw
         .world
         .chunks_exact(3)
         .take(BODY_LANDMARKS)
-        .map(|v| [cos * v[0] - sin * v[1], sin * v[0] + cos * v[1], v[2]])
+        .map(|v| roi.unrotate_world([v[0], v[1], v[2]]))
         .collect();
     let auxiliary = lms[BODY_LANDMARKS..BODY_LANDMARKS + 2].to_vec();
     lms.truncate(BODY_LANDMARKS);

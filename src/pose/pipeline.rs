@@ -52,7 +52,8 @@ pub struct PosePipeline {
     options: PoseOptions,
 }
 
-async fn blocking<T: Send + 'static>(
+/// Runs CPU work on tokio's blocking pool.
+pub(crate) async fn blocking<T: Send + 'static>(
     f: impl FnOnce() -> T + Send + 'static,
 ) -> Result<T, PoseError> {
     tokio::task::spawn_blocking(f)
@@ -61,7 +62,7 @@ async fn blocking<T: Send + 'static>(
 }
 
 /// Takes output `i` out of `item` (no copy).
-fn output(item: &mut ItemResult, i: usize, model: &str) -> Result<Vec<f32>, PoseError> {
+pub(crate) fn output(item: &mut ItemResult, i: usize, model: &str) -> Result<Vec<f32>, PoseError> {
     item.outputs
         .get_mut(i)
         .map(std::mem::take)

@@ -327,6 +327,17 @@ fn govern(
     flags: &[Flag],
 ) -> Command {
     let out = governor.step(targets, confident, dt.unwrap_or(0.0));
+    let names = robot.model.joints.iter().map(|j| j.name.clone()).collect();
+    assemble(&robot.name, names, out, flags)
+}
+
+/// A command from a governed step: its status is `ok`, or every intervention and flag.
+pub fn assemble(
+    robot: &str,
+    joint_names: Vec<String>,
+    out: crate::safety::governor::Governed,
+    flags: &[Flag],
+) -> Command {
     let mut status: Vec<String> = Intervention::ALL
         .iter()
         .filter(|k| out.interventions.iter().any(|v| v.contains(k)))
@@ -340,8 +351,8 @@ fn govern(
         status.push("ok".to_string());
     }
     Command {
-        robot: robot.name.clone(),
-        joint_names: robot.model.joints.iter().map(|j| j.name.clone()).collect(),
+        robot: robot.to_string(),
+        joint_names,
         positions: out.state.positions,
         velocities: out.state.velocities,
         status,

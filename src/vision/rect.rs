@@ -116,6 +116,41 @@ impl NormRect {
     }
 }
 
+impl NormRect {
+    /// A point of a model's input tensor (normalised to [0, 1], z on the scale of x) mapped
+    /// back into the image: letterbox removal, then the ROI's rotation and scale
+    /// (MediaPipe's `LandmarkLetterboxRemoval` + `LandmarkProjection`).
+    ///
+    /// ```
+    /// use posebridge::vision::rect::{NormRect, Padding};
+    /// let roi = NormRect { x_center: 0.5, y_center: 0.5, width: 0.5, height: 0.5, rotation: 0.0 };
+    /// let none = Padding::default();
+    /// assert_eq!(roi.project([0.5, 0.5, 0.0], &none), [0.5, 0.5, 0.0]); // centre → centre
+    /// assert_eq!(roi.project([1.0, 0.0, 0.2], &none), [0.75, 0.25, 0.1]); // corner, z scaled
+    /// ```
+    pub fn project(&self, p: [f32; 3], padding: &Padding) -> [f32; 3] {
+        let (sx, sy) = (
+            1.0 - padding.left - padding.right,
+            1.0 - padding.top - padding.bottom,
+        );
+        let (sin, cos) = self.rotation.sin_cos();
+        let x = (p[0] - padding.left) / sx - 0.5;
+        let y = (p[1] - padding.top) / sy - 0.5;
+        [
+            (cos * x - sin * y) * self.width + self.x_center,
+            (sin * x + cos * y) * self.height + self.y_center,
+            p[2] / sx * self.width,
+        ]
+    }
+
+    /// A world point (metres) from the ROI's orientation back to the image's
+    /// (`WorldLandmarkProjectionCalculator`: rotation only).
+    pub fn unrotate_world(&self, v: [f32; 3]) -> [f32; 3] {
+        let (sin, cos) = self.rotation.sin_cos();
+        [cos * v[0] - sin * v[1], sin * v[0] + cos * v[1], v[2]]
+    }
+}
+
 impl RotatedRect {
     /// Grows the rect on one axis so it has the aspect ratio of an `out_w`×`out_h` tensor,
     /// returning the padding added (`ImageToTensorCalculator` with `keep_aspect_ratio`).

@@ -175,6 +175,39 @@ pub fn frame_analysis(a: &FrameAnalysis) -> pb::AnalyzeFrameResponse {
             })
             .collect(),
         command: a.command.as_ref().map(command),
+        hands: a
+            .hands
+            .iter()
+            .flatten()
+            .map(|h| {
+                let k = |name: &str, x, y, z| pb::HandKeypoint {
+                    name: name.to_string(),
+                    x,
+                    y,
+                    z,
+                };
+                pb::Hand {
+                    handedness: format!("{:?}", h.handedness),
+                    handedness_score: h.handedness_score,
+                    score: h.score,
+                    source: match h.source {
+                        crate::engine::HandSource::Pose => "pose",
+                        crate::engine::HandSource::PalmDetector => "palm_detector",
+                    }
+                    .to_string(),
+                    keypoints: h
+                        .keypoints
+                        .iter()
+                        .map(|p| k(p.name, p.x, p.y, p.z))
+                        .collect(),
+                    world_keypoints: h
+                        .world_keypoints
+                        .iter()
+                        .map(|p| k(p.name, p.x, p.y, p.z))
+                        .collect(),
+                }
+            })
+            .collect(),
         timings_ms: Some(pb::StageTimings {
             decode: t.decode,
             detect: t.detect,
@@ -182,6 +215,7 @@ pub fn frame_analysis(a: &FrameAnalysis) -> pb::AnalyzeFrameResponse {
             ik: t.ik,
             queue: t.queue,
             total: t.total,
+            hands: t.hands,
         }),
     }
 }

@@ -33,6 +33,11 @@ impl pb::inference_server::Inference for InferenceService {
                 timestamp: c.timestamp,
                 previous: c.previous.as_ref(),
             });
+            let options = crate::engine::FrameOptions {
+                command: spec.as_ref(),
+                hands: r.hands,
+                hand: None,
+            };
             let image = r
                 .image
                 .and_then(|i| i.data)
@@ -43,7 +48,7 @@ impl pb::inference_server::Inference for InferenceService {
                         invalid("image.encoded", "neither a JPEG nor a PNG signature")
                     })?;
                     self.engine
-                        .analyze_frame(&admission, bytes.into(), format, spec.as_ref())
+                        .analyze_frame(&admission, bytes.into(), format, &options)
                         .await
                 }
                 pb::image::Data::Raw(raw) => {
@@ -52,7 +57,7 @@ impl pb::inference_server::Inference for InferenceService {
                         .raw_frame(raw.width, raw.height, raw.rgb)
                         .map_err(|e| status(&e))?;
                     self.engine
-                        .analyze_image(&admission, image, started, spec.as_ref())
+                        .analyze_image(&admission, image, started, &options)
                         .await
                 }
             }

@@ -48,6 +48,16 @@ pub struct FramesQuery {
     pub mode: Option<RetargetMode>,
     /// When the frame was captured, seconds (the clock of the `previous` part's timestamp).
     pub timestamp: Option<f64>,
+    /// Also return `hands` (on by default with `hands.enabled`).
+    pub hands: Option<bool>,
+    /// A robot hand to command (`GET /v1/robots` lists `hands`); implies `hands`.
+    pub hand_robot: Option<String>,
+    /// `vector` (default: the optimiser) or `direct`.
+    #[param(value_type = Option<String>)]
+    pub hand_mode: Option<crate::robot::hand::HandMode>,
+    /// The person's hand that drives it: `right` (default) or `left`.
+    #[param(value_type = Option<String>)]
+    pub hand_side: Option<crate::robot::registry::ArmSide>,
 }
 
 fn parse_query(query: &str) -> Result<FramesQuery, ApiError> {
@@ -66,6 +76,30 @@ struct FrameRequest {
     bytes: Bytes,
     format: FrameFormat,
     previous: Option<PreviousCommand>,
+    /// The multipart `hand_previous` part: the robot hand's previous command.
+    hand_previous: Option<crate::safety::governor::JointState>,
+    previous_hand_time: Option<f64>,
+}
+
+/// Parses a multipart JSON part holding a previous command, naming fields under `part`.
+fn previous_part(part: &str, text: &[u8]) -> Result<PreviousCommand, ApiError> {
+    let mut de = serde_json::Deserializer::from_slice(text);
+    let p: PreviousCommand =
+        serde_path_to_error::deserialize(&mut de).map_err(|e| ApiError::JsonShape {
+            field: format!("{part}.{}", e.path()),
+            message: e.into_inner().to_string(),
+        })?;
+    let spec = CommandSpec {
+        robot: "",
+        mode: RetargetMode::Joint,
+        timestamp: None,
+        previous: Some(&p),
+    };
+    spec.validate().map_err(|e| ApiError::JsonShape {
+        field: e.field.replacen("previous", part, 1),
+        message: e.message,
+    })?;
+    Ok(p)
 }
 
 /// The image in a request, its format, and the multipart `previous` part.
@@ -88,6 +122,8 @@ async fn extract_image(request: Request, limit: usize) -> Result<FrameRequest, A
             bytes,
             format,
             previous: None,
+            hand_previous: None,
+            previous_hand_time: None,
         });
     }
     if !ct.to_ascii_lowercase().starts_with("multipart/form-data") {
@@ -103,6 +139,7 @@ async fn extract_image(request: Request, limit: usize) -> Result<FrameRequest, A
         })?;
     let mut image = None;
     let mut previous = None;
+    let mut hand_previous: Option<PreviousCommand> = None;
     loop {
         let field = match multipart.next_field().await {
             Ok(Some(field)) => field,
@@ -112,6 +149,11 @@ async fn extract_image(request: Request, limit: usize) -> Result<FrameRequest, A
                     bytes,
                     format,
                     previous,
+                    previous_hand_time: hand_previous.as_ref().map(|p| p.timestamp),
+                    hand_previous: hand_previous.map(|p| crate::safety::governor::JointState {
+                        velocities: p.velocities.unwrap_or_else(|| vec![0.0; p.positions.len()]),
+                        positions: p.positions,
+                    }),
                 });
             }
             Err(e) if e.status() == axum::http::StatusCode::PAYLOAD_TOO_LARGE => {
@@ -124,17 +166,16 @@ async fn extract_image(request: Request, limit: usize) -> Result<FrameRequest, A
             }
         };
         let name = field.name().unwrap_or("").to_string();
-        if name == "previous" {
+        if name == "previous" || name == "hand_previous" {
             let text = field.bytes().await.map_err(|e| ApiError::Multipart {
                 message: e.body_text(),
             })?;
-            let mut de = serde_json::Deserializer::from_slice(&text);
-            previous = Some(serde_path_to_error::deserialize(&mut de).map_err(|e| {
-                ApiError::JsonShape {
-                    field: format!("previous.{}", e.path()),
-                    message: e.into_inner().to_string(),
-                }
-            })?);
+            let p = previous_part(&name, &text)?;
+            if name == "previous" {
+                previous = Some(p);
+            } else {
+                hand_previous = Some(p);
+            }
             continue;
         }
         if name != "image" || image.is_some() {
@@ -173,8 +214,8 @@ async fn extract_image(request: Request, limit: usize) -> Result<FrameRequest, A
 /// queueing from compute without parsing the body.
 pub fn server_timing(t: &StageTimings) -> HeaderValue {
     let value = format!(
-        "decode;dur={:.3}, detect;dur={:.3}, landmarks;dur={:.3}, ik;dur={:.3}, queue;dur={:.3}, total;dur={:.3}",
-        t.decode, t.detect, t.landmarks, t.ik, t.queue, t.total
+        "decode;dur={:.3}, detect;dur={:.3}, landmarks;dur={:.3}, ik;dur={:.3}, hands;dur={:.3}, queue;dur={:.3}, total;dur={:.3}",
+        t.decode, t.detect, t.landmarks, t.ik, t.hands, t.queue, t.total
     );
     HeaderValue::from_str(&value).expect("ASCII header value")
 }
@@ -222,7 +263,28 @@ pub async fn post_frames(
     });
     let analysis = state
         .engine
-        .analyze_frame(&admission, frame.bytes, frame.format, spec.as_ref())
+        .analyze_frame(
+            &admission,
+            frame.bytes,
+            frame.format,
+            &crate::engine::FrameOptions {
+                command: spec.as_ref(),
+                hands: query.hands.unwrap_or(false),
+                hand: query
+                    .hand_robot
+                    .as_deref()
+                    .map(|robot| crate::engine::HandSpec {
+                        robot,
+                        mode: query.hand_mode.unwrap_or_default(),
+                        right: query.hand_side != Some(crate::robot::registry::ArmSide::Left),
+                        previous: frame.hand_previous.as_ref(),
+                        dt: match (query.timestamp, &frame.previous_hand_time) {
+                            (Some(now), Some(then)) => Some(now - then),
+                            _ => None,
+                        },
+                    }),
+            },
+        )
         .await?;
     let timing = server_timing(&analysis.timings_ms);
     let mut response = Json(analysis).into_response();

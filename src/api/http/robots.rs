@@ -7,9 +7,19 @@ use serde::Serialize;
 use super::AppState;
 use crate::robot::registry::RobotInfo;
 
+/// A robot hand as listed.
+#[derive(Serialize, utoipa::ToSchema)]
+pub struct HandInfo {
+    pub name: String,
+    pub modes: Vec<&'static str>,
+    pub joints: Vec<crate::robot::hand::HandJoint>,
+}
+
 #[derive(Serialize, utoipa::ToSchema)]
 pub struct RobotsResponse {
     pub robots: Vec<RobotInfo>,
+    /// Robot hands (`hand_robot` in `/v1/frames`).
+    pub hands: Vec<HandInfo>,
 }
 
 /// The robots that can be commanded.
@@ -22,5 +32,15 @@ pub async fn list_robots(State(state): State<AppState>) -> Json<RobotsResponse> 
         .values()
         .map(|r| r.info())
         .collect();
-    Json(RobotsResponse { robots })
+    let hands = state
+        .engine
+        .robot_hands()
+        .values()
+        .map(|h| HandInfo {
+            name: h.name.clone(),
+            modes: vec!["vector", "direct"],
+            joints: h.model.joints.clone(),
+        })
+        .collect();
+    Json(RobotsResponse { robots, hands })
 }
