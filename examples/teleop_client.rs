@@ -37,9 +37,12 @@ struct Args {
     /// Concurrent streams (one robot each).
     #[arg(long, default_value_t = 1)]
     streams: usize,
-    /// Run the detector on every frame instead of tracking.
+    /// Run the detectors on every frame instead of tracking.
     #[arg(long)]
     detect_every_frame: bool,
+    /// Also command this robot hand (e.g. hand12) from the operator's right hand.
+    #[arg(long, default_value = "")]
+    hand_robot: String,
     /// Send generated frames as raw RGB instead of JPEG.
     #[arg(long)]
     raw: bool,
@@ -147,6 +150,7 @@ async fn run_stream(k: usize, args: Args, frames: Vec<pb::Image>) -> anyhow::Res
             robot: args.robot.clone(),
             client_id: format!("teleop_client/{k}"),
             detect_every_frame: args.detect_every_frame,
+            hand_robot: args.hand_robot.clone(),
             ..Default::default()
         })),
     })
@@ -185,7 +189,7 @@ async fn run_stream(k: usize, args: Args, frames: Vec<pb::Image>) -> anyhow::Res
                 let ms = (now - c.capture_time_us) as f64 / 1e3;
                 latencies.push(ms);
                 server.push(c.latency.map_or(f64::NAN, |l| l.total));
-                tracked += c.tracked as usize;
+                tracked += (c.tracked || c.hand_tracked) as usize;
                 dropped = c.dropped_inputs;
                 if !args.quiet {
                     let l = c.latency.unwrap_or_default();

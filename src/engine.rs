@@ -885,7 +885,7 @@ impl Engine {
 
     /// Hands in a frame: from the first person's wrists when there is one (the palm
     /// detector skipped), else (or when that finds none) from the palm detector.
-    async fn find_hands(
+    pub async fn find_hands(
         &self,
         image: &Arc<RgbImage>,
         person: Option<&PoseLandmarks>,

@@ -411,3 +411,73 @@ async fn shutdown_sends_a_final_hold_then_closes() {
     let done = tokio::time::timeout(Duration::from_secs(10), server.done).await;
     assert!(matches!(done, Ok(Ok(Ok(())))), "the server stopped cleanly");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_session_commands_a_robot_hand_and_tracks_the_hand() {
+    let server = common::serve_all(common::test_config(), true).await;
+    let mut s = open(
+        &server,
+        pb::TeleopRequest {
+            msg: Some(Msg::Config(pb::SessionConfig {
+                robot: "so101".into(),
+                hand_robot: "hand12".into(),
+                ..Default::default()
+            })),
+        },
+    )
+    .await
+    .unwrap();
+    let Reply::Started(st) = s.next().await else {
+        panic!("SessionStarted first")
+    };
+    assert_eq!(st.config.unwrap().hand_mode, "vector", "the default");
+    // nocurl.jpg shows the person's right hand (MediaPipe's label on an unmirrored photo:
+    // Left), and no body: the palm detector finds it, then the hand ROI is tracked.
+    let photo = std::fs::read(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/hands/nocurl.jpg"
+    ))
+    .unwrap();
+    let mut tracked = Vec::new();
+    let mut last = None;
+    for i in 1..=4 {
+        s.send(frame(photo.clone(), i)).await;
+        let (c, _) = s.command().await;
+        let hand = c.hand.clone().expect("a hand command");
+        assert_eq!(hand.robot, "hand12");
+        assert_eq!(hand.positions.len(), 12);
+        tracked.push(c.hand_tracked);
+        last = Some(hand);
+    }
+    assert_eq!(
+        tracked,
+        [false, true, true, true],
+        "the hand ROI is tracked after the first"
+    );
+    let hand = last.unwrap();
+    assert!(
+        hand.velocities.iter().any(|v| *v != 0.0),
+        "the hand moves: {hand:?}"
+    );
+    // The e-stop holds the hand too.
+    s.send(pb::TeleopRequest {
+        msg: Some(Msg::Estop(pb::EStop { reason: "x".into() })),
+    })
+    .await;
+    let (c, _) = s.command().await;
+    assert!(c.hand.unwrap().status.iter().any(|st| st == "estop"));
+    // A bad hand config is refused.
+    let bad = pb::TeleopRequest {
+        msg: Some(Msg::Config(pb::SessionConfig {
+            robot: "so101".into(),
+            hand_robot: "hand12".into(),
+            hand_side: "middle".into(),
+            ..Default::default()
+        })),
+    };
+    let e = open(&server, bad).await.err().unwrap();
+    assert_eq!(
+        e.metadata().get("posebridge-field").unwrap(),
+        "config.hand_side"
+    );
+}

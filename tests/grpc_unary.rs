@@ -109,6 +109,7 @@ async fn unary_calls_mirror_rest() {
             }),
             command: command.clone(),
             hands: false,
+            hand: None,
         })
         .await
         .unwrap()
@@ -129,6 +130,7 @@ async fn unary_calls_mirror_rest() {
             }),
             command: None,
             hands: false,
+            hand: None,
         })
         .await
         .unwrap()
@@ -166,11 +168,16 @@ async fn unary_calls_mirror_rest() {
             }),
             command: None,
             hands: true,
+            hand: Some(pb::HandCommandRequest {
+                robot: "hand12".into(),
+                ..Default::default()
+            }),
         })
         .await
         .unwrap()
         .into_inner();
     assert_eq!(r.hands.len(), 1);
+    assert_eq!(r.hands[0].command.as_ref().unwrap().positions.len(), 12);
     assert_eq!(r.hands[0].keypoints.len(), 21);
     assert_eq!(r.hands[0].source, "palm_detector");
 
@@ -246,6 +253,7 @@ async fn errors_map_to_the_issue_s_codes_with_the_field() {
                 image: image.map(|d| pb::Image { data: Some(d) }),
                 command: None,
                 hands: false,
+                hand: None,
             })
             .await
             .unwrap_err();

@@ -19,6 +19,7 @@ use crate::robot::retarget::{
     command as retarget, hold_all, scaled_governor_for, Command, Flag, Inputs, RetargetMode,
 };
 use crate::safety::governor::Governor;
+use crate::vision::image::RgbImage;
 use crate::vision::rect::NormRect;
 
 use super::filter::{OneEuro, OneEuroParams};
@@ -35,6 +36,17 @@ pub struct SessionSettings {
     /// Scales the robot's velocity and acceleration limits, (0, 1].
     pub speed_scale: f64,
     pub detect_every_frame: bool,
+    /// A robot hand driven by the operator's hand, if any.
+    pub hand: Option<HandSettings>,
+}
+
+/// A session's robot hand.
+#[derive(Clone, Debug, PartialEq)]
+pub struct HandSettings {
+    pub robot: String,
+    pub mode: crate::robot::hand::HandMode,
+    /// The person's right hand (else left).
+    pub right: bool,
 }
 
 /// A session request as a client sends it; zeros mean "the server's default".
@@ -48,6 +60,12 @@ pub struct SessionRequest {
     pub disable_filter: bool,
     pub speed_scale: f32,
     pub detect_every_frame: bool,
+    /// Empty for none.
+    pub hand_robot: String,
+    /// "", "vector" or "direct".
+    pub hand_mode: String,
+    /// "", "right" or "left".
+    pub hand_side: String,
 }
 
 fn invalid(field: &str, message: impl Into<String>) -> InvalidInput {
@@ -128,7 +146,38 @@ impl SessionRequest {
             }
             Some(p)
         };
+        let hand = if self.hand_robot.is_empty() {
+            None
+        } else {
+            use crate::robot::hand::HandMode;
+            let mode = match self.hand_mode.as_str() {
+                "" | "vector" => HandMode::Vector,
+                "direct" => HandMode::Direct,
+                other => {
+                    return Err(invalid(
+                        "config.hand_mode",
+                        format!("{other:?}: use vector or direct"),
+                    ))
+                }
+            };
+            let right = match self.hand_side.as_str() {
+                "" | "right" => true,
+                "left" => false,
+                other => {
+                    return Err(invalid(
+                        "config.hand_side",
+                        format!("{other:?}: use right or left"),
+                    ))
+                }
+            };
+            Some(HandSettings {
+                robot: self.hand_robot.clone(),
+                mode,
+                right,
+            })
+        };
         Ok(SessionSettings {
+            hand,
             robot: self.robot.clone(),
             mode: self.mode,
             client_id: self.client_id.clone(),
@@ -231,6 +280,8 @@ pub struct Step {
     pub seq: u64,
     pub capture_us: u64,
     pub command: Command,
+    /// The robot hand's command, when the session has one, and whether its ROI was tracked.
+    pub hand: Option<(Command, bool)>,
     pub tracked: bool,
     pub latency: StepLatency,
     pub events: Vec<SessionEvent>,
@@ -252,6 +303,17 @@ pub struct Session {
     estop: bool,
     watchdog_holding: bool,
     person_present: Option<bool>,
+    hand: Option<HandState>,
+}
+
+/// A hand as a frame showed it: landmarks (normalised image), world landmarks (metres),
+/// and its hand flag.
+type SeenHand = (Vec<[f32; 3]>, Vec<[f32; 3]>, f32);
+
+/// A session's robot-hand state: its governor and the hand ROI tracked between frames.
+struct HandState {
+    governor: Governor,
+    roi: Option<NormRect>,
 }
 
 fn ms(d: Duration) -> f64 {
@@ -269,8 +331,16 @@ impl Session {
                 format!("robot {} has no cartesian mode", robot.name),
             )));
         }
+        let hand = match &settings.hand {
+            Some(h) => Some(HandState {
+                governor: engine.robot_hand(&h.robot)?.governor(None),
+                roi: None,
+            }),
+            None => None,
+        };
         let now = Instant::now();
         Ok(Self {
+            hand,
             engine,
             settings,
             governor,
@@ -333,9 +403,11 @@ impl Session {
         self.last_step = now;
         let command = hold_all(robot, &mut self.governor, Some(dt), flags);
         self.engine.count_interventions(&command);
+        let hand = self.hold_hand(Some(dt), flags).map(|c| (c, false));
         Ok(Step {
             seq: self.next_seq(),
             capture_us: 0,
+            hand,
             command,
             tracked: false,
             latency: StepLatency::default(),
@@ -343,9 +415,103 @@ impl Session {
         })
     }
 
-    /// Whether the robot is still moving (a hold has more decelerating to do).
+    /// Whether the robot (or its hand) is still moving (a hold has more decelerating to do).
     pub fn moving(&self) -> bool {
-        self.governor.state().velocities.iter().any(|v| *v != 0.0)
+        let hand = self
+            .hand
+            .as_ref()
+            .is_some_and(|h| h.governor.state().velocities.iter().any(|v| *v != 0.0));
+        hand || self.governor.state().velocities.iter().any(|v| *v != 0.0)
+    }
+
+    /// One hold step of the robot hand, if the session has one.
+    fn hold_hand(&mut self, dt: Option<f64>, flags: &[Flag]) -> Option<Command> {
+        let settings = self.settings.hand.as_ref()?;
+        let state = self.hand.as_mut()?;
+        let robot = self.engine.robot_hand(&settings.robot).ok()?;
+        let n = robot.model.dof();
+        let out = state
+            .governor
+            .step(&vec![f64::NAN; n], &vec![false; n], dt.unwrap_or(0.0));
+        let names = robot.model.joints.iter().map(|j| j.name.clone()).collect();
+        let command = crate::robot::retarget::assemble(&robot.name, names, out, flags);
+        self.engine.count_interventions(&command);
+        Some(command)
+    }
+
+    /// The robot hand's command from this frame: the hand in the ROI tracked from the last
+    /// frame, else from the body's wrist or the palm detector; the chosen hand's landmarks
+    /// drive the hand robot; with no hand it holds.
+    async fn hand_step(
+        &mut self,
+        image: &Arc<RgbImage>,
+        person: Option<&crate::pose::landmarks::PoseLandmarks>,
+        dt: f64,
+        deadline: Instant,
+    ) -> Result<Option<(Command, bool)>, EngineError> {
+        use crate::hands::detector::landmarks_to_roi;
+        use crate::hands::landmarks::Handedness;
+        let (Some(settings), Some(state)) = (self.settings.hand.clone(), self.hand.as_mut()) else {
+            return Ok(None);
+        };
+        let robot = self.engine.robot_hand(&settings.robot)?;
+        // MediaPipe labels assume a mirrored image: the person's right hand is `Left`.
+        let label = if settings.right {
+            Handedness::Left
+        } else {
+            Handedness::Right
+        };
+        let mut tracked = false;
+        // Landmarks (normalised image), world landmarks (metres), hand flag.
+        let mut hand: Option<SeenHand> = None;
+        if let Some(roi) = state.roi.filter(|_| !self.settings.detect_every_frame) {
+            let found = self
+                .engine
+                .hands_in(image.clone(), vec![roi], deadline)
+                .await?;
+            // The tracked ROI holds the hand chosen before: identity comes from tracking,
+            // not from re-classifying (the classifier can flip in a tight crop).
+            if let Some(h) = found.into_iter().next() {
+                hand = Some((h.landmarks, h.world, h.score));
+                tracked = true;
+            }
+        }
+        if hand.is_none() {
+            let found = self.engine.find_hands(image, person, deadline).await?;
+            let (w, ht) = (image.width as f32, image.height as f32);
+            hand = found.into_iter().find(|h| h.handedness == label).map(|h| {
+                (
+                    h.keypoints
+                        .iter()
+                        .map(|k| [k.x / w, k.y / ht, k.z / w])
+                        .collect(),
+                    h.world_keypoints.iter().map(|k| [k.x, k.y, k.z]).collect(),
+                    h.score,
+                )
+            });
+        }
+        state.roi = hand
+            .as_ref()
+            .and_then(|(lm, _, _)| landmarks_to_roi(lm, image.width, image.height));
+        let command = match hand {
+            Some((_, world, score)) => crate::robot::hand::hand_command(
+                robot,
+                settings.mode,
+                &world,
+                score,
+                !settings.right,
+                &mut state.governor,
+                Some(dt),
+            ),
+            None => {
+                let n = robot.model.dof();
+                let out = state.governor.step(&vec![f64::NAN; n], &vec![false; n], dt);
+                let names = robot.model.joints.iter().map(|j| j.name.clone()).collect();
+                crate::robot::retarget::assemble(&robot.name, names, out, &[])
+            }
+        };
+        self.engine.count_interventions(&command);
+        Ok(Some((command, tracked)))
     }
 
     /// The watchdog: when no valid input came for the hold timeout, one HOLD step (and a
@@ -386,6 +552,8 @@ impl Session {
         let threshold = self.engine.config().ik.threshold;
         let mut events = Vec::new();
         let mut tracked = false;
+        // The frame and its person, kept for the hand step.
+        let mut seen: Option<(Arc<RgbImage>, Option<crate::pose::landmarks::PoseLandmarks>)> = None;
         let frame: Option<Frame> = match input {
             SessionInput::Keypoints { keypoints, .. } => {
                 let request = KeypointsRequest {
@@ -427,14 +595,16 @@ impl Session {
                     _ => {}
                 }
                 self.person_present = Some(present);
-                person.map(|p| {
+                let frame = person.as_ref().map(|p| {
                     std::array::from_fn(|i| {
                         Some(Observed {
                             position: Point::from(p.world[i]),
                             visibility: p.landmarks[i].visibility,
                         })
                     })
-                })
+                });
+                seen = Some((image, person));
+                frame
             }
         };
         // A valid input arrived: the watchdog is satisfied even if nobody is in view (then
@@ -488,10 +658,20 @@ impl Session {
         };
         self.previous_joints = joints.map(|(j, _)| j);
         self.engine.count_interventions(&command);
+        let hand = match (&seen, self.estop) {
+            (Some((image, person)), false) => {
+                self.hand_step(image, person.as_ref(), dt, deadline).await?
+            }
+            (_, estop) => {
+                let flags: &[Flag] = if estop { &[Flag::EStop] } else { &[] };
+                self.hold_hand(Some(dt), flags).map(|c| (c, false))
+            }
+        };
         latency.retarget = ms(t.elapsed());
         Ok(Step {
             seq: self.next_seq(),
             capture_us,
+            hand,
             command,
             tracked,
             latency,

@@ -205,6 +205,7 @@ pub fn frame_analysis(a: &FrameAnalysis) -> pb::AnalyzeFrameResponse {
                         .iter()
                         .map(|p| k(p.name, p.x, p.y, p.z))
                         .collect(),
+                    command: h.command.as_ref().map(command),
                 }
             })
             .collect(),
@@ -218,4 +219,39 @@ pub fn frame_analysis(a: &FrameAnalysis) -> pb::AnalyzeFrameResponse {
             hands: t.hands,
         }),
     }
+}
+
+/// A hand-command request → the engine's; unknown modes and sides are refused by field.
+pub fn hand_request(h: &pb::HandCommandRequest) -> Result<crate::engine::HandSpec<'_>, Status> {
+    use crate::robot::hand::HandMode;
+    let mode = match h.mode.as_str() {
+        "" | "vector" => HandMode::Vector,
+        "direct" => HandMode::Direct,
+        other => {
+            return Err(invalid(
+                "hand.mode",
+                format!("{other:?}: use vector or direct"),
+            ))
+        }
+    };
+    let right = match h.side.as_str() {
+        "" | "right" => true,
+        "left" => false,
+        other => {
+            return Err(invalid(
+                "hand.side",
+                format!("{other:?}: use right or left"),
+            ))
+        }
+    };
+    if h.robot.is_empty() {
+        return Err(invalid("hand.robot", "name a robot hand"));
+    }
+    Ok(crate::engine::HandSpec {
+        robot: &h.robot,
+        mode,
+        right,
+        previous: None,
+        dt: None,
+    })
 }

@@ -36,7 +36,7 @@ impl pb::inference_server::Inference for InferenceService {
             let options = crate::engine::FrameOptions {
                 command: spec.as_ref(),
                 hands: r.hands,
-                hand: None,
+                hand: r.hand.as_ref().map(convert::hand_request).transpose()?,
             };
             let image = r
                 .image

@@ -75,6 +75,9 @@ fn session_request(c: pb::SessionConfig) -> Result<SessionRequest, Status> {
         disable_filter: c.disable_filter,
         speed_scale: c.speed_scale,
         detect_every_frame: c.detect_every_frame,
+        hand_robot: c.hand_robot,
+        hand_mode: c.hand_mode,
+        hand_side: c.hand_side,
     })
 }
 
@@ -97,6 +100,19 @@ fn settings_reply(session: &Session) -> pb::SessionConfig {
         disable_filter: s.filter.is_none(),
         speed_scale: s.speed_scale as f32,
         detect_every_frame: s.detect_every_frame,
+        hand_robot: s.hand.as_ref().map(|h| h.robot.clone()).unwrap_or_default(),
+        hand_mode: match s.hand.as_ref().map(|h| h.mode) {
+            Some(crate::robot::hand::HandMode::Direct) => "direct",
+            Some(crate::robot::hand::HandMode::Vector) => "vector",
+            None => "",
+        }
+        .to_string(),
+        hand_side: match s.hand.as_ref().map(|h| h.right) {
+            Some(true) => "right",
+            Some(false) => "left",
+            None => "",
+        }
+        .to_string(),
     }
 }
 
@@ -362,6 +378,8 @@ async fn send_step(
         }),
         tracked: step.tracked,
         dropped_inputs: dropped,
+        hand_tracked: step.hand.as_ref().is_some_and(|h| h.1),
+        hand: step.hand.as_ref().map(|h| convert::command(&h.0)),
     };
     tx.send(Ok(pb::TeleopReply {
         msg: Some(pb::teleop_reply::Msg::Command(command)),
