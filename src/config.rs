@@ -31,7 +31,7 @@ pub struct Config {
 pub struct HandsConfig {
     /// Always return hands (else only with `?hands=true`).
     pub enabled: bool,
-    /// The robot hand commanded when a request names `hand_robot` (none by default).
+    /// The robot hand commanded when a request names no `hand_robot` (none by default).
     pub robot: Option<String>,
 }
 

@@ -935,17 +935,7 @@ impl Engine {
                         z: p[2] * w,
                     })
                     .collect(),
-                world_keypoints: hand
-                    .world
-                    .iter()
-                    .zip(crate::hands::topology::NAMES)
-                    .map(|(v, name)| WorldKeypoint {
-                        name,
-                        x: v[0],
-                        y: v[1],
-                        z: v[2],
-                    })
-                    .collect(),
+                world_keypoints: world_keypoints(&hand.world, &crate::hands::topology::NAMES),
                 command: None,
             })
             .collect())
@@ -970,17 +960,21 @@ fn person(p: &PoseLandmarks, width: u32, height: u32, joints: Vec<Joint>) -> Per
                 presence: l.presence,
             })
             .collect(),
-        world_keypoints: p
-            .world
-            .iter()
-            .zip(LANDMARK_NAMES)
-            .map(|(v, name)| WorldKeypoint {
-                name,
-                x: v[0],
-                y: v[1],
-                z: v[2],
-            })
-            .collect(),
+        world_keypoints: world_keypoints(&p.world, &LANDMARK_NAMES),
         joints,
     }
+}
+
+/// Named world keypoints (metres).
+fn world_keypoints(points: &[[f32; 3]], names: &[&'static str]) -> Vec<WorldKeypoint> {
+    points
+        .iter()
+        .zip(names)
+        .map(|(v, &name)| WorldKeypoint {
+            name,
+            x: v[0],
+            y: v[1],
+            z: v[2],
+        })
+        .collect()
 }

@@ -42,6 +42,15 @@ fn config(robot: &str) -> pb::TeleopRequest {
     }
 }
 
+/// A session whose watchdog (1 s, the server's maximum) stays quiet while a slow (debug)
+/// build processes frames, so every reply is the input's own command.
+fn patient(mut c: pb::TeleopRequest) -> pb::TeleopRequest {
+    if let Some(Msg::Config(c)) = &mut c.msg {
+        c.hold_timeout_ms = 1000;
+    }
+    c
+}
+
 fn keypoints(wrist_x: f32, capture_time_us: u64) -> pb::TeleopRequest {
     pb::TeleopRequest {
         msg: Some(Msg::Keypoints(pb::KeypointsInput {
@@ -127,6 +136,15 @@ async fn started(server: &common::FullServer, robot: &str) -> Stream {
     s
 }
 
+async fn started_patient(server: &common::FullServer, robot: &str) -> Stream {
+    let mut s = open(server, patient(config(robot))).await.unwrap();
+    let Reply::Started(st) = s.next().await else {
+        panic!("the first reply is SessionStarted")
+    };
+    assert_eq!(st.config.unwrap().hold_timeout_ms, 1000);
+    s
+}
+
 fn has(c: &pb::JointCommand, status: &str) -> bool {
     c.status.iter().any(|s| s == status)
 }
@@ -134,7 +152,7 @@ fn has(c: &pb::JointCommand, status: &str) -> bool {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn frames_get_one_command_each_in_seq_order_and_the_roi_is_tracked() {
     let server = common::serve_all(common::test_config(), true).await;
-    let mut s = started(&server, "so101").await;
+    let mut s = started_patient(&server, "so101").await;
     let jpeg = common::fixture("astronaut.jpg");
     let mut seqs = Vec::new();
     let mut tracked = Vec::new();
@@ -166,7 +184,7 @@ async fn frames_get_one_command_each_in_seq_order_and_the_roi_is_tracked() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_flood_processes_the_newest_input_and_drops_the_rest() {
     let server = common::serve_all(common::test_config(), true).await;
-    let mut s = started(&server, "so101").await;
+    let mut s = started_patient(&server, "so101").await;
     let jpeg = common::fixture("astronaut.jpg");
     let n = 40u64;
     for i in 1..=n {
@@ -421,6 +439,7 @@ async fn a_session_commands_a_robot_hand_and_tracks_the_hand() {
             msg: Some(Msg::Config(pb::SessionConfig {
                 robot: "so101".into(),
                 hand_robot: "hand12".into(),
+                hold_timeout_ms: 1000,
                 ..Default::default()
             })),
         },

@@ -6,7 +6,6 @@ use serde::Serialize;
 use super::topology::HAND_LANDMARKS;
 use crate::vision::image::RgbImage;
 use crate::vision::rect::{NormRect, Padding};
-use crate::vision::warp::{roi_to_tensor, Border, ValueRange};
 
 /// The landmark model's square input side.
 pub const INPUT_SIZE: usize = 224;
@@ -36,13 +35,7 @@ pub struct HandLandmarks {
 
 /// The ROI warped to 224×224 in [0, 1] with a replicated border.
 pub fn preprocess(image: &RgbImage, roi: &NormRect) -> (Vec<f32>, Padding) {
-    roi_to_tensor(
-        image,
-        roi,
-        INPUT_SIZE,
-        Border::Replicate,
-        ValueRange { lo: 0.0, hi: 1.0 },
-    )
+    crate::pose::landmarks::crop(image, roi, INPUT_SIZE)
 }
 
 /// Decodes one run: landmarks (21×3, pixels of the 224 input), the hand flag and the

@@ -76,6 +76,28 @@ pub struct InvalidInput {
     pub message: String,
 }
 
+/// Each of x, y, z must be a finite number of metres within [`MAX_COORDINATE_M`] of the
+/// hips; `at` names the field (`keypoints[3].` + `x`).
+///
+/// ```
+/// use posebridge::ik::request::check_coordinates;
+/// let at = |f: &str| format!("k.{f}");
+/// assert!(check_coordinates(&at, [0.0, -10.0, 10.0]).is_ok()); // the bounds are inclusive
+/// assert_eq!(check_coordinates(&at, [0.0, 10.01, 0.0]).unwrap_err().field, "k.y");
+/// assert_eq!(check_coordinates(&at, [f32::NAN, 0.0, 0.0]).unwrap_err().field, "k.x");
+/// ```
+pub fn check_coordinates(at: &dyn Fn(&str) -> String, xyz: [f32; 3]) -> Result<(), InvalidInput> {
+    for (f, v) in ["x", "y", "z"].into_iter().zip(xyz) {
+        if !v.is_finite() {
+            return Err(invalid(at(f), "must be a finite number"));
+        }
+        if v.abs() > MAX_COORDINATE_M {
+            return Err(invalid(at(f), format!("{v} m is too far from the hips (limit {MAX_COORDINATE_M} m); coordinates are metres")));
+        }
+    }
+    Ok(())
+}
+
 fn invalid(field: impl Into<String>, message: impl Into<String>) -> InvalidInput {
     InvalidInput {
         field: field.into(),
@@ -136,14 +158,7 @@ impl KeypointsRequest {
             if frame[index].is_some() {
                 return Err(invalid(at("name"), format!("{} given twice", k.name)));
             }
-            for (f, v) in [("x", k.x), ("y", k.y), ("z", k.z)] {
-                if !v.is_finite() {
-                    return Err(invalid(at(f), "must be a finite number"));
-                }
-                if v.abs() > MAX_COORDINATE_M {
-                    return Err(invalid(at(f), format!("{v} m is too far from the hips (limit {MAX_COORDINATE_M} m); coordinates are metres")));
-                }
-            }
+            check_coordinates(&at, [k.x, k.y, k.z])?;
             let visibility = k.visibility.unwrap_or(1.0);
             if !(0.0..=1.0).contains(&visibility) {
                 return Err(invalid(at("visibility"), "must be in [0, 1]"));

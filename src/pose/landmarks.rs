@@ -42,10 +42,16 @@ pub struct PoseLandmarks {
 /// The ROI warped to 256×256 in [0, 1] with a replicated border; the padding is zero for
 /// the square ROIs the detector produces but is kept for generality.
 pub fn preprocess(image: &RgbImage, roi: &NormRect) -> (Vec<f32>, Padding) {
+    crop(image, roi, INPUT_SIZE)
+}
+
+/// A landmark model's input: the ROI warped to `size`² in [0, 1], replicated border (both
+/// the body's and the hand's landmark graphs crop this way).
+pub fn crop(image: &RgbImage, roi: &NormRect, size: usize) -> (Vec<f32>, Padding) {
     roi_to_tensor(
         image,
         roi,
-        INPUT_SIZE,
+        size,
         Border::Replicate,
         ValueRange { lo: 0.0, hi: 1.0 },
     )

@@ -16,7 +16,7 @@ use std::path::Path;
 use nalgebra::{DMatrix, DVector, Isometry3, Point3, Translation3, Unit, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
-use super::model::RobotError;
+use super::model::{pose, RobotError};
 use crate::hands::topology::FINGERS;
 
 type V = Vector3<f64>;
@@ -60,15 +60,6 @@ pub struct HandModel {
     /// For thumb, index, middle, ring, pinky: the tree index of the middle joint's link
     /// (the second bone's start) and of the tip link.
     fingers: [(usize, usize); 5],
-}
-
-fn pose(p: &urdf_rs::Pose) -> Isometry3<f64> {
-    let [x, y, z] = *p.xyz;
-    let [r, pi, yaw] = *p.rpy;
-    Isometry3::from_parts(
-        Translation3::new(x, y, z),
-        UnitQuaternion::from_euler_angles(r, pi, yaw),
-    )
 }
 
 const FINGER_NAMES: [&str; 5] = ["thumb", "index", "middle", "ring", "pinky"];
@@ -467,16 +458,9 @@ pub struct RobotHand {
 impl RobotHand {
     /// Loads `dir/<name>.toml` and its URDF, checked against each other.
     pub fn load(dir: &Path, name: &str) -> Result<Self, RobotError> {
-        let read = |file: &str| {
-            std::fs::read_to_string(dir.join(file)).map_err(|e| RobotError::Urdf {
-                message: format!("{file}: {e}"),
-            })
-        };
-        let config: HandConfig =
-            toml::from_str(&read(&format!("{name}.toml"))?).map_err(|e| RobotError::Urdf {
-                message: format!("{name}.toml: {e}"),
-            })?;
-        let model = HandModel::from_urdf(&read(&config.urdf)?)?;
+        let (config, urdf): (HandConfig, String) =
+            super::registry::read_config(dir, name, |c: &HandConfig| &c.urdf)?;
+        let model = HandModel::from_urdf(&urdf)?;
         let n = model.dof();
         let sized = config.home.len() == n && config.acceleration.len() == n;
         let positive = config
@@ -544,6 +528,38 @@ pub enum HandMode {
     Vector,
 }
 
+impl HandMode {
+    /// The mode by name, `""` for the default.
+    ///
+    /// ```
+    /// use posebridge::robot::hand::HandMode;
+    /// assert_eq!(HandMode::parse(""), Some(HandMode::Vector));
+    /// assert_eq!(HandMode::parse("direct"), Some(HandMode::Direct));
+    /// assert_eq!(HandMode::parse("Direct"), None);
+    /// ```
+    pub fn parse(name: &str) -> Option<Self> {
+        match name {
+            "" | "vector" => Some(HandMode::Vector),
+            "direct" => Some(HandMode::Direct),
+            _ => None,
+        }
+    }
+}
+
+/// The person's hand by name (`""` for the default, right): `Some(true)` for right.
+///
+/// ```
+/// use posebridge::robot::hand::parse_side;
+/// assert_eq!((parse_side(""), parse_side("left"), parse_side("middle")), (Some(true), Some(false), None));
+/// ```
+pub fn parse_side(name: &str) -> Option<bool> {
+    match name {
+        "" | "right" => Some(true),
+        "left" => Some(false),
+        _ => None,
+    }
+}
+
 /// Below this hand flag the robot hand holds.
 pub const MIN_HAND_SCORE: f32 = 0.5;
 
@@ -594,20 +610,10 @@ pub fn hand_command(
 /// Every robot hand in `dir` (`robots/hands/`), by name; a missing directory is none.
 pub fn load_hands(dir: &Path) -> Result<std::collections::BTreeMap<String, RobotHand>, RobotError> {
     let mut out = std::collections::BTreeMap::new();
-    let Ok(entries) = std::fs::read_dir(dir) else {
+    if !dir.is_dir() {
         return Ok(out);
-    };
-    let mut names: Vec<String> = entries
-        .filter_map(|e| e.ok())
-        .filter_map(|e| {
-            e.file_name()
-                .to_str()
-                .and_then(|n| n.strip_suffix(".toml"))
-                .map(str::to_string)
-        })
-        .collect();
-    names.sort();
-    for name in names {
+    }
+    for name in super::registry::config_names(dir)? {
         out.insert(name.clone(), RobotHand::load(dir, &name)?);
     }
     Ok(out)

@@ -128,22 +128,31 @@ pub fn synthesize(model: &HandModel, rng: &mut Rng, noise_m: f64) -> HumanHand {
 }
 
 /// The hand's silhouette on the palm plane: a capsule per bone, rasterised on a grid
-/// covering [−0.08, 0.08] × [−0.02, 0.22] m.
+/// covering [−0.08, 0.08] × [−0.02, 0.22] m (each capsule over its bounding box only).
 fn silhouette(bones: &[(V, V)], radius: f64, grid: usize) -> Vec<bool> {
-    let (x0, y0, side) = (-0.08, -0.02, 0.24);
+    let (x0, y0, h) = (-0.08, -0.02, 0.24);
+    let w = h * 2.0 / 3.0;
+    let (cw, ch) = (w / grid as f64, h / grid as f64);
     let mut out = vec![false; grid * grid];
-    for (r, row) in out.chunks_mut(grid).enumerate() {
-        for (c, cell) in row.iter_mut().enumerate() {
-            let p = nalgebra::Vector2::new(
-                x0 + (c as f64 + 0.5) / grid as f64 * side * 2.0 / 3.0,
-                y0 + (r as f64 + 0.5) / grid as f64 * side,
-            );
-            *cell = bones.iter().any(|(a, b)| {
-                let (a, b) = (a.xy(), b.xy());
-                let ab = b - a;
+    let cell = |v: f64, lo: f64, size: f64| ((v - lo) / size).floor();
+    for (a, b) in bones {
+        let (a, b) = (a.xy(), b.xy());
+        let ab = b - a;
+        // Only the cells of the capsule's bounding box.
+        let span = |lo: f64, hi: f64, origin: f64, size: f64| {
+            let from = cell(lo - radius, origin, size).max(0.0) as usize;
+            let to = (cell(hi + radius, origin, size) + 1.0).clamp(0.0, grid as f64) as usize;
+            from..to
+        };
+        for r in span(a.y.min(b.y), a.y.max(b.y), y0, ch) {
+            for c in span(a.x.min(b.x), a.x.max(b.x), x0, cw) {
+                let p =
+                    nalgebra::Vector2::new(x0 + (c as f64 + 0.5) * cw, y0 + (r as f64 + 0.5) * ch);
                 let t = ((p - a).dot(&ab) / ab.norm_squared().max(1e-12)).clamp(0.0, 1.0);
-                (p - (a + ab * t)).norm() <= radius
-            });
+                if (p - (a + ab * t)).norm() <= radius {
+                    out[r * grid + c] = true;
+                }
+            }
         }
     }
     out
@@ -312,7 +321,8 @@ mod tests {
     #[test]
     fn both_modes_recover_known_hands_and_the_optimiser_places_the_tips() {
         let m = model();
-        let s = evaluate(&m, 200, 11, 0.0);
+        // A small set, for debug builds (`hand-eval` runs 2000).
+        let s = evaluate(&m, 60, 11, 0.0);
         let by = |name: &str| s.iter().find(|x| x.method == name).unwrap().clone();
         let (home, direct, opt) = (by("home"), by("direct"), by("optimiser"));
         println!("{s:#?}");

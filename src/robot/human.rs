@@ -232,16 +232,21 @@ pub fn synthesize_hand(
 mod tests {
     use super::*;
 
-    #[test]
-    fn known_angles_are_recovered_within_half_a_degree_on_both_sides() {
-        let mut worst: f64 = 0.0;
-        let mut s: u64 = 99;
-        let mut rnd = |lo: f64, hi: f64| {
+    /// A seeded uniform generator: `rnd(lo, hi)`.
+    fn uniform(seed: u64) -> impl FnMut(f64, f64) -> f64 {
+        let mut s = seed;
+        move |lo, hi| {
             s = s
                 .wrapping_mul(6364136223846793005)
                 .wrapping_add(1442695040888963407);
             lo + (hi - lo) * ((s >> 11) as f64 / (1u64 << 53) as f64)
-        };
+        }
+    }
+
+    #[test]
+    fn known_angles_are_recovered_within_half_a_degree_on_both_sides() {
+        let mut worst: f64 = 0.0;
+        let mut rnd = uniform(99);
         for _ in 0..2000 {
             let a = ArmAngles {
                 flexion: rnd(-0.9, 2.9),
@@ -279,13 +284,7 @@ mod tests {
     #[test]
     fn known_wrist_angles_are_recovered_within_half_a_degree() {
         let mut worst: f64 = 0.0;
-        let mut s: u64 = 5;
-        let mut rnd = |lo: f64, hi: f64| {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            lo + (hi - lo) * ((s >> 11) as f64 / (1u64 << 53) as f64)
-        };
+        let mut rnd = uniform(5);
         for _ in 0..2000 {
             let arm = ArmAngles {
                 flexion: rnd(-0.9, 2.9),

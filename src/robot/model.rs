@@ -55,7 +55,8 @@ pub struct RobotModel {
     pub tip_link: String,
 }
 
-fn pose(p: &urdf_rs::Pose) -> Isometry3<f64> {
+/// A URDF origin as an isometry (roll-pitch-yaw as URDF defines it).
+pub(crate) fn pose(p: &urdf_rs::Pose) -> Isometry3<f64> {
     let [x, y, z] = *p.xyz;
     let [r, pi, yaw] = *p.rpy;
     Isometry3::from_parts(

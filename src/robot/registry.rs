@@ -138,16 +138,9 @@ fn invalid(robot: &str, message: String) -> RobotError {
 impl Robot {
     /// Loads `dir/<name>.toml` and the URDF it names, and checks them against each other.
     pub fn load(dir: &Path, name: &str) -> Result<Self, RobotError> {
-        let read = |file: &str| {
-            std::fs::read_to_string(dir.join(file)).map_err(|e| RobotError::Urdf {
-                message: format!("{file}: {e}"),
-            })
-        };
-        let config: RobotConfig =
-            toml::from_str(&read(&format!("{name}.toml"))?).map_err(|e| RobotError::Urdf {
-                message: format!("{name}.toml: {e}"),
-            })?;
-        let model = RobotModel::from_urdf(&read(&config.urdf)?)?;
+        let (config, urdf): (RobotConfig, String) =
+            read_config(dir, name, |c: &RobotConfig| &c.urdf)?;
+        let model = RobotModel::from_urdf(&urdf)?;
         let n = model.dof();
         if config.home.len() != n || config.acceleration.len() != n {
             return Err(invalid(
@@ -261,6 +254,43 @@ impl Robot {
     }
 }
 
+/// Reads `dir/<name>.toml` and the URDF file it names (`urdf_of`).
+pub(crate) fn read_config<T: serde::de::DeserializeOwned>(
+    dir: &Path,
+    name: &str,
+    urdf_of: impl Fn(&T) -> &String,
+) -> Result<(T, String), RobotError> {
+    let read = |file: &str| {
+        std::fs::read_to_string(dir.join(file)).map_err(|e| RobotError::Urdf {
+            message: format!("{file}: {e}"),
+        })
+    };
+    let config: T =
+        toml::from_str(&read(&format!("{name}.toml"))?).map_err(|e| RobotError::Urdf {
+            message: format!("{name}.toml: {e}"),
+        })?;
+    let urdf = read(urdf_of(&config))?;
+    Ok((config, urdf))
+}
+
+/// The `<name>` of every `<name>.toml` in `dir`, sorted.
+pub(crate) fn config_names(dir: &Path) -> Result<Vec<String>, RobotError> {
+    let entries = std::fs::read_dir(dir).map_err(|e| RobotError::Urdf {
+        message: format!("{}: {e}", dir.display()),
+    })?;
+    let mut names: Vec<String> = entries
+        .filter_map(|e| e.ok())
+        .filter_map(|e| {
+            e.file_name()
+                .to_str()
+                .and_then(|n| n.strip_suffix(".toml"))
+                .map(str::to_string)
+        })
+        .collect();
+    names.sort();
+    Ok(names)
+}
+
 /// Every robot in a directory, by name.
 #[derive(Clone, Debug, Default)]
 pub struct RobotRegistry {
@@ -272,20 +302,7 @@ impl RobotRegistry {
     /// not at the first command).
     pub fn load(dir: &Path) -> Result<Self, RobotError> {
         let mut robots = BTreeMap::new();
-        let entries = std::fs::read_dir(dir).map_err(|e| RobotError::Urdf {
-            message: format!("{}: {e}", dir.display()),
-        })?;
-        let mut names: Vec<String> = entries
-            .filter_map(|e| e.ok())
-            .filter_map(|e| {
-                e.file_name()
-                    .to_str()
-                    .and_then(|n| n.strip_suffix(".toml"))
-                    .map(str::to_string)
-            })
-            .collect();
-        names.sort();
-        for name in names {
+        for name in config_names(dir)? {
             robots.insert(name.clone(), Robot::load(dir, &name)?);
         }
         Ok(Self { robots })

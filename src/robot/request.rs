@@ -3,7 +3,7 @@
 
 use super::retarget::{PreviousCommand, RetargetMode};
 use crate::ik::fill::{Joint, JointSource};
-use crate::ik::request::{InvalidInput, MAX_COORDINATE_M};
+use crate::ik::request::{check_coordinates, InvalidInput};
 use crate::pose::topology::{index_of, LANDMARK_NAMES};
 
 /// A robot command request, borrowed from whichever transport carried it.
@@ -75,15 +75,7 @@ impl CommandSpec<'_> {
                     format!("unknown BlazePose landmark {:?}", k.name),
                 )
             })?;
-            for (f, v) in [("x", k.x), ("y", k.y), ("z", k.z)] {
-                let ok = v.is_finite() && v.abs() <= MAX_COORDINATE_M;
-                if !ok {
-                    return Err(invalid(
-                        at(f),
-                        format!("must be finite metres within {MAX_COORDINATE_M} m of the hips"),
-                    ));
-                }
-            }
+            check_coordinates(&at, [k.x, k.y, k.z])?;
             joints.push(Joint {
                 name: LANDMARK_NAMES[index],
                 x: k.x,

@@ -149,27 +149,18 @@ impl SessionRequest {
         let hand = if self.hand_robot.is_empty() {
             None
         } else {
-            use crate::robot::hand::HandMode;
-            let mode = match self.hand_mode.as_str() {
-                "" | "vector" => HandMode::Vector,
-                "direct" => HandMode::Direct,
-                other => {
-                    return Err(invalid(
-                        "config.hand_mode",
-                        format!("{other:?}: use vector or direct"),
-                    ))
-                }
-            };
-            let right = match self.hand_side.as_str() {
-                "" | "right" => true,
-                "left" => false,
-                other => {
-                    return Err(invalid(
-                        "config.hand_side",
-                        format!("{other:?}: use right or left"),
-                    ))
-                }
-            };
+            let mode = crate::robot::hand::HandMode::parse(&self.hand_mode).ok_or_else(|| {
+                invalid(
+                    "config.hand_mode",
+                    format!("{:?}: use vector or direct", self.hand_mode),
+                )
+            })?;
+            let right = crate::robot::hand::parse_side(&self.hand_side).ok_or_else(|| {
+                invalid(
+                    "config.hand_side",
+                    format!("{:?}: use right or left", self.hand_side),
+                )
+            })?;
             Some(HandSettings {
                 robot: self.hand_robot.clone(),
                 mode,

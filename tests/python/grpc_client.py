@@ -96,7 +96,8 @@ def main() -> None:
 
         with grpc.insecure_channel(args.teleop) as channel:
             outbox = queue.Queue()
-            outbox.put(tel.TeleopRequest(config=tel.SessionConfig(robot="so101", client_id="python")))
+            # A patient watchdog (the server allows up to 1 s): only frame replies are expected here.
+            outbox.put(tel.TeleopRequest(config=tel.SessionConfig(robot="so101", client_id="python", hold_timeout_ms=1000)))
 
             def requests():
                 while True:

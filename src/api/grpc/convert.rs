@@ -223,27 +223,10 @@ pub fn frame_analysis(a: &FrameAnalysis) -> pb::AnalyzeFrameResponse {
 
 /// A hand-command request → the engine's; unknown modes and sides are refused by field.
 pub fn hand_request(h: &pb::HandCommandRequest) -> Result<crate::engine::HandSpec<'_>, Status> {
-    use crate::robot::hand::HandMode;
-    let mode = match h.mode.as_str() {
-        "" | "vector" => HandMode::Vector,
-        "direct" => HandMode::Direct,
-        other => {
-            return Err(invalid(
-                "hand.mode",
-                format!("{other:?}: use vector or direct"),
-            ))
-        }
-    };
-    let right = match h.side.as_str() {
-        "" | "right" => true,
-        "left" => false,
-        other => {
-            return Err(invalid(
-                "hand.side",
-                format!("{other:?}: use right or left"),
-            ))
-        }
-    };
+    let mode = crate::robot::hand::HandMode::parse(&h.mode)
+        .ok_or_else(|| invalid("hand.mode", format!("{:?}: use vector or direct", h.mode)))?;
+    let right = crate::robot::hand::parse_side(&h.side)
+        .ok_or_else(|| invalid("hand.side", format!("{:?}: use right or left", h.side)))?;
     if h.robot.is_empty() {
         return Err(invalid("hand.robot", "name a robot hand"));
     }

@@ -112,10 +112,7 @@ pub async fn serve_inference(
     let service =
         pb::inference_server::InferenceServer::new(inference::InferenceService { engine })
             .max_decoding_message_size(limit);
-    tonic::transport::Server::builder()
-        .trace_fn(request_span)
-        .add_service(health)
-        .add_service(reflection())
+    builder(health)
         .add_service(service)
         .serve_with_incoming_shutdown(TcpListenerStream::new(listener), shutdown.cancelled_owned())
         .await
@@ -135,11 +132,20 @@ pub async fn serve_teleop(
     let service =
         pb::teleop_server::TeleopServer::new(teleop::TeleopService::new(engine, shutdown.clone()))
             .max_decoding_message_size(limit);
+    builder(health)
+        .add_service(service)
+        .serve_with_incoming_shutdown(TcpListenerStream::new(listener), shutdown.cancelled_owned())
+        .await
+}
+
+/// A server with what every gRPC port has: request spans, health and reflection.
+fn builder(
+    health: tonic_health::pb::health_server::HealthServer<
+        impl tonic_health::pb::health_server::Health,
+    >,
+) -> tonic::transport::server::Router {
     tonic::transport::Server::builder()
         .trace_fn(request_span)
         .add_service(health)
         .add_service(reflection())
-        .add_service(service)
-        .serve_with_incoming_shutdown(TcpListenerStream::new(listener), shutdown.cancelled_owned())
-        .await
 }

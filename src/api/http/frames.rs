@@ -50,7 +50,8 @@ pub struct FramesQuery {
     pub timestamp: Option<f64>,
     /// Also return `hands` (on by default with `hands.enabled`).
     pub hands: Option<bool>,
-    /// A robot hand to command (`GET /v1/robots` lists `hands`); implies `hands`.
+    /// A robot hand to command (`GET /v1/robots` lists `hands`); implies `hands`. Defaults
+    /// to `hands.robot` from the configuration.
     pub hand_robot: Option<String>,
     /// `vector` (default: the optimiser) or `direct`.
     #[param(value_type = Option<String>)]
@@ -273,6 +274,7 @@ pub async fn post_frames(
                 hand: query
                     .hand_robot
                     .as_deref()
+                    .or(state.engine.config().hands.robot.as_deref())
                     .map(|robot| crate::engine::HandSpec {
                         robot,
                         mode: query.hand_mode.unwrap_or_default(),
