@@ -9,7 +9,7 @@
 #  5. the Kubernetes manifests validate against the API schemas (kubernetes-validate) and
 #     the ConfigMap's config passes `posebridge check-config`;
 #  6. SIGTERM stops it cleanly.
-# Needs promtool/prometheus (installed from Debian's packages when missing and root) and
+# Needs promtool/prometheus (unpacked from Debian's package into .local/ when missing) and
 # the venv tools/.venv-deploy (make deploy-venv).
 set -euo pipefail
 root="$(cd "$(dirname "$0")/.." && pwd)"
@@ -20,11 +20,19 @@ rm -rf "$work"; mkdir -p "$work"
 say() { printf '[verify] %s\n' "$*"; }
 fail() { printf '[verify] FAILED: %s\n' "$*" >&2; exit 1; }
 
+# Prometheus and promtool from Debian's package, unpacked into .local/ (no root needed:
+# `apt-get download` + `dpkg-deb -x`); the package lists are refreshed first only as root.
+prom_dir="$root/.local/prometheus"
 if ! command -v promtool >/dev/null || ! command -v prometheus >/dev/null; then
-  [ "$(id -u)" = 0 ] || fail "promtool/prometheus missing: apt-get install prometheus (needs root)"
-  say "installing prometheus from Debian's packages"
-  DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends prometheus >/dev/null \
-    || { apt-get update -q >/dev/null && DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends prometheus >/dev/null; }
+  if [ ! -x "$prom_dir/usr/bin/promtool" ]; then
+    say "fetching prometheus from Debian's packages into .local/prometheus"
+    debs="$root/.local/debs"; mkdir -p "$debs"
+    (cd "$debs" && apt-get download prometheus >/dev/null 2>&1) \
+      || { [ "$(id -u)" = 0 ] && apt-get update -q >/dev/null && (cd "$debs" && apt-get download prometheus >/dev/null 2>&1); } \
+      || fail "could not download Debian's prometheus package (apt-get download prometheus)"
+    dpkg-deb -x "$(ls "$debs"/prometheus_*.deb | head -n 1)" "$prom_dir"
+  fi
+  export PATH="$prom_dir/usr/bin:$PATH"
 fi
 py="$root/tools/.venv-deploy/bin/python"
 [ -x "$py" ] || fail "tools/.venv-deploy missing: make deploy-venv"
