@@ -557,14 +557,19 @@ impl Session {
                 };
                 Some(request.validate()?.frame)
             }
-            image => {
+            SessionInput::Encoded { .. } | SessionInput::Raw { .. } => {
                 let t = Instant::now();
-                let image = match image {
+                let image = match input {
                     SessionInput::Encoded { bytes, .. } => self.engine.decode_frame(bytes).await?,
                     SessionInput::Raw {
                         width, height, rgb, ..
                     } => self.engine.raw_frame(width, height, rgb)?,
-                    SessionInput::Keypoints { .. } => unreachable!("matched above"),
+                    // Keypoints took the arm above.
+                    SessionInput::Keypoints { .. } => {
+                        return Err(EngineError::Internal {
+                            message: "keypoints input in the frame path".to_string(),
+                        })
+                    }
                 };
                 latency.decode = ms(t.elapsed());
                 let image = Arc::new(image);
