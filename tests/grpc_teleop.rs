@@ -500,3 +500,50 @@ async fn a_session_commands_a_robot_hand_and_tracks_the_hand() {
         "config.hand_side"
     );
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn max_rate_limits_processing_and_keeps_the_newest_input() {
+    let server = common::serve_all(common::test_config(), true).await;
+    let mut c = patient(config("ur5e"));
+    if let Some(Msg::Config(c)) = &mut c.msg {
+        c.max_rate_hz = 5.0;
+    }
+    let mut s = open(&server, c).await.unwrap();
+    let Reply::Started(st) = s.next().await else {
+        panic!("SessionStarted first")
+    };
+    assert_eq!(st.config.unwrap().max_rate_hz, 5.0);
+    // 20 inputs over a second, 50 ms apart: at 5 Hz about 5 are processed.
+    let started = Instant::now();
+    for i in 1..=20u64 {
+        s.send(keypoints(-0.25 + 0.005 * i as f32, i)).await;
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    let mut processed = Vec::new();
+    while processed.last() != Some(&20) {
+        let (c, _) = s.command().await;
+        processed.push(c.capture_time_us);
+    }
+    let elapsed = started.elapsed();
+    let n = processed.len() as f64;
+    let limit = elapsed.as_secs_f64() * 5.0 + 2.0;
+    assert!(
+        n <= limit,
+        "{n} commands in {elapsed:?} at 5 Hz: {processed:?}"
+    );
+    assert!(n >= 3.0, "{processed:?}");
+    assert!(
+        processed.windows(2).all(|w| w[0] < w[1]),
+        "newest first, never older"
+    );
+    // A rate out of bounds is refused.
+    let mut c = config("ur5e");
+    if let Some(Msg::Config(c)) = &mut c.msg {
+        c.max_rate_hz = 1000.0;
+    }
+    let e = open(&server, c).await.err().unwrap();
+    assert_eq!(
+        e.metadata().get("posebridge-field").unwrap(),
+        "config.max_rate_hz"
+    );
+}

@@ -38,6 +38,8 @@ pub struct SessionSettings {
     pub detect_every_frame: bool,
     /// A robot hand driven by the operator's hand, if any.
     pub hand: Option<HandSettings>,
+    /// The least time between processed inputs (`max_rate_hz`), if limited.
+    pub min_interval: Option<Duration>,
 }
 
 /// A session's robot hand.
@@ -66,6 +68,8 @@ pub struct SessionRequest {
     pub hand_mode: String,
     /// "", "right" or "left".
     pub hand_side: String,
+    /// 0 for unlimited.
+    pub max_rate_hz: f32,
 }
 
 fn invalid(field: &str, message: impl Into<String>) -> InvalidInput {
@@ -167,7 +171,18 @@ impl SessionRequest {
                 right,
             })
         };
+        let min_interval = match self.max_rate_hz {
+            0.0 => None,
+            hz if (1.0..=240.0).contains(&hz) => Some(Duration::from_secs_f64(1.0 / hz as f64)),
+            hz => {
+                return Err(invalid(
+                    "config.max_rate_hz",
+                    format!("{hz} Hz is outside [1, 240] (0 for unlimited)"),
+                ))
+            }
+        };
         Ok(SessionSettings {
+            min_interval,
             hand,
             robot: self.robot.clone(),
             mode: self.mode,

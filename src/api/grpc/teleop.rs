@@ -78,6 +78,7 @@ fn session_request(c: pb::SessionConfig) -> Result<SessionRequest, Status> {
         hand_robot: c.hand_robot,
         hand_mode: c.hand_mode,
         hand_side: c.hand_side,
+        max_rate_hz: c.max_rate_hz,
     })
 }
 
@@ -113,6 +114,9 @@ fn settings_reply(session: &Session) -> pb::SessionConfig {
             None => "",
         }
         .to_string(),
+        max_rate_hz: s
+            .min_interval
+            .map_or(0.0, |d| (1.0 / d.as_secs_f64()) as f32),
     }
 }
 
@@ -415,6 +419,8 @@ struct Processor {
     tx: mpsc::Sender<Reply>,
     engine: Arc<Engine>,
     mailbox: Arc<Mailbox>,
+    /// With `max_rate_hz`: no input is processed before this.
+    next_allowed: Option<Instant>,
 }
 
 impl Processor {
@@ -480,6 +486,9 @@ impl Processor {
         let Some((input, received)) = self.mailbox.take() else {
             return Flow::Continue;
         };
+        if let Some(interval) = self.session.settings().min_interval {
+            self.next_allowed = Some(Instant::now() + interval);
+        }
         match self.session.process(input, received).await {
             Ok(step) => Flow::Send(Box::new(step), Some(received)),
             Err(e) => {
@@ -533,6 +542,7 @@ async fn run(
         tx,
         engine,
         mailbox,
+        next_allowed: None,
     };
     // A control message read after an input's processing, handled before anything else.
     let mut pending: Option<Control> = None;
@@ -540,6 +550,12 @@ async fn run(
         let flow = if let Some(c) = pending.take() {
             p.control(Some(c)).await
         } else {
+            // Rate-limited: an input waiting for its turn is taken when the turn comes (a
+            // newer one may replace it meanwhile).
+            let throttle = p
+                .next_allowed
+                .filter(|t| *t > Instant::now())
+                .map(tokio::time::Instant::from_std);
             tokio::select! {
                 biased;
                 _ = shutdown.cancelled() => {
@@ -551,7 +567,9 @@ async fn run(
                 }
                 _ = p.tx.closed() => break,
                 c = control.recv() => p.control(c).await,
-                _ = p.mailbox.notify.notified() => p.input().await,
+                _ = p.mailbox.notify.notified(), if throttle.is_none() => p.input().await,
+                _ = tokio::time::sleep_until(throttle.unwrap_or_else(tokio::time::Instant::now)),
+                    if throttle.is_some() => p.input().await,
                 _ = ticks.tick() => p.tick(),
             }
         };
