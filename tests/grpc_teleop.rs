@@ -15,21 +15,7 @@ use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Code, Streaming};
 
 fn right_arm(wrist_x: f32) -> Vec<pb::Keypoint3> {
-    let k = |name: &str, x, y, z| pb::Keypoint3 {
-        name: name.to_string(),
-        x,
-        y,
-        z,
-        visibility: None,
-    };
-    vec![
-        k("left_shoulder", 0.2, -0.5, 0.0),
-        k("right_shoulder", -0.2, -0.5, 0.0),
-        k("left_hip", 0.1, 0.0, 0.0),
-        k("right_hip", -0.1, 0.0, 0.0),
-        k("right_elbow", -0.22, -0.3, -0.2),
-        k("right_wrist", wrist_x, -0.35, -0.45),
-    ]
+    common::pb_right_arm(wrist_x)
 }
 
 fn config(robot: &str) -> pb::TeleopRequest {

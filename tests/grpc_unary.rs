@@ -8,21 +8,7 @@ use posebridge::api::grpc::pb;
 use tonic::Code;
 
 fn right_arm() -> Vec<pb::Keypoint3> {
-    let k = |name: &str, x, y, z| pb::Keypoint3 {
-        name: name.to_string(),
-        x,
-        y,
-        z,
-        visibility: None,
-    };
-    vec![
-        k("left_shoulder", 0.2, -0.5, 0.0),
-        k("right_shoulder", -0.2, -0.5, 0.0),
-        k("left_hip", 0.1, 0.0, 0.0),
-        k("right_hip", -0.1, 0.0, 0.0),
-        k("right_elbow", -0.22, -0.3, -0.2),
-        k("right_wrist", -0.25, -0.35, -0.45),
-    ]
+    common::pb_right_arm(-0.25)
 }
 
 async fn channel(url: String) -> tonic::transport::Channel {

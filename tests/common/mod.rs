@@ -173,3 +173,23 @@ pub fn metric_value(text: &str, series: &str) -> Option<f64> {
     text.lines()
         .find_map(|l| l.strip_prefix(series)?.trim().parse().ok())
 }
+
+/// A person facing the camera with the right arm reaching forward (world metres), as
+/// gRPC keypoints; the right wrist at `wrist_x`.
+pub fn pb_right_arm(wrist_x: f32) -> Vec<posebridge::api::grpc::pb::Keypoint3> {
+    let k = |name: &str, x, y, z| posebridge::api::grpc::pb::Keypoint3 {
+        name: name.to_string(),
+        x,
+        y,
+        z,
+        visibility: None,
+    };
+    vec![
+        k("left_shoulder", 0.2, -0.5, 0.0),
+        k("right_shoulder", -0.2, -0.5, 0.0),
+        k("left_hip", 0.1, 0.0, 0.0),
+        k("right_hip", -0.1, 0.0, 0.0),
+        k("right_elbow", -0.22, -0.3, -0.2),
+        k("right_wrist", wrist_x, -0.35, -0.45),
+    ]
+}
