@@ -2,11 +2,10 @@
 //! (`palm_detection_detection_to_roi.pbtxt`).
 
 use crate::pose::detector::alignment_roi_with;
-use crate::vision::anchors::{self, Anchor, AnchorOptions};
-use crate::vision::detection::{self, DecodeOptions, Detection};
-use crate::vision::image::RgbImage;
-use crate::vision::rect::{normalize_radians, NormRect, Padding, RectTransform};
-use crate::vision::warp::{roi_to_tensor, Border, ValueRange};
+use crate::vision::anchors::AnchorOptions;
+use crate::vision::detection::{DecodeOptions, Detection, SsdDetector};
+use crate::vision::rect::{normalize_radians, NormRect, RectTransform};
+use crate::vision::warp::ValueRange;
 
 /// The detector's square input side.
 pub const INPUT_SIZE: usize = 192;
@@ -22,15 +21,21 @@ const ROI_TRANSFORM: RectTransform = RectTransform {
     square_long: true,
 };
 
-pub struct PalmDetector {
-    anchors: Vec<Anchor>,
-    decode: DecodeOptions,
+/// The palm detector: an [`SsdDetector`] with MediaPipe's palm anchors and decode
+/// options, on 192×192 in [0, 1].
+pub struct PalmDetector(SsdDetector);
+
+impl std::ops::Deref for PalmDetector {
+    type Target = SsdDetector;
+    fn deref(&self) -> &SsdDetector {
+        &self.0
+    }
 }
 
 impl PalmDetector {
     /// `min_score` is MediaPipe's `min_detection_confidence` (Python default 0.5).
     pub fn new(min_score: f32) -> Self {
-        let anchors = anchors::generate(&AnchorOptions {
+        let anchors = AnchorOptions {
             input_width: INPUT_SIZE as u32,
             input_height: INPUT_SIZE as u32,
             min_scale: 0.1484375,
@@ -41,8 +46,7 @@ impl PalmDetector {
             aspect_ratios: vec![1.0],
             interpolated_scale_aspect_ratio: 1.0,
             fixed_anchor_size: true,
-        });
-        debug_assert_eq!(anchors.len(), NUM_BOXES);
+        };
         let decode = DecodeOptions {
             num_coords: 18,
             box_coord_offset: 0,
@@ -53,28 +57,10 @@ impl PalmDetector {
             score_clipping_thresh: 100.0,
             min_score,
         };
-        Self { anchors, decode }
-    }
-
-    /// The whole frame letterboxed onto 192×192 in [0, 1], black bars.
-    pub fn preprocess(&self, image: &RgbImage) -> (Vec<f32>, Padding) {
-        roi_to_tensor(
-            image,
-            &NormRect::FULL_IMAGE,
-            INPUT_SIZE,
-            Border::Zero,
-            ValueRange { lo: 0.0, hi: 1.0 },
-        )
-    }
-
-    /// Decoded, suppressed palms in image-normalised coordinates, best first.
-    pub fn postprocess(&self, boxes: &[f32], scores: &[f32], padding: &Padding) -> Vec<Detection> {
-        let decoded = detection::decode(boxes, scores, &self.anchors, &self.decode);
-        let mut kept = detection::weighted_nms(decoded, NMS_IOU);
-        for d in &mut kept {
-            detection::remove_letterbox(d, padding);
-        }
-        kept
+        let range = ValueRange { lo: 0.0, hi: 1.0 };
+        let detector = SsdDetector::new(&anchors, decode, range, NMS_IOU);
+        debug_assert_eq!(detector.anchor_count(), NUM_BOXES);
+        Self(detector)
     }
 }
 

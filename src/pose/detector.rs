@@ -1,11 +1,10 @@
 //! The BlazePose detector stage (`pose_detection_cpu.pbtxt`) and the detection → ROI step
 //! (`pose_detection_to_roi.pbtxt`).
 
-use crate::vision::anchors::{self, Anchor, AnchorOptions};
-use crate::vision::detection::{self, DecodeOptions, Detection};
-use crate::vision::image::RgbImage;
-use crate::vision::rect::{normalize_radians, NormRect, Padding, RectTransform};
-use crate::vision::warp::{roi_to_tensor, Border, ValueRange};
+use crate::vision::anchors::AnchorOptions;
+use crate::vision::detection::{DecodeOptions, Detection, SsdDetector};
+use crate::vision::rect::{normalize_radians, NormRect, RectTransform};
+use crate::vision::warp::ValueRange;
 
 /// The detector's square input side.
 pub const INPUT_SIZE: usize = 224;
@@ -21,16 +20,21 @@ const ROI_TRANSFORM: RectTransform = RectTransform {
     square_long: true,
 };
 
-/// Anchors and decode options of the pose detector.
-pub struct PoseDetector {
-    anchors: Vec<Anchor>,
-    decode: DecodeOptions,
+/// The pose detector: an [`SsdDetector`] with BlazePose's anchors and decode options, on
+/// 224×224 in [-1, 1].
+pub struct PoseDetector(SsdDetector);
+
+impl std::ops::Deref for PoseDetector {
+    type Target = SsdDetector;
+    fn deref(&self) -> &SsdDetector {
+        &self.0
+    }
 }
 
 impl PoseDetector {
     /// `min_score` is MediaPipe's `min_detection_confidence` (Python default 0.5).
     pub fn new(min_score: f32) -> Self {
-        let anchors = anchors::generate(&AnchorOptions {
+        let anchors = AnchorOptions {
             input_width: INPUT_SIZE as u32,
             input_height: INPUT_SIZE as u32,
             min_scale: 0.1484375,
@@ -41,8 +45,7 @@ impl PoseDetector {
             aspect_ratios: vec![1.0],
             interpolated_scale_aspect_ratio: 1.0,
             fixed_anchor_size: true,
-        });
-        debug_assert_eq!(anchors.len(), NUM_BOXES);
+        };
         let decode = DecodeOptions {
             num_coords: 12,
             box_coord_offset: 0,
@@ -53,34 +56,10 @@ impl PoseDetector {
             score_clipping_thresh: 100.0,
             min_score,
         };
-        Self { anchors, decode }
-    }
-
-    /// The whole frame letterboxed onto 224×224 in [-1, 1], black (−1) bars.
-    pub fn preprocess(&self, image: &RgbImage) -> (Vec<f32>, Padding) {
         let range = ValueRange { lo: -1.0, hi: 1.0 };
-        roi_to_tensor(
-            image,
-            &NormRect::FULL_IMAGE,
-            INPUT_SIZE,
-            Border::Zero,
-            range,
-        )
-    }
-
-    /// Decoded, suppressed detections in image-normalised coordinates, best first.
-    pub fn postprocess(
-        &self,
-        raw_boxes: &[f32],
-        raw_scores: &[f32],
-        padding: &Padding,
-    ) -> Vec<Detection> {
-        let decoded = detection::decode(raw_boxes, raw_scores, &self.anchors, &self.decode);
-        let mut kept = detection::weighted_nms(decoded, NMS_IOU);
-        for d in &mut kept {
-            detection::remove_letterbox(d, padding);
-        }
-        kept
+        let detector = SsdDetector::new(&anchors, decode, range, NMS_IOU);
+        debug_assert_eq!(detector.anchor_count(), NUM_BOXES);
+        Self(detector)
     }
 }
 

@@ -2,8 +2,10 @@
 //! MediaPipe's `TensorsToDetectionsCalculator`, `NonMaxSuppressionCalculator` (WEIGHTED,
 //! IoU) and `DetectionLetterboxRemovalCalculator` do them.
 
-use super::anchors::Anchor;
-use super::rect::Padding;
+use super::anchors::{self, Anchor, AnchorOptions};
+use super::image::RgbImage;
+use super::rect::{NormRect, Padding};
+use super::warp::{roi_to_tensor, Border, ValueRange};
 
 /// A detection in normalised coordinates of the tensor (or, after letterbox removal, of
 /// the image): a box and the detector's keypoints.
@@ -168,6 +170,62 @@ pub fn remove_letterbox(d: &mut Detection, pad: &Padding) {
     for kp in &mut d.keypoints {
         kp[0] = (kp[0] - pad.left) / sx;
         kp[1] = (kp[1] - pad.top) / sy;
+    }
+}
+
+/// An SSD detector on the whole frame, as MediaPipe's body and palm detectors both are:
+/// the frame letterboxed (black bars) onto the square input, anchors decoded, weighted
+/// NMS, letterbox removed.
+pub struct SsdDetector {
+    /// The square input's side.
+    input_size: usize,
+    anchors: Vec<Anchor>,
+    decode: DecodeOptions,
+    range: ValueRange,
+    nms_iou: f32,
+}
+
+impl SsdDetector {
+    pub fn new(
+        anchors: &AnchorOptions,
+        decode: DecodeOptions,
+        range: ValueRange,
+        nms_iou: f32,
+    ) -> Self {
+        Self {
+            input_size: anchors.input_width as usize,
+            anchors: anchors::generate(anchors),
+            decode,
+            range,
+            nms_iou,
+        }
+    }
+
+    /// The anchors generated.
+    pub fn anchor_count(&self) -> usize {
+        self.anchors.len()
+    }
+
+    /// The whole frame letterboxed onto the square input in the model's value range; the
+    /// bars are zero in pixel space.
+    pub fn preprocess(&self, image: &RgbImage) -> (Vec<f32>, Padding) {
+        roi_to_tensor(
+            image,
+            &NormRect::FULL_IMAGE,
+            self.input_size,
+            Border::Zero,
+            self.range,
+        )
+    }
+
+    /// Decoded, suppressed detections in image-normalised coordinates, best first.
+    pub fn postprocess(&self, boxes: &[f32], scores: &[f32], padding: &Padding) -> Vec<Detection> {
+        let decoded = decode(boxes, scores, &self.anchors, &self.decode);
+        let mut kept = weighted_nms(decoded, self.nms_iou);
+        for d in &mut kept {
+            remove_letterbox(d, padding);
+        }
+        kept
     }
 }
 
