@@ -12,7 +12,8 @@ use serde::Serialize;
 use crate::batch::{BatchConfig, BatchError, Batcher};
 use crate::config::Config;
 use crate::ik::bones::ArmBones;
-use crate::ik::fill::{arm_bones, fill, mlp_rows, Frame, Joint, JointSource, Observed};
+use crate::ik::fill::{arm_bones, fill, mlp_rows, Frame, Joint, JointSource, MlpInput, Observed};
+use crate::ik::mlp::History;
 use crate::ik::request::{InvalidInput, KeypointsRequest};
 use crate::ik::Point;
 use crate::metrics::Metrics;
@@ -37,8 +38,10 @@ pub const POSE_LANDMARKS: &str = "pose_landmark_full";
 /// MediaPipe Hands' palm detector and landmark model (`model_complexity=1`).
 pub const PALM_DETECTOR: &str = "palm_detection_full";
 pub const HAND_LANDMARKS: &str = "hand_landmark_full";
-/// The elbow MLP used for occlusion fill.
+/// The elbow MLP used for occlusion fill of single frames.
 pub const IK_MLP: &str = "ik_mlp_posebridge";
+/// The elbow MLP used in streams, with the arm's history.
+pub const IK_MLP_SEQUENCE: &str = "ik_mlp_posebridge_seq";
 
 /// An image keypoint: x, y in pixels; z on the scale of x (MediaPipe's z × image width),
 /// negative towards the camera.
@@ -271,6 +274,7 @@ pub struct Engine {
     pose: PosePipeline,
     hands: crate::hands::pipeline::HandPipeline,
     ik: Batcher,
+    ik_sequence: Batcher,
     robots: RobotRegistry,
     robot_hands: std::collections::BTreeMap<String, crate::robot::hand::RobotHand>,
     models: Vec<ModelInfo>,
@@ -373,6 +377,15 @@ impl Engine {
             })?;
         let (ik, ik_info) =
             spawn_batcher(&env, config, &dir, &manifest, IK_MLP, &["elbow"], &metrics)?;
+        let (ik_sequence, ik_sequence_info) = spawn_batcher(
+            &env,
+            config,
+            &dir,
+            &manifest,
+            IK_MLP_SEQUENCE,
+            &["elbow"],
+            &metrics,
+        )?;
         let p = &config.pose;
         let options = PoseOptions {
             min_detection_confidence: p.min_detection_confidence,
@@ -393,9 +406,17 @@ impl Engine {
                 },
             ),
             ik,
+            ik_sequence,
             robots,
             robot_hands,
-            models: vec![det_info, lm_info, palm_info, hand_info, ik_info],
+            models: vec![
+                det_info,
+                lm_info,
+                palm_info,
+                hand_info,
+                ik_info,
+                ik_sequence_info,
+            ],
             metrics,
             ready: AtomicBool::new(false),
         })
@@ -419,7 +440,7 @@ impl Engine {
                 .batchers()
                 .into_iter()
                 .chain(self.hands.batchers())
-                .chain([&self.ik])
+                .chain([&self.ik, &self.ik_sequence])
             {
                 b.infer(vec![0.0; b.item_len()], deadline).await?;
             }
@@ -540,26 +561,31 @@ impl Engine {
         Ok(self.pose.estimate_tracked(image, roi, deadline).await?)
     }
 
-    /// Fills the occluded arm joints of one frame of world keypoints, the network's rows
-    /// going through its batcher.
+    /// Fills the occluded arm joints of one frame of world keypoints, the networks' rows
+    /// going through their batchers. `history` (streams) selects the sequence model for
+    /// an arm.
     pub async fn fill_frame(
         &self,
         frame: &Frame,
         given: [Option<ArmBones>; 2],
+        history: &[Option<History>; 2],
         deadline: Instant,
     ) -> Result<Vec<Joint>, EngineError> {
         let ik = &self.config.ik;
-        let rows = mlp_rows(frame, ik.threshold, ik.method);
-        let runs = rows.into_iter().map(|(side, row)| async move {
-            let item = self.ik.infer(row.to_vec(), deadline).await?;
-            let out = item
+        let rows = mlp_rows(frame, ik.threshold, ik.method, history);
+        let runs = rows.into_iter().map(|row| async move {
+            let item = match row.input {
+                MlpInput::Frame(x) => self.ik.infer(x.to_vec(), deadline).await?,
+                MlpInput::Sequence(x) => self.ik_sequence.infer(x.to_vec(), deadline).await?,
+            };
+            let elbow = item
                 .outputs
                 .first()
-                .filter(|o| o.len() == 3)
+                .and_then(|o| row.elbow(o))
                 .ok_or_else(|| EngineError::Internal {
                     message: "elbow model returned a malformed output".to_string(),
                 })?;
-            Ok::<_, EngineError>((side, [out[0], out[1], out[2]]))
+            Ok::<_, EngineError>((row.arm.side, elbow))
         });
         let predicted = futures::future::join_all(runs)
             .await
@@ -667,6 +693,7 @@ impl Engine {
             .fill_frame(
                 &valid.frame,
                 valid.bones,
+                &[None, None],
                 started + self.config.request_timeout(),
             )
             .await?;
@@ -749,7 +776,9 @@ impl Engine {
                     visibility: p.landmarks[i].visibility,
                 })
             });
-            let joints = self.fill_frame(&frame, [None, None], deadline).await?;
+            let joints = self
+                .fill_frame(&frame, [None, None], &[None, None], deadline)
+                .await?;
             if let (0, Some(r), Some(s)) = (k, robot, spec) {
                 command = Some(self.command(
                     r,

@@ -458,7 +458,7 @@ fn ik_eval(sets: &[PathBuf], threshold: f32, common: &CommonArgs) -> anyhow::Res
             .collect();
         println!("| {key} | {} |", cells.join(" | "));
     }
-    ik_throughput(&mut thesis, &mut ours);
+    ik_throughput(&mut thesis, &mut ours, &mut seq);
     Ok(())
 }
 
@@ -466,6 +466,7 @@ fn ik_eval(sets: &[PathBuf], threshold: f32, common: &CommonArgs) -> anyhow::Res
 fn ik_throughput(
     thesis: &mut posebridge::runtime::session::Model,
     ours: &mut posebridge::runtime::session::Model,
+    seq: &mut posebridge::runtime::session::Model,
 ) {
     use posebridge::ik::{bones::ArmBones, geometric::solve_elbow, Point};
     use std::time::Instant;
@@ -504,9 +505,10 @@ fn ik_throughput(
         }
         (rounds * batch) as f64 / started.elapsed().as_secs_f64()
     };
-    let (t, o) = (
+    let (t, o, q) = (
         rate(thesis, 6),
         rate(ours, posebridge::ik::mlp::POSEBRIDGE_INPUTS),
+        rate(seq, posebridge::ik::mlp::SEQUENCE_INPUTS),
     );
     println!("\nthroughput, one thread (frames/s; MLPs batched {batch} rows a run)");
     println!("| method | frames/s |");
@@ -514,6 +516,7 @@ fn ik_throughput(
     println!("| geometric two-bone IK | {geometric:.0} |");
     println!("| thesis replica MLP | {t:.0} |");
     println!("| posebridge MLP | {o:.0} |");
+    println!("| posebridge sequence MLP | {q:.0} |");
     std::hint::black_box(sink);
 }
 

@@ -1,6 +1,7 @@
 //! The teleop stream over a real socket: configuration, one command per input in `seq`
 //! order, ROI tracking, the newest-input policy under a flood, the watchdog, the e-stop
-//! latch, refused inputs, disconnect cleanup, and the final HOLD on shutdown.
+//! latch, refused inputs, disconnect cleanup, the final HOLD on shutdown, and the
+//! sequence model filling an occluded elbow from the stream's history.
 
 mod common;
 
@@ -532,4 +533,53 @@ async fn max_rate_limits_processing_and_keeps_the_newest_input() {
         e.metadata().get("posebridge-field").unwrap(),
         "config.max_rate_hz"
     );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_occluded_elbow_in_a_stream_is_filled_by_the_sequence_model() {
+    let server = common::serve_all(common::test_config(), true).await;
+    let runs = |text: &str, model: &str| {
+        common::metric_value(
+            text,
+            &format!("posebridge_batch_size_count{{model=\"{model}\"}}"),
+        )
+        .unwrap_or(0.0)
+    };
+    let metrics = || async {
+        reqwest::get(format!("http://{}/metrics", server.http))
+            .await
+            .unwrap()
+            .text()
+            .await
+            .unwrap()
+    };
+    let mut s = started_patient(&server, "so101").await;
+    // Confident frames: the arm's bones calibrate and its last confident pose is kept.
+    for i in 1..=6u64 {
+        s.send(keypoints(-0.3, i * 33_000)).await;
+        s.command().await;
+    }
+    let before = metrics().await;
+    let mut occluded = right_arm(-0.3);
+    for k in &mut occluded {
+        if k.name == "right_elbow" {
+            k.visibility = Some(0.1);
+        }
+    }
+    s.send(pb::TeleopRequest {
+        msg: Some(Msg::Keypoints(pb::KeypointsInput {
+            keypoints: occluded,
+            capture_time_us: 7 * 33_000,
+        })),
+    })
+    .await;
+    s.command().await;
+    let after = metrics().await;
+    for (model, added) in [("ik_mlp_posebridge_seq", 1.0), ("ik_mlp_posebridge", 0.0)] {
+        assert_eq!(
+            runs(&after, model) - runs(&before, model),
+            added,
+            "{model} runs"
+        );
+    }
 }

@@ -242,7 +242,8 @@ async fn models_metrics_and_openapi() {
             "pose_landmark_full",
             "palm_detection_full",
             "hand_landmark_full",
-            "ik_mlp_posebridge"
+            "ik_mlp_posebridge",
+            "ik_mlp_posebridge_seq"
         ]
     );
     for m in models["models"].as_array().unwrap() {

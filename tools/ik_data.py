@@ -17,7 +17,10 @@ Joint ranges of motion (degrees), AAOS normal values (Greene & Heckman, 1994):
   internal rotation 0..70, external rotation 0..90, elbow flexion 0..150.
 
 Motions (30 fps, 3 s sequences), built from minimum-jerk segments between key poses
-(Flash & Hogan, 1985) or smooth periodic terms: reach, wave, point, lift, tool use.
+(Flash & Hogan, 1985) or smooth periodic terms: reach, wave, point, lift, tool use, and a
+range-of-motion sweep (minimum-jerk moves between random poses anywhere in the normal
+ranges), the calibration trial that motion-capture corpora such as CMU's and AMASS
+include; it teaches poses without teaching any hold-out motion.
 
 Observation model, like a BlazePose detector:
   every joint: Gaussian jitter (σ 8 mm in x/y, 20 mm in depth z) and rare 10 cm outliers;
@@ -31,7 +34,9 @@ left side is at +x.
 
 Splits (all seeded):
   train           subjects with shoulder width between the 10th and 90th percentile,
-                  motions reach, wave, point;
+                  motions reach, wave, point, plus range-of-motion sweeps drawn from
+                  their own seed (seed + 1) after the hold-outs, so adding them left the
+                  committed hold-outs byte for byte unchanged;
   holdout_subject subjects outside that band (small and large bodies), same motions;
   holdout_motion  mid-band subjects, unseen motions lift and tool_use.
 
@@ -51,6 +56,7 @@ import numpy as np
 FPS = 30
 FRAMES = 90
 TRAIN_MOTIONS = ["reach", "wave", "point"]
+SWEEP = "range_of_motion"  # training only
 HOLDOUT_MOTIONS = ["lift", "tool_use"]
 JOINTS = ["left_shoulder", "right_shoulder", "left_elbow", "right_elbow", "left_wrist", "right_wrist",
           "left_hip", "right_hip"]
@@ -124,6 +130,8 @@ def motion_angles(rng, motion: str, frames: int) -> np.ndarray:
         a = np.tile(base, (frames, 1))
         a[:, 3] += u(20, 40) * np.sin(2 * np.pi * f * t)
         a[:, 0] += u(5, 15) * np.sin(2 * np.pi * f * t + 1.0)
+    elif motion == SWEEP:
+        a = keyframes(rng, [np.array([u(-40, 175), u(0, 170), u(-80, 65), u(0, 145)]) for _ in range(4)], frames)
     else:
         raise ValueError(motion)
     # Keep within the normal ranges of motion (extension as negative flexion).
@@ -224,6 +232,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("tests/fixtures/ik"))
     parser.add_argument("--train-sequences", type=int, default=4000)
     parser.add_argument("--holdout-sequences", type=int, default=60)
+    parser.add_argument("--sweep-sequences", type=int, default=1333, help="range-of-motion sweeps added to train")
     parser.add_argument("--seed", type=int, default=4)
     args = parser.parse_args()
     rng = np.random.default_rng(args.seed)
@@ -238,6 +247,8 @@ def main() -> None:
     for name, items in splits.items():
         seqs = [sequence(rng, s, m) for s, m in items]
         if name == "train":
+            sweep_rng = np.random.default_rng(args.seed + 1)
+            seqs += [sequence(sweep_rng, s, SWEEP) for s in subjects_in_band(sweep_rng, args.sweep_sequences, lo, hi)]
             np.savez_compressed(args.out / "train.npz",
                                 truth=np.stack([s["truth"] for s in seqs]),
                                 observed=np.stack([s["observed"] for s in seqs]),

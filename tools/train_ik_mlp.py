@@ -3,23 +3,26 @@
 
 - `ik_mlp_thesis`: the replica of seed 004's network: shoulder and wrist in (6 values,
   hip-centred world coordinates), hidden layers [12, 24, 12] with softmax activations,
-  elbow out (3), MSE, batch 16, learning rate 1.5e-4 (Adam).
-- `ik_mlp_posebridge`: ours. Inputs are made translation-invariant and richer: wrist,
-  other shoulder, own-side and other hip, and the (possibly occluded) detected elbow, all
-  relative to this arm's shoulder, plus the elbow's visibility (16 values); right arms
-  mirrored onto left ones (x → −x) so one network serves both; hidden [64, 64] with tanh;
-  output the elbow relative to the shoulder. Training adds a copy of every frame with
-  its elbows corrupted as occlusion corrupts them, so it learns how far to trust a
-  low-visibility detection. At run time its prediction is
-  used as the swivel hint of the geometric solver, so the elbow it yields always has the
-  person's bone lengths (a prediction constrained to the feasible circle).
+  elbow out (3), MSE, batch 16, learning rate 1.5e-4 (Adam, fixed, as the thesis kept it).
+- `ik_mlp_posebridge`: ours, for single frames (17 inputs, see `frame_features`). The
+  inputs are translation- and scale-invariant: joints relative to this arm's shoulder
+  over the observed shoulder width, so one network serves small and large bodies; right
+  arms are mirrored onto left ones. It also reads the other shoulder, both hips and the
+  (possibly occluded) detected elbow with its visibility, and it learns from an
+  occlusion-corrupted copy of every frame how far to trust such a detection. Its target
+  is the true elbow minus the *observed* shoulder, since that is what the service adds
+  the prediction to. Hidden [128, 128], tanh; Adam with the rate halved three times.
+- `ik_mlp_posebridge_seq`: ours, for streams (29 inputs, see `sequence_features`): the
+  frame inputs plus the last confident elbow and wrist, the detector's offset at the
+  start of the occlusion, the calibrated bones and the age. It trains on occlusion
+  episodes cut into the training sequences, each with one drift throughout.
 
-Both train on `tools/ik_data.py`'s train split (observed, noisy shoulders/wrists/hips
-from frames where they are visible; the true elbow as target). numpy only: the networks
-have ~1k and ~5k parameters, and PyPI's Linux PyTorch wheel pulls gigabytes of CUDA
-libraries to train them; the maths is the same and the run is seeded and reproducible.
+All train on `tools/ik_data.py`'s train split (observed, noisy joints; the true elbow as
+target). numpy only: the networks have 1k–20k parameters, and PyPI's Linux PyTorch wheel
+pulls gigabytes of CUDA libraries to train them; the maths is the same, and every run is
+seeded and reproducible.
 
-Usage: python3 tools/train_ik_mlp.py --data .local/ik_train.npz --out models
+Usage: python3 tools/train_ik_mlp.py --data .local/ik_train.npz --out models [--only NAME ...]
 """
 
 from __future__ import annotations
@@ -35,86 +38,144 @@ import onnx
 from onnx import TensorProto, helper, numpy_helper
 
 LS, RS, LE, RE, LW, RW, LH, RH = range(8)
+# Per side: shoulder, elbow, wrist, other shoulder, own-side hip, other hip. A mirrored
+# right arm swaps the hips too, so "own-side hip" stays first.
+ARM = {0: (LS, LE, LW, RS, LH, RH), 1: (RS, RE, RW, LS, RH, LH)}
+FPS = 30.0
+MAX_AGE = 45  # frames (1.5 s at 30 fps): the longest occlusion the generator makes
+EPISODES_PER_ARM = 4  # synthetic occlusion episodes per training arm (sequence model)
+CALIBRATION_WINDOW = 60  # frames, as the service's BoneCalibrator in evaluation
+MIN_CALIBRATION_FRAMES = 5  # BoneCalibrator::MIN_FRAMES
 
 
-def features(obs: np.ndarray, vis: np.ndarray, side: int, ours: bool) -> np.ndarray:
-    """Model inputs for one arm. obs: [..., 8, 3], vis: [..., 8]. side 0 = left, 1 = right."""
-    s, e, w, other = (obs[..., LS, :], obs[..., LE, :], obs[..., LW, :], obs[..., RS, :]) if side == 0 else \
-        (obs[..., RS, :], obs[..., RE, :], obs[..., RW, :], obs[..., LS, :])
-    if not ours:
-        return np.concatenate([s, w], -1)
-    mirror = np.array([-1.0, 1.0, 1.0]) if side == 1 else np.ones(3)
-    # For a mirrored right arm the hips swap roles too, so "own-side hip" stays first.
-    own_hip, other_hip = (obs[..., LH, :], obs[..., RH, :]) if side == 0 else (obs[..., RH, :], obs[..., LH, :])
-    elbow_vis = vis[..., LE if side == 0 else RE][..., None]
-    parts = [(w - s) * mirror, (other - s) * mirror, (own_hip - s) * mirror, (other_hip - s) * mirror,
-             (e - s) * mirror, elbow_vis]
-    return np.concatenate(parts, -1)
+def mirror(side: int) -> np.ndarray:
+    return np.array([-1.0, 1.0, 1.0]) if side == 1 else np.ones(3)
+
+
+def width(obs: np.ndarray) -> np.ndarray:
+    """Observed shoulder width [..., 1]: the scale every length is divided by, so that one
+    network serves small and large bodies alike."""
+    return np.linalg.norm(obs[..., LS, :] - obs[..., RS, :], axis=-1)[..., None]
+
+
+def relative(obs: np.ndarray, joint: int, side: int) -> np.ndarray:
+    """A joint minus this arm's shoulder, mirrored for right arms (metres)."""
+    return (obs[..., joint, :] - obs[..., ARM[side][0], :]) * mirror(side)
+
+
+def thesis_features(obs: np.ndarray, side: int) -> np.ndarray:
+    s, _, w = ARM[side][:3]
+    return np.concatenate([obs[..., s, :], obs[..., w, :]], -1)
+
+
+def frame_features(obs: np.ndarray, vis: np.ndarray, side: int) -> np.ndarray:
+    """ik_mlp_posebridge's 17 inputs: wrist, other shoulder, own-side hip, other hip and the
+    detected elbow, each relative to this shoulder, mirrored, over the shoulder width;
+    the elbow's visibility; the shoulder width in metres."""
+    _, e, w, other, hip, other_hip = ARM[side]
+    sc = width(obs)
+    parts = [relative(obs, j, side) / sc for j in (w, other, hip, other_hip, e)]
+    return np.concatenate(parts + [vis[..., e][..., None], sc], -1)
+
+
+def sequence_features(frame: np.ndarray, sc: np.ndarray, last_elbow: np.ndarray, last_wrist: np.ndarray,
+                      onset: np.ndarray, bones: np.ndarray, age_s: np.ndarray) -> np.ndarray:
+    """ik_mlp_posebridge_seq's 29 inputs: the 17 frame inputs; the last confident elbow and
+    wrist relative to their shoulder; the detected elbow at the occlusion's first frame
+    minus that last confident elbow (the detector's bias during this occlusion, plus one
+    frame of motion); the calibrated upper arm and forearm; all lengths mirrored and over
+    the current shoulder width; then the age of the confident frame in seconds."""
+    return np.concatenate([frame, last_elbow / sc, last_wrist / sc, onset / sc, bones / sc, age_s[..., None]], -1)
+
+
+def target(truth: np.ndarray, obs: np.ndarray, side: int) -> np.ndarray:
+    """The true elbow minus the *observed* shoulder, mirrored, over the shoulder width: the
+    service adds the prediction to the observed shoulder, so the network must absorb that
+    shoulder's noise too (trained against the true shoulder it cannot)."""
+    s, e = ARM[side][:2]
+    return (truth[..., e, :] - obs[..., s, :]) * mirror(side) / width(obs)
+
+
+def occlusion_drift(truth_x: np.ndarray, rng, magnitude=None) -> np.ndarray:
+    """tools/ik_data.py's occluded-detection error: a drift of 5–20 cm toward the body's
+    centre line plus 3 cm of noise per axis."""
+    n = truth_x.shape
+    m = rng.uniform(0.05, 0.2, n) if magnitude is None else magnitude
+    return -np.sign(truth_x)[..., None] * np.array([1.0, 0.0, 0.0]) * np.asarray(m)[..., None] + rng.normal(0, 0.03, n + (3,))
 
 
 def occlude(obs: np.ndarray, vis: np.ndarray, truth: np.ndarray, rng) -> tuple[np.ndarray, np.ndarray]:
-    """Augmentation: copies of the frames with their elbows corrupted the way
-    tools/ik_data.py's occlusion episodes corrupt them, so the network learns how far to
-    trust a low-visibility detection."""
+    """Augmentation: copies of the frames with their elbows corrupted as occlusion corrupts
+    them, so the network learns how far to trust a low-visibility detection."""
     obs, vis = obs.copy(), vis.copy()
     for joint in (LE, RE):
-        n = obs.shape[:-2]
-        drift = -np.sign(truth[..., joint, 0])[..., None] * np.array([1.0, 0.0, 0.0]) * rng.uniform(0.05, 0.2, n)[..., None]
-        obs[..., joint, :] += drift + rng.normal(0, 0.03, n + (3,))
-        vis[..., joint] = rng.uniform(0.05, 0.4, n)
+        obs[..., joint, :] += occlusion_drift(truth[..., joint, 0], rng)
+        vis[..., joint] = rng.uniform(0.05, 0.4, obs.shape[:-2])
     return obs, vis
 
 
-def targets(truth: np.ndarray, side: int, ours: bool) -> np.ndarray:
-    s, e = (truth[..., LS, :], truth[..., LE, :]) if side == 0 else (truth[..., RS, :], truth[..., RE, :])
-    if not ours:
-        return e
-    mirror = np.array([-1.0, 1.0, 1.0]) if side == 1 else np.ones(3)
-    return (e - s) * mirror
+def calibrated_bones(obs: np.ndarray, vis: np.ndarray, side: int, upto: int) -> np.ndarray | None:
+    """Median upper arm and forearm over the last confident frames before `upto`; None
+    before five such frames, as the service's BoneCalibrator."""
+    s, e, w = ARM[side][:3]
+    ok = (vis[:upto, s] >= 0.5) & (vis[:upto, e] >= 0.5) & (vis[:upto, w] >= 0.5)
+    idx = np.nonzero(ok)[0][-CALIBRATION_WINDOW:]
+    if len(idx) < MIN_CALIBRATION_FRAMES:
+        return None
+    return np.array([np.median(np.linalg.norm(obs[idx, e] - obs[idx, s], axis=-1)),
+                     np.median(np.linalg.norm(obs[idx, w] - obs[idx, e], axis=-1))])
 
 
-MAX_AGE = 45  # frames (1.5 s at 30 fps): the longest occlusion the generator makes
-
-
-def sequence_dataset(path: Path, rng) -> tuple[np.ndarray, np.ndarray]:
-    """Occluded frames with history: the frame's features (its elbow corrupted as occlusion
-    corrupts it), plus the last confident elbow relative to its shoulder, `age` frames
-    earlier (1..45), and that age in seconds."""
-    d = np.load(path)
-    obs, truth, vis = d["observed"], d["truth"], d["visibility"]
-    occ_obs, occ_vis = occlude(obs, vis, truth, rng)
-    n, frames = obs.shape[:2]
+def sequence_dataset(obs, truth, vis, rng) -> tuple[np.ndarray, np.ndarray]:
+    """Occlusion episodes cut into the training sequences where the elbow was visible: each
+    has one drift throughout (as the generator's do), starts after a confident frame, and
+    lasts 9–45 frames. Every frame of it is a sample with that history."""
+    n_seq, frames = obs.shape[:2]
     xs, ys = [], []
     for side in (0, 1):
-        s_j, e_j, w_j = (LS, LE, LW) if side == 0 else (RS, RE, RW)
-        mirror = np.array([-1.0, 1.0, 1.0]) if side == 1 else np.ones(3)
-        age = rng.integers(1, MAX_AGE + 1, (n, frames))
-        f = np.arange(frames)[None, :].repeat(n, 0)
-        g = np.clip(f - age, 0, None)
-        seq = np.arange(n)[:, None].repeat(frames, 1)
-        last = (obs[seq, g, e_j] - obs[seq, g, s_j]) * mirror
-        ok = (vis[..., s_j] >= 0.5) & (vis[..., w_j] >= 0.5) & (vis[seq, g, e_j] >= 0.5) & (f - age >= 0)
-        feats = np.concatenate([features(occ_obs, occ_vis, side, True), last, ((f - g) / 30.0)[..., None]], -1)
-        xs.append(feats[ok])
-        ys.append(targets(truth, side, True)[ok])
+        s, e, w = ARM[side][:3]
+        for _ in range(EPISODES_PER_ARM):
+            for n in range(n_seq):
+                length = int(rng.integers(9, MAX_AGE + 1))
+                start = int(rng.integers(1, frames - length + 1))
+                g = start - 1
+                if min(vis[n, g, s], vis[n, g, e], vis[n, g, w]) < 0.5:
+                    continue
+                bones = calibrated_bones(obs[n], vis[n], side, start)
+                if bones is None:
+                    continue
+                span = np.arange(start, start + length)
+                usable = (vis[n, span, s] >= 0.5) & (vis[n, span, w] >= 0.5) & (vis[n, span, e] >= 0.5)
+                o, v = obs[n, span].copy(), vis[n, span].copy()
+                o[:, e] += occlusion_drift(truth[n, span, e, 0], rng, rng.uniform(0.05, 0.2))
+                v[:, e] = rng.uniform(0.05, 0.4, length)
+                last_e, last_w = relative(obs[n, g], e, side), relative(obs[n, g], w, side)
+                onset = relative(o[0], e, side) - last_e
+                rep = lambda a: np.tile(a, (length, 1))  # noqa: E731
+                x = sequence_features(frame_features(o, v, side), width(o), rep(last_e), rep(last_w), rep(onset),
+                                      rep(bones), (span - g) / FPS)
+                xs.append(x[usable])
+                ys.append(target(truth[n, span], o, side)[usable])
     x, y = np.concatenate(xs).astype(np.float32), np.concatenate(ys).astype(np.float32)
     order = rng.permutation(len(x))
     return x[order], y[order]
 
 
-def dataset(path: Path, ours: bool, rng) -> tuple[np.ndarray, np.ndarray]:
-    d = np.load(path)
-    obs, truth, vis = d["observed"], d["truth"], d["visibility"]
-    views = [(obs, vis)]
-    if ours:
-        views.append(occlude(obs, vis, truth, rng))
+def frame_dataset(obs, truth, vis, ours: bool, rng) -> tuple[np.ndarray, np.ndarray]:
+    """Frames with a visible shoulder and wrist. posebridge's model also gets an
+    occlusion-corrupted copy of every frame; the thesis replica gets the frames as they are."""
+    views = [(obs, vis)] + ([occlude(obs, vis, truth, rng)] if ours else [])
     xs, ys = [], []
     for o, v in views:
         for side in (0, 1):
-            s_j, w_j = (LS, LW) if side == 0 else (RS, RW)
-            ok = (v[..., s_j] >= 0.5) & (v[..., w_j] >= 0.5)
-            xs.append(features(o, v, side, ours)[ok])
-            ys.append(targets(truth, side, ours)[ok])
+            s, e, w = ARM[side][:3]
+            ok = (v[..., s] >= 0.5) & (v[..., w] >= 0.5)
+            if ours:
+                xs.append(frame_features(o, v, side)[ok])
+                ys.append(target(truth, o, side)[ok])
+            else:
+                xs.append(thesis_features(o, side)[ok])
+                ys.append(truth[..., e, :][ok])
     x, y = np.concatenate(xs).astype(np.float32), np.concatenate(ys).astype(np.float32)
     order = rng.permutation(len(x))
     return x[order], y[order]
@@ -173,17 +234,22 @@ class Mlp:
         return self.forward(x)[-1]
 
 
-def train(name, x, y, sizes, activation, batch, lr, epochs, rng):
+def train(name, x, y, sizes, activation, batch, lr, epochs, rng, scale_column=None, decay=False):
+    """Adam on MSE; 10 % held out for validation, reported in metres (outputs are
+    multiplied back by the shoulder width in `scale_column` when the model is scaled).
+    `decay` halves the learning rate at 50, 75 and 90 % of the epochs."""
     n_val = len(x) // 10
     xv, yv, xt, yt = x[:n_val], y[:n_val], x[n_val:], y[n_val:]
+    metres = xv[:, scale_column:scale_column + 1] if scale_column is not None else 1.0
     net = Mlp(sizes, activation, rng)
     start = time.time()
     for epoch in range(epochs):
+        rate = lr * (0.5 ** sum(epoch >= f * epochs for f in (0.5, 0.75, 0.9)) if decay else 1.0)
         order = rng.permutation(len(xt))
         for i in range(0, len(xt) - batch + 1, batch):
             idx = order[i:i + batch]
-            net.step(xt[idx], yt[idx], lr)
-        val = float(np.mean((net.predict(xv) - yv) ** 2))
+            net.step(xt[idx], yt[idx], rate)
+        val = float(np.mean(((net.predict(xv) - yv) * metres) ** 2))
         print(f"{name} epoch {epoch + 1}/{epochs}: validation MSE {val:.6f} m² "
               f"(RMS elbow error {np.sqrt(val * 3) * 1e3:.1f} mm), {time.time() - start:.0f} s")
     return net, val
@@ -214,6 +280,10 @@ def to_onnx(net: Mlp, name: str, n_in: int) -> onnx.ModelProto:
     return model
 
 
+FRAME_INPUTS = 17
+SEQUENCE_INPUTS = FRAME_INPUTS + 12
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--data", type=Path, default=Path(".local/ik_train.npz"))
@@ -222,29 +292,43 @@ def main() -> None:
     parser.add_argument("--thesis-samples", type=int, default=200_000)
     parser.add_argument("--thesis-epochs", type=int, default=3)
     parser.add_argument("--epochs", type=int, default=12)
+    parser.add_argument("--only", nargs="*", help="train only these models")
+    parser.add_argument("--hidden", type=int, default=128, help="width of posebridge's two hidden layers")
     args = parser.parse_args()
     manifest_path = args.out / "manifest.json"
     manifest = json.loads(manifest_path.read_text())
     data_sha = hashlib.sha256(args.data.read_bytes()).hexdigest()
+    d = np.load(args.data)
+    obs, truth, vis = d["observed"], d["truth"], d["visibility"]
+    frame_inputs = ("wrist, other shoulder, own-side hip, other hip, detected elbow, each minus this shoulder, "
+                    "mirrored in x for right arms, over the observed shoulder width; the elbow's visibility; "
+                    "the shoulder width (metres)")
+    output = "elbow minus the observed shoulder over the shoulder width (mirrored in x for right arms)"
     specs = [
-        ("ik_mlp_thesis", False, [6, 12, 24, 12, 3], "softmax", 16, 1.5e-4, args.thesis_epochs, args.thesis_samples,
+        ("ik_mlp_thesis", "thesis", [6, 12, 24, 12, 3], "softmax", 16, 1.5e-4, args.thesis_epochs,
          "shoulder xyz, wrist xyz (hip-centred world metres)", "elbow xyz (hip-centred world metres)"),
-        ("ik_mlp_posebridge", True, [16, 64, 64, 3], "tanh", 256, 1e-3, args.epochs, None,
-         "wrist, other shoulder, own-side hip, other hip, detected elbow, each minus this shoulder (metres), "
-         "then the elbow's visibility; right arms mirrored in x",
-         "elbow minus shoulder (metres, mirrored back for right arms); used as the geometric solver's swivel hint"),
+        ("ik_mlp_posebridge", "frame", [FRAME_INPUTS, args.hidden, args.hidden, 3], "tanh", 256, 1e-3, args.epochs,
+         frame_inputs, output),
+        ("ik_mlp_posebridge_seq", "sequence", [SEQUENCE_INPUTS, args.hidden, args.hidden, 3], "tanh", 256, 1e-3, args.epochs,
+         f"the {FRAME_INPUTS} inputs of ik_mlp_posebridge; the last confident elbow and wrist minus their shoulder; "
+         "the detected elbow at the occlusion's first frame minus that last confident elbow; the calibrated upper "
+         "arm and forearm; all mirrored and over the current shoulder width; the age of the confident frame (s)",
+         output),
     ]
-    specs.append(
-        ("ik_mlp_posebridge_seq", "sequence", [20, 64, 64, 3], "tanh", 256, 1e-3, args.epochs, None,
-         "the 16 inputs of ik_mlp_posebridge, then the last confident elbow minus its shoulder (mirrored) and its "
-         "age in seconds; for streams",
-         "elbow minus shoulder (metres, mirrored back for right arms)"))
-    for name, ours, sizes, act, batch, lr, epochs, limit, inputs, output in specs:
+    for name, kind, sizes, act, batch, lr, epochs, inputs, out in specs:
+        if args.only and name not in args.only:
+            continue
         rng = np.random.default_rng(args.seed)
-        x, y = sequence_dataset(args.data, rng) if ours == "sequence" else dataset(args.data, ours, rng)
-        if limit:
-            x, y = x[:limit], y[:limit]
-        net, val = train(name, x, y, sizes, act, batch, lr, epochs, rng)
+        if kind == "sequence":
+            x, y = sequence_dataset(obs, truth, vis, rng)
+        else:
+            x, y = frame_dataset(obs, truth, vis, kind == "frame", rng)
+        if kind == "thesis":
+            x, y = x[:args.thesis_samples], y[:args.thesis_samples]
+        assert x.shape[1] == sizes[0], (name, x.shape)
+        # The thesis kept a fixed learning rate (a scheduler did worse for it); ours decay.
+        net, val = train(name, x, y, sizes, act, batch, lr, epochs, rng,
+                         scale_column=None if kind == "thesis" else FRAME_INPUTS - 1, decay=kind != "thesis")
         model = to_onnx(net, name, sizes[0])
         data = model.SerializeToString()
         (args.out / f"{name}.onnx").write_bytes(data)
@@ -260,17 +344,18 @@ def main() -> None:
                 "epochs": epochs,
                 "batch": batch,
                 "learning_rate": lr,
+                "learning_rate_schedule": "halved at 50, 75 and 90 % of the epochs" if kind != "thesis" else "fixed",
                 "hidden": sizes[1:-1],
                 "activation": act,
                 "validation_mse_m2": val,
             },
             "inputs": [{"name": "input", "shape": ["batch", sizes[0]]}],
             "outputs": [{"name": "elbow", "shape": ["batch", 3], "role": "elbow"}],
-            "normalisation": {"inputs": inputs, "output": output},
+            "normalisation": {"inputs": inputs, "output": out},
             "licence": "Apache-2.0",
         }
         print(f"wrote {name}.onnx ({len(data)} bytes)")
-    manifest_path.write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+        manifest_path.write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
 
 
 if __name__ == "__main__":

@@ -8,8 +8,10 @@
 
 use serde::Deserialize;
 
-use super::bones::{ArmBones, BoneCalibrator};
+use super::bones::ArmBones;
+use super::fill::{Frame, Observed};
 use super::geometric::{extend_forearm, solve_elbow};
+use super::history::ArmHistory;
 use super::mlp::{
     posebridge_elbow, posebridge_features, sequence_features, thesis_features, ArmContext, Side,
     POSEBRIDGE_INPUTS, SEQUENCE_INPUTS,
@@ -88,7 +90,9 @@ pub struct Report {
     pub sequence_geometric_estimated_bones: Score,
     /// posebridge's MLP as the swivel hint, bones calibrated over the sequence.
     pub sequence_mlp_on_circle_calibrated_bones: Score,
-    /// The sequence model (also given the last confident elbow and its age).
+    /// The sequence model (also given the arm's history: the last confident elbow and
+    /// wrist, the detector's offset at the occlusion's start, the calibrated bones, the
+    /// age), or the single-frame model where there is no usable history, as in a stream.
     pub sequence_mlp_seq: Score,
     /// The sequence model as the swivel hint, bones calibrated over the sequence.
     pub sequence_mlp_seq_on_circle_calibrated_bones: Score,
@@ -109,7 +113,6 @@ pub type Regressor<'a> = &'a mut dyn FnMut(&[f32]) -> Vec<f32>;
 
 /// One evaluated frame of one arm.
 struct Case {
-    side: Side,
     s: Point,
     w: Point,
     truth: Point,
@@ -118,9 +121,25 @@ struct Case {
     /// Calibrated bones, when the frame has sequence history.
     calibrated: Option<ArmBones>,
     thesis: [f32; 6],
+    arm: ArmContext,
     ours: [f32; POSEBRIDGE_INPUTS],
-    /// The sequence model's input, when the frame has history.
+    /// The sequence model's input, when the frame has a usable history.
     seq: Option<[f32; SEQUENCE_INPUTS]>,
+}
+
+/// A data-set frame as the service sees it: the eight arm and hip joints at their
+/// BlazePose indices.
+fn as_frame(data: &Dataset, obs: &[[f32; 3]], vis: &[f32]) -> Frame {
+    let mut frame: Frame = [None; crate::pose::topology::BODY_LANDMARKS];
+    for (j, name) in data.joints.iter().enumerate() {
+        if let Some(i) = crate::pose::topology::index_of(name) {
+            frame[i] = Some(Observed {
+                position: p(&obs[j]),
+                visibility: vis[j],
+            });
+        }
+    }
+    frame
 }
 
 /// Scores every method at visibility `threshold`; the MLP methods need their models.
@@ -143,25 +162,27 @@ pub fn evaluate(
             (Side::Left, ARMS[0], [1, 6, 7]),
             (Side::Right, ARMS[1], [0, 7, 6]),
         ] {
-            let mut calibrator = BoneCalibrator::new(60);
+            let mut history = ArmHistory::new(60);
             // The last estimate of the elbow relative to the shoulder, per bone source.
             let mut last_known: Option<Point> = None;
             let mut last_estimated: Option<Point> = None;
             let mut last_confident: Option<Point> = None;
-            // The last confident elbow relative to its shoulder, and its frame.
-            let mut last_relative: Option<(Point, usize)> = None;
             // The last confident wrist, and forearm direction.
             let mut last_wrist: Option<(Point, Point)> = None;
             for f in 0..seq.truth.len() {
                 let (vis, obs) = (&seq.visibility[f], &seq.observed[f]);
                 let (s, el, w) = (p(&obs[si]), p(&obs[ei]), p(&obs[wi]));
                 let confident = |j: usize| vis[j] >= threshold;
+                let seq_history = history.observe(
+                    &as_frame(data, obs, vis),
+                    side,
+                    threshold,
+                    f as f64 / data.fps.max(1) as f64,
+                );
                 if confident(si) && confident(ei) && confident(wi) {
-                    calibrator.observe(&s, &el, &w);
                     last_known = Some(el - s);
                     last_estimated = Some(el - s);
                     last_confident = Some(el);
-                    last_relative = Some((el - s, f));
                     last_wrist = Some((w, w - el));
                     continue;
                 }
@@ -179,7 +200,7 @@ pub fn evaluate(
                         wrists[4].push(err(y));
                     }
                     if let Some((held, direction)) = last_wrist {
-                        let forearm = calibrator.bones().unwrap_or(proportions).forearm;
+                        let forearm = history.bones().unwrap_or(proportions).forearm;
                         if let Some(x) = extend_forearm(&el, &direction, forearm) {
                             wrists[2].push(err(held));
                             wrists[3].push(err(x));
@@ -214,8 +235,11 @@ pub fn evaluate(
                     elbow: el,
                     elbow_visibility: vis[ei],
                 };
+                // The hold-outs' shoulder widths are all plausible.
+                let Some(ours) = posebridge_features(&arm_context) else {
+                    continue;
+                };
                 let mut case = Case {
-                    side,
                     s,
                     w,
                     truth,
@@ -223,14 +247,15 @@ pub fn evaluate(
                     known,
                     calibrated: None,
                     thesis: thesis_features(&s, &w),
-                    ours: posebridge_features(&arm_context),
+                    arm: arm_context,
+                    ours,
                     seq: None,
                 };
                 // Sequence: the previous estimate (relative to the shoulder) is the hint.
                 if let (Some(prev_k), Some(prev_e), Some(held)) =
                     (last_known, last_estimated, last_confident)
                 {
-                    let estimated = calibrator.bones().unwrap_or(proportions);
+                    let estimated = history.bones().unwrap_or(proportions);
                     if let (Some(a), Some(b)) = (
                         solve_elbow(&s, &w, &known, &(s + prev_k)),
                         solve_elbow(&s, &w, &estimated, &(s + prev_e)),
@@ -241,13 +266,7 @@ pub fn evaluate(
                         last_known = Some(a.elbow - s);
                         last_estimated = Some(b.elbow - s);
                         case.calibrated = Some(estimated);
-                        case.seq = last_relative.map(|(rel, g)| {
-                            sequence_features(
-                                &arm_context,
-                                &rel,
-                                (f - g) as f32 / data.fps.max(1) as f32,
-                            )
-                        });
+                        case.seq = seq_history.and_then(|h| sequence_features(&arm_context, &h));
                         cases.push((case, Some(err(b.elbow))));
                         continue;
                     }
@@ -272,7 +291,8 @@ pub fn evaluate(
         let err = |x: Point| (x - c.truth).norm() as f64;
         let t = &thesis_out[i * 3..i * 3 + 3];
         m[0].push(err(Point::new(t[0], t[1], t[2])));
-        let hint = posebridge_elbow(c.side, &c.s, &ours_out[i * 3..i * 3 + 3]);
+        let decode = |out: &[f32]| posebridge_elbow(&c.arm, out).unwrap_or(c.s);
+        let hint = decode(&ours_out[i * 3..i * 3 + 3]);
         m[1].push(err(hint));
         if let (Some(a), Some(b)) = (
             solve_elbow(&c.s, &c.w, &c.proportions, &hint),
@@ -281,10 +301,15 @@ pub fn evaluate(
             m[2].push(err(a.elbow));
             m[3].push(err(b.elbow));
         }
-        if let (Some(bones), Some(_)) = (c.calibrated, c.seq) {
-            let predicted =
-                posebridge_elbow(c.side, &c.s, &seq_out[seq_index * 3..seq_index * 3 + 3]);
-            seq_index += 1;
+        if let Some(bones) = c.calibrated {
+            // As in a stream: the sequence model where the arm has a usable history.
+            let predicted = match c.seq {
+                Some(_) => {
+                    seq_index += 1;
+                    decode(&seq_out[(seq_index - 1) * 3..seq_index * 3])
+                }
+                None => hint,
+            };
             seq_raw.push(err(predicted));
             if let Some(a) = solve_elbow(&c.s, &c.w, &bones, &predicted) {
                 seq_circle.push(err(a.elbow));

@@ -5,14 +5,18 @@
 //! anything else below the threshold is held (returned unchanged, marked
 //! `held`, so the governor holds the robot joints it drives). Confident joints pass as
 //! `detected`. An occluded wrist with a visible shoulder and elbow keeps its detected
-//! direction from the elbow at one forearm length. The MLP runs outside this function (through the batcher): callers take
-//! [`mlp_rows`], run them, and pass the predicted elbows in.
+//! direction from the elbow at one forearm length. The MLPs run outside this function
+//! (through their batchers): callers take [`mlp_rows`], run them, decode each output with
+//! [`MlpRow::elbow`], and pass the predicted elbows in.
 
 use serde::{Deserialize, Serialize};
 
 use super::bones::ArmBones;
 use super::geometric::{extend_forearm, solve_elbow};
-use super::mlp::{posebridge_elbow, posebridge_features, ArmContext, Side, POSEBRIDGE_INPUTS};
+use super::mlp::{
+    posebridge_elbow, posebridge_features, sequence_features, ArmContext, History, Side,
+    POSEBRIDGE_INPUTS, SEQUENCE_INPUTS,
+};
 use super::Point;
 use crate::pose::topology::{BODY_LANDMARKS, LANDMARK_NAMES};
 
@@ -101,17 +105,45 @@ fn confident(frame: &Frame, i: usize, threshold: f32) -> Option<Point> {
         .map(|o| o.position)
 }
 
-/// The MLP input of each arm whose elbow is to be filled by the network.
+/// Which network a row is for, and its input.
+#[derive(Clone, Copy, Debug)]
+pub enum MlpInput {
+    /// `ik_mlp_posebridge`, from this frame alone.
+    Frame([f32; POSEBRIDGE_INPUTS]),
+    /// `ik_mlp_posebridge_seq`, from this frame and the stream's history of the arm.
+    Sequence([f32; SEQUENCE_INPUTS]),
+}
+
+/// One arm's elbow to be predicted by a network.
+#[derive(Clone, Copy, Debug)]
+pub struct MlpRow {
+    pub arm: ArmContext,
+    pub input: MlpInput,
+}
+
+impl MlpRow {
+    /// The predicted elbow from the network's output; `None` if the output is malformed
+    /// or not finite.
+    pub fn elbow(&self, output: &[f32]) -> Option<Point> {
+        posebridge_elbow(&self.arm, output)
+    }
+}
+
+/// The network input of each arm whose elbow is to be filled by a network: the sequence
+/// model where `history` has the arm's history (streams), the single-frame one otherwise.
+/// None for `FillMethod::Geometric`, or for an arm whose shoulder width is implausible
+/// (that arm is filled geometrically).
 pub fn mlp_rows(
     frame: &Frame,
     threshold: f32,
     method: FillMethod,
-) -> Vec<(Side, [f32; POSEBRIDGE_INPUTS])> {
+    history: &[Option<History>; 2],
+) -> Vec<MlpRow> {
     if method == FillMethod::Geometric {
         return Vec::new();
     }
     let mut rows = Vec::new();
-    for side in [Side::Left, Side::Right] {
+    for (k, side) in [Side::Left, Side::Right].into_iter().enumerate() {
         let ([s, e, w], other, [own_hip, other_hip]) = arm(side);
         let (Some(shoulder), Some(wrist)) = (
             confident(frame, s, threshold),
@@ -133,7 +165,7 @@ pub fn mlp_rows(
             position: (shoulder + wrist) / 2.0,
             visibility: 0.0,
         });
-        let ctx = ArmContext {
+        let arm = ArmContext {
             side,
             shoulder,
             wrist,
@@ -143,7 +175,13 @@ pub fn mlp_rows(
             elbow: detected.position,
             elbow_visibility: detected.visibility,
         };
-        rows.push((side, posebridge_features(&ctx)));
+        let input = match &history[k] {
+            Some(h) => sequence_features(&arm, h).map(MlpInput::Sequence),
+            None => posebridge_features(&arm).map(MlpInput::Frame),
+        };
+        if let Some(input) = input {
+            rows.push(MlpRow { arm, input });
+        }
     }
     rows
 }
@@ -163,13 +201,13 @@ pub fn arm_bones(frame: &Frame, threshold: f32, given: Option<ArmBones>) -> ArmB
 }
 
 /// Fills one frame. `bones[0]`/`bones[1]` are the left/right arms' lengths; `mlp` holds
-/// the network's raw output for the arms [`mlp_rows`] asked for.
+/// the networks' elbows for the arms [`mlp_rows`] asked for.
 pub fn fill(
     frame: &Frame,
     threshold: f32,
     method: FillMethod,
     bones: [ArmBones; 2],
-    mlp: &[(Side, [f32; 3])],
+    mlp: &[(Side, Point)],
 ) -> Vec<Joint> {
     let mut out: Vec<Option<Joint>> = frame
         .iter()
@@ -219,7 +257,7 @@ pub fn fill(
                 let predicted = mlp
                     .iter()
                     .find(|(sd, _)| *sd == side)
-                    .map(|(_, o)| posebridge_elbow(side, &shoulder, o));
+                    .map(|(_, elbow)| *elbow);
                 let detected = frame[e]
                     .map(|o| o.position)
                     .unwrap_or((shoulder + wrist) / 2.0 + Point::y() * 0.1);
@@ -313,11 +351,26 @@ mod tests {
     #[test]
     fn mlp_rows_only_for_fillable_elbows_and_wrist_extension_otherwise() {
         assert_eq!(
-            mlp_rows(&frame(0.1, 0.95), 0.5, FillMethod::MlpOnCircle).len(),
+            mlp_rows(&frame(0.1, 0.95), 0.5, FillMethod::MlpOnCircle, &[None, None]).len(),
             1
         );
-        assert!(mlp_rows(&frame(0.9, 0.95), 0.5, FillMethod::MlpOnCircle).is_empty());
-        assert!(mlp_rows(&frame(0.1, 0.95), 0.5, FillMethod::Geometric).is_empty());
+        let none = [None, None];
+        assert!(mlp_rows(&frame(0.9, 0.95), 0.5, FillMethod::MlpOnCircle, &none).is_empty());
+        assert!(mlp_rows(&frame(0.1, 0.95), 0.5, FillMethod::Geometric, &none).is_empty());
+        // With history the arm gets the sequence model's row.
+        let history = crate::ik::mlp::History {
+            last_elbow: Point::new(0.05, 0.3, 0.0),
+            last_wrist: Point::new(0.1, 0.55, -0.1),
+            onset: Point::zeros(),
+            bones: MEAN_BONES,
+            age_s: 0.2,
+        };
+        let rows = mlp_rows(&frame(0.1, 0.95), 0.5, FillMethod::Mlp, &[Some(history), None]);
+        assert!(matches!(rows[..], [MlpRow { input: MlpInput::Sequence(_), .. }]));
+        // A shoulder width no body has: no network row, the arm is filled geometrically.
+        let mut narrow = frame(0.1, 0.95);
+        narrow[12] = narrow[11];
+        assert!(mlp_rows(&narrow, 0.5, FillMethod::Mlp, &none).is_empty());
         let joints = fill(
             &frame(0.9, 0.1),
             0.5,

@@ -6,6 +6,11 @@
 //!   comes from a hint (the last confident elbow, or the low-confidence detection).
 //! - [`bones`]: the person's bone lengths, calibrated over confident frames or estimated
 //!   from shoulder width.
+//! - [`mlp`]: the inputs and outputs of the elbow networks: the thesis replica, the
+//!   single-frame model and the sequence model; [`history`]: what a stream remembers of
+//!   each arm for the sequence model.
+//! - [`fill`]: one frame's fill, [`request`]: `/v1/keypoints` validation, [`eval`]: the
+//!   hold-out evaluation behind docs/ik.md.
 //!
 //! Coordinates are BlazePose world coordinates: metres, origin between the hips, x to the
 //! image's right, y down, z away from the camera.
@@ -14,6 +19,7 @@ pub mod bones;
 pub mod eval;
 pub mod fill;
 pub mod geometric;
+pub mod history;
 pub mod mlp;
 pub mod request;
 

@@ -10,7 +10,8 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use crate::engine::{Engine, EngineError};
-use crate::ik::bones::BoneCalibrator;
+use crate::ik::history::ArmHistory;
+use crate::ik::mlp::Side;
 use crate::ik::fill::{Frame, Joint, Observed};
 use crate::ik::request::{InvalidInput, KeypointIn, KeypointsRequest};
 use crate::ik::Point;
@@ -300,7 +301,9 @@ pub struct Session {
     governor: Governor,
     roi: Option<NormRect>,
     filters: Vec<[OneEuro; 3]>,
-    calibrators: [BoneCalibrator; 2],
+    /// Per arm: calibrated bones and the sequence model's history.
+    arms: [ArmHistory; 2],
+    started: Instant,
     previous_joints: Option<Vec<Joint>>,
     last_input: Option<Instant>,
     last_step: Instant,
@@ -352,7 +355,8 @@ impl Session {
             governor,
             roi: None,
             filters: vec![Default::default(); crate::pose::topology::BODY_LANDMARKS],
-            calibrators: [BoneCalibrator::new(30), BoneCalibrator::new(30)],
+            arms: [ArmHistory::new(30), ArmHistory::new(30)],
+            started: now,
             previous_joints: None,
             last_input: None,
             last_step: now,
@@ -632,10 +636,14 @@ impl Session {
         let joints = match frame {
             Some(mut frame) => {
                 self.smooth(&mut frame, dt_input);
-                self.calibrate(&frame, threshold);
-                let bones = [self.calibrators[0].bones(), self.calibrators[1].bones()];
+                let t_s = now.saturating_duration_since(self.started).as_secs_f64();
+                let history = [Side::Left, Side::Right]
+                    .map(|side| self.arms[side as usize].observe(&frame, side, threshold, t_s));
+                let bones = [self.arms[0].bones(), self.arms[1].bones()];
                 Some((
-                    self.engine.fill_frame(&frame, bones, deadline).await?,
+                    self.engine
+                        .fill_frame(&frame, bones, &history, deadline)
+                        .await?,
                     frame,
                 ))
             }
@@ -656,7 +664,7 @@ impl Session {
                     crate::robot::registry::ArmSide::Right => 1,
                 };
                 let reference =
-                    crate::ik::fill::arm_bones(frame, threshold, self.calibrators[side].bones());
+                    crate::ik::fill::arm_bones(frame, threshold, self.arms[side].bones());
                 let inputs = Inputs {
                     joints,
                     previous_joints: self.previous_joints.as_deref(),
@@ -706,21 +714,6 @@ impl Session {
                     p.z = f[2].filter(p.z as f64, dt, &params) as f32;
                 }
                 None => f.iter_mut().for_each(OneEuro::reset),
-            }
-        }
-    }
-
-    /// Feeds confident arms to the bone calibrators.
-    fn calibrate(&mut self, frame: &Frame, threshold: f32) {
-        use crate::pose::topology::index_of;
-        for (k, side) in ["left", "right"].into_iter().enumerate() {
-            let get = |joint: &str| {
-                frame[index_of(&format!("{side}_{joint}")).expect("BlazePose name")]
-                    .filter(|o| o.visibility >= threshold)
-                    .map(|o| o.position)
-            };
-            if let (Some(s), Some(e), Some(w)) = (get("shoulder"), get("elbow"), get("wrist")) {
-                self.calibrators[k].observe(&s, &e, &w);
             }
         }
     }
