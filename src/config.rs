@@ -87,7 +87,8 @@ impl Default for IkConfig {
     fn default() -> Self {
         Self {
             threshold: 0.5,
-            method: crate::ik::fill::FillMethod::MlpOnCircle,
+            // The most accurate on both hold-outs, single frame and in streams (docs/ik.md).
+            method: crate::ik::fill::FillMethod::Mlp,
         }
     }
 }

@@ -102,3 +102,21 @@ fn the_served_wrist_fill_beats_the_detection_and_the_blind_extensions_do_not() {
         assert!(r.wrist_single_extend_upper_arm.mean_mm > raw, "{set}");
     }
 }
+
+#[test]
+fn the_stream_fill_meets_the_30_mm_target_on_both_hold_outs() {
+    for set in ["holdout_subject", "holdout_motion"] {
+        let r = report(set);
+        let s = &r.sequence_mlp_seq;
+        assert!(s.frames > 1000, "{set}: scored on the occluded frames");
+        assert_eq!(s.frames, r.sequence_hold_last.frames, "{set}: same frames");
+        assert!(s.mean_mm <= 30.0, "{set}: {:.1} mm", s.mean_mm);
+        // History helps: better than the same frames filled one at a time.
+        assert!(
+            s.mean_mm < r.single_mlp_posebridge.mean_mm,
+            "{set}: {:.1} vs single frame {:.1}",
+            s.mean_mm,
+            r.single_mlp_posebridge.mean_mm
+        );
+    }
+}

@@ -37,7 +37,8 @@ use crate::pose::topology::{BODY_LANDMARKS, LANDMARK_NAMES};
 pub enum FillMethod {
     /// Two-bone IK, swivel from the low-confidence detection.
     Geometric,
-    /// posebridge's MLP alone: the most accurate on average in docs/ik.md.
+    /// posebridge's MLPs alone (the sequence model in streams): the most accurate on both
+    /// hold-outs in docs/ik.md.
     #[default]
     Mlp,
     /// The MLP's elbow as the swivel hint of two-bone IK: the person's bone lengths hold
@@ -351,7 +352,13 @@ mod tests {
     #[test]
     fn mlp_rows_only_for_fillable_elbows_and_wrist_extension_otherwise() {
         assert_eq!(
-            mlp_rows(&frame(0.1, 0.95), 0.5, FillMethod::MlpOnCircle, &[None, None]).len(),
+            mlp_rows(
+                &frame(0.1, 0.95),
+                0.5,
+                FillMethod::MlpOnCircle,
+                &[None, None]
+            )
+            .len(),
             1
         );
         let none = [None, None];
@@ -365,8 +372,19 @@ mod tests {
             bones: MEAN_BONES,
             age_s: 0.2,
         };
-        let rows = mlp_rows(&frame(0.1, 0.95), 0.5, FillMethod::Mlp, &[Some(history), None]);
-        assert!(matches!(rows[..], [MlpRow { input: MlpInput::Sequence(_), .. }]));
+        let rows = mlp_rows(
+            &frame(0.1, 0.95),
+            0.5,
+            FillMethod::Mlp,
+            &[Some(history), None],
+        );
+        assert!(matches!(
+            rows[..],
+            [MlpRow {
+                input: MlpInput::Sequence(_),
+                ..
+            }]
+        ));
         // A shoulder width no body has: no network row, the arm is filled geometrically.
         let mut narrow = frame(0.1, 0.95);
         narrow[12] = narrow[11];

@@ -87,9 +87,11 @@ impl ArmHistory {
         };
         let shoulder = frame[s].map(|o| o.position);
         let confident = |o: Option<Observed>| o.filter(|o| o.visibility >= threshold);
-        if let (Some(cs), Some(ce), Some(cw)) =
-            (confident(frame[s]), confident(frame[e]), confident(frame[w]))
-        {
+        if let (Some(cs), Some(ce), Some(cw)) = (
+            confident(frame[s]),
+            confident(frame[e]),
+            confident(frame[w]),
+        ) {
             self.calibrator
                 .observe(&cs.position, &ce.position, &cw.position);
             self.last = Some(Confident {

@@ -10,9 +10,9 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use crate::engine::{Engine, EngineError};
+use crate::ik::fill::{Frame, Joint, Observed};
 use crate::ik::history::ArmHistory;
 use crate::ik::mlp::Side;
-use crate::ik::fill::{Frame, Joint, Observed};
 use crate::ik::request::{InvalidInput, KeypointIn, KeypointsRequest};
 use crate::ik::Point;
 use crate::pose::pipeline::PosePipeline;
