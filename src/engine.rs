@@ -574,10 +574,11 @@ impl Engine {
         let ik = &self.config.ik;
         let rows = mlp_rows(frame, ik.threshold, ik.method, history);
         let runs = rows.into_iter().map(|row| async move {
-            let item = match row.input {
-                MlpInput::Frame(x) => self.ik.infer(x.to_vec(), deadline).await?,
-                MlpInput::Sequence(x) => self.ik_sequence.infer(x.to_vec(), deadline).await?,
+            let batcher = match row.input {
+                MlpInput::Frame(_) => &self.ik,
+                MlpInput::Sequence(_) => &self.ik_sequence,
             };
+            let item = batcher.infer(row.input.values().to_vec(), deadline).await?;
             let elbow = item
                 .outputs
                 .first()

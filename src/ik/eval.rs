@@ -9,13 +9,10 @@
 use serde::Deserialize;
 
 use super::bones::ArmBones;
-use super::fill::{Frame, Observed};
+use super::fill::{mlp_rows, FillMethod, Frame, MlpRow, Observed};
 use super::geometric::{extend_forearm, solve_elbow};
 use super::history::ArmHistory;
-use super::mlp::{
-    posebridge_elbow, posebridge_features, sequence_features, thesis_features, ArmContext, Side,
-    POSEBRIDGE_INPUTS, SEQUENCE_INPUTS,
-};
+use super::mlp::{thesis_features, History, Side};
 use super::Point;
 
 /// One hold-out set.
@@ -121,10 +118,10 @@ struct Case {
     /// Calibrated bones, when the frame has sequence history.
     calibrated: Option<ArmBones>,
     thesis: [f32; 6],
-    arm: ArmContext,
-    ours: [f32; POSEBRIDGE_INPUTS],
-    /// The sequence model's input, when the frame has a usable history.
-    seq: Option<[f32; SEQUENCE_INPUTS]>,
+    /// The single-frame model's row, as the service builds it.
+    single: MlpRow,
+    /// The sequence model's row, when the frame has a usable history.
+    seq: Option<MlpRow>,
 }
 
 /// A data-set frame as the service sees it: the eight arm and hip joints at their
@@ -158,10 +155,7 @@ pub fn evaluate(
             upper_arm: seq.bones.upper_arm,
             forearm: seq.bones.forearm,
         };
-        for (side, [si, ei, wi], [oi, hi, ohi]) in [
-            (Side::Left, ARMS[0], [1, 6, 7]),
-            (Side::Right, ARMS[1], [0, 7, 6]),
-        ] {
+        for (side, [si, ei, wi]) in [(Side::Left, ARMS[0]), (Side::Right, ARMS[1])] {
             let mut history = ArmHistory::new(60);
             // The last estimate of the elbow relative to the shoulder, per bone source.
             let mut last_known: Option<Point> = None;
@@ -173,12 +167,18 @@ pub fn evaluate(
                 let (vis, obs) = (&seq.visibility[f], &seq.observed[f]);
                 let (s, el, w) = (p(&obs[si]), p(&obs[ei]), p(&obs[wi]));
                 let confident = |j: usize| vis[j] >= threshold;
-                let seq_history = history.observe(
-                    &as_frame(data, obs, vis),
-                    side,
-                    threshold,
-                    f as f64 / data.fps.max(1) as f64,
-                );
+                let frame = as_frame(data, obs, vis);
+                let seq_history =
+                    history.observe(&frame, side, threshold, f as f64 / data.fps.max(1) as f64);
+                // The network row the service would build for this arm, alone or with the
+                // stream's history.
+                let row = |h: Option<History>| {
+                    let mut both = [None, None];
+                    both[side as usize] = h;
+                    mlp_rows(&frame, threshold, FillMethod::Mlp, &both)
+                        .into_iter()
+                        .find(|r| r.arm.side == side)
+                };
                 if confident(si) && confident(ei) && confident(wi) {
                     last_known = Some(el - s);
                     last_estimated = Some(el - s);
@@ -225,18 +225,8 @@ pub fn evaluate(
                 e[0].push(err(el));
                 e[1].push(err(a.elbow));
                 e[2].push(err(b.elbow));
-                let arm_context = ArmContext {
-                    side,
-                    shoulder: s,
-                    wrist: w,
-                    other_shoulder: p(&obs[oi]),
-                    own_hip: p(&obs[hi]),
-                    other_hip: p(&obs[ohi]),
-                    elbow: el,
-                    elbow_visibility: vis[ei],
-                };
-                // The hold-outs' shoulder widths are all plausible.
-                let Some(ours) = posebridge_features(&arm_context) else {
+                // The hold-outs' shoulder widths are all plausible, so every case has one.
+                let Some(single) = row(None) else {
                     continue;
                 };
                 let mut case = Case {
@@ -247,8 +237,7 @@ pub fn evaluate(
                     known,
                     calibrated: None,
                     thesis: thesis_features(&s, &w),
-                    arm: arm_context,
-                    ours,
+                    single,
                     seq: None,
                 };
                 // Sequence: the previous estimate (relative to the shoulder) is the hint.
@@ -266,7 +255,7 @@ pub fn evaluate(
                         last_known = Some(a.elbow - s);
                         last_estimated = Some(b.elbow - s);
                         case.calibrated = Some(estimated);
-                        case.seq = seq_history.and_then(|h| sequence_features(&arm_context, &h));
+                        case.seq = seq_history.and_then(|h| row(Some(h)));
                         cases.push((case, Some(err(b.elbow))));
                         continue;
                     }
@@ -277,8 +266,16 @@ pub fn evaluate(
     }
     // Pass 2: each network runs once over every case, batched.
     let thesis_out = thesis(&cases.iter().flat_map(|(c, _)| c.thesis).collect::<Vec<_>>());
-    let ours_out = ours(&cases.iter().flat_map(|(c, _)| c.ours).collect::<Vec<_>>());
-    let seq_rows: Vec<f32> = cases.iter().filter_map(|(c, _)| c.seq).flatten().collect();
+    let ours_rows: Vec<f32> = cases
+        .iter()
+        .flat_map(|(c, _)| c.single.input.values().to_vec())
+        .collect();
+    let ours_out = ours(&ours_rows);
+    let seq_rows: Vec<f32> = cases
+        .iter()
+        .filter_map(|(c, _)| c.seq)
+        .flat_map(|r| r.input.values().to_vec())
+        .collect();
     let seq_out = if seq_rows.is_empty() {
         Vec::new()
     } else {
@@ -291,8 +288,7 @@ pub fn evaluate(
         let err = |x: Point| (x - c.truth).norm() as f64;
         let t = &thesis_out[i * 3..i * 3 + 3];
         m[0].push(err(Point::new(t[0], t[1], t[2])));
-        let decode = |out: &[f32]| posebridge_elbow(&c.arm, out).unwrap_or(c.s);
-        let hint = decode(&ours_out[i * 3..i * 3 + 3]);
+        let hint = c.single.elbow(&ours_out[i * 3..i * 3 + 3]).unwrap_or(c.s);
         m[1].push(err(hint));
         if let (Some(a), Some(b)) = (
             solve_elbow(&c.s, &c.w, &c.proportions, &hint),
@@ -304,9 +300,10 @@ pub fn evaluate(
         if let Some(bones) = c.calibrated {
             // As in a stream: the sequence model where the arm has a usable history.
             let predicted = match c.seq {
-                Some(_) => {
+                Some(row) => {
                     seq_index += 1;
-                    decode(&seq_out[(seq_index - 1) * 3..seq_index * 3])
+                    row.elbow(&seq_out[(seq_index - 1) * 3..seq_index * 3])
+                        .unwrap_or(c.s)
                 }
                 None => hint,
             };

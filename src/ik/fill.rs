@@ -115,6 +115,16 @@ pub enum MlpInput {
     Sequence([f32; SEQUENCE_INPUTS]),
 }
 
+impl MlpInput {
+    /// The row's values, as the network reads them.
+    pub fn values(&self) -> &[f32] {
+        match self {
+            MlpInput::Frame(x) => x,
+            MlpInput::Sequence(x) => x,
+        }
+    }
+}
+
 /// One arm's elbow to be predicted by a network.
 #[derive(Clone, Copy, Debug)]
 pub struct MlpRow {
