@@ -92,6 +92,17 @@ async fn the_default_fill_is_the_network_and_stays_near_the_arm() {
         .sum::<f64>()
         .sqrt();
     assert!((0.15..0.45).contains(&d), "a plausible upper arm: {d} m");
+
+    // Shoulders 1 cm apart (a side view, a glitch): the network's inputs, divided by the
+    // shoulder width, would be noise, so the elbow is filled geometrically instead.
+    let mut narrow = with_arm(0.1);
+    narrow["keypoints"][1]["x"] = json!(0.19);
+    let r = post(&client, &server, narrow.to_string()).await;
+    assert_eq!(r.status(), StatusCode::OK);
+    let body: Value = r.json().await.unwrap();
+    let elbow = joint(&body, "left_elbow");
+    assert_eq!(elbow["source"], "ik_geometric", "{body}");
+    assert!(["x", "y", "z"].iter().all(|k| elbow[k].as_f64().unwrap().is_finite()));
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
