@@ -102,7 +102,9 @@ async fn the_default_fill_is_the_network_and_stays_near_the_arm() {
     let body: Value = r.json().await.unwrap();
     let elbow = joint(&body, "left_elbow");
     assert_eq!(elbow["source"], "ik_geometric", "{body}");
-    assert!(["x", "y", "z"].iter().all(|k| elbow[k].as_f64().unwrap().is_finite()));
+    assert!(["x", "y", "z"]
+        .iter()
+        .all(|k| elbow[k].as_f64().unwrap().is_finite()));
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
