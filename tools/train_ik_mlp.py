@@ -11,7 +11,8 @@
   (possibly occluded) detected elbow with its visibility, and it learns from an
   occlusion-corrupted copy of every frame how far to trust such a detection. Its target
   is the true elbow minus the *observed* shoulder, since that is what the service adds
-  the prediction to. Hidden [128, 128], tanh; Adam with the rate halved three times.
+  the prediction to. Hidden [128, 128], tanh; Adam with the rate halved three times, on
+  the mean Euclidean error (the evaluation's metric) rather than MSE.
 - `ik_mlp_posebridge_seq`: ours, for streams (29 inputs, see `sequence_features`): the
   frame inputs plus the last confident elbow and wrist, the detector's offset at the
   start of the occlusion, the calibrated bones and the age. It trains on occlusion
@@ -206,9 +207,13 @@ class Mlp:
             hs.append(z if i == len(self.w) - 1 else self.act(z))
         return hs
 
-    def step(self, x, y, lr):
+    def step(self, x, y, lr, loss="mse"):
         hs = self.forward(x)
-        grad = 2.0 * (hs[-1] - y) / len(x)
+        diff = hs[-1] - y
+        if loss == "mse":
+            grad = 2.0 * diff / len(x)
+        else:  # "distance": the mean Euclidean error, the evaluation's own metric
+            grad = diff / np.maximum(np.linalg.norm(diff, axis=-1, keepdims=True), 1e-3) / len(x)
         grads_w, grads_b = [], []
         for i in reversed(range(len(self.w))):
             grads_w.insert(0, hs[i].T @ grad)
@@ -234,10 +239,11 @@ class Mlp:
         return self.forward(x)[-1]
 
 
-def train(name, x, y, sizes, activation, batch, lr, epochs, rng, scale_column=None, decay=False):
-    """Adam on MSE; 10 % held out for validation, reported in metres (outputs are
-    multiplied back by the shoulder width in `scale_column` when the model is scaled).
-    `decay` halves the learning rate at 50, 75 and 90 % of the epochs."""
+def train(name, x, y, sizes, activation, batch, lr, epochs, rng, scale_column=None, decay=False, loss="mse"):
+    """Adam on `loss` ("mse", or "distance": the mean Euclidean error); 10 % held out for
+    validation, reported as MSE in metres (outputs are multiplied back by the shoulder
+    width in `scale_column` when the model is scaled). `decay` halves the learning rate
+    at 50, 75 and 90 % of the epochs."""
     n_val = len(x) // 10
     xv, yv, xt, yt = x[:n_val], y[:n_val], x[n_val:], y[n_val:]
     metres = xv[:, scale_column:scale_column + 1] if scale_column is not None else 1.0
@@ -248,7 +254,7 @@ def train(name, x, y, sizes, activation, batch, lr, epochs, rng, scale_column=No
         order = rng.permutation(len(xt))
         for i in range(0, len(xt) - batch + 1, batch):
             idx = order[i:i + batch]
-            net.step(xt[idx], yt[idx], rate)
+            net.step(xt[idx], yt[idx], rate, loss)
         val = float(np.mean(((net.predict(xv) - yv) * metres) ** 2))
         print(f"{name} epoch {epoch + 1}/{epochs}: validation MSE {val:.6f} m² "
               f"(RMS elbow error {np.sqrt(val * 3) * 1e3:.1f} mm), {time.time() - start:.0f} s")
@@ -326,9 +332,13 @@ def main() -> None:
         if kind == "thesis":
             x, y = x[:args.thesis_samples], y[:args.thesis_samples]
         assert x.shape[1] == sizes[0], (name, x.shape)
-        # The thesis kept a fixed learning rate (a scheduler did worse for it); ours decay.
+        # The thesis kept a fixed learning rate (a scheduler did worse for it) and MSE; ours
+        # decay, and minimise the mean distance that docs/ik.md scores (it also lets the
+        # generator's rare 10 cm outliers pull less than a squared loss does).
+        thesis = kind == "thesis"
+        loss = "mse" if thesis else "distance"
         net, val = train(name, x, y, sizes, act, batch, lr, epochs, rng,
-                         scale_column=None if kind == "thesis" else FRAME_INPUTS - 1, decay=kind != "thesis")
+                         scale_column=None if thesis else FRAME_INPUTS - 1, decay=not thesis, loss=loss)
         model = to_onnx(net, name, sizes[0])
         data = model.SerializeToString()
         (args.out / f"{name}.onnx").write_bytes(data)
@@ -344,7 +354,8 @@ def main() -> None:
                 "epochs": epochs,
                 "batch": batch,
                 "learning_rate": lr,
-                "learning_rate_schedule": "halved at 50, 75 and 90 % of the epochs" if kind != "thesis" else "fixed",
+                "learning_rate_schedule": "fixed" if thesis else "halved at 50, 75 and 90 % of the epochs",
+                "loss": "mean squared error" if thesis else "mean Euclidean distance",
                 "hidden": sizes[1:-1],
                 "activation": act,
                 "validation_mse_m2": val,
