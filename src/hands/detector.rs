@@ -35,18 +35,7 @@ impl std::ops::Deref for PalmDetector {
 impl PalmDetector {
     /// `min_score` is MediaPipe's `min_detection_confidence` (Python default 0.5).
     pub fn new(min_score: f32) -> Self {
-        let anchors = AnchorOptions {
-            input_width: INPUT_SIZE as u32,
-            input_height: INPUT_SIZE as u32,
-            min_scale: 0.1484375,
-            max_scale: 0.75,
-            anchor_offset_x: 0.5,
-            anchor_offset_y: 0.5,
-            strides: vec![8, 16, 16, 16],
-            aspect_ratios: vec![1.0],
-            interpolated_scale_aspect_ratio: 1.0,
-            fixed_anchor_size: true,
-        };
+        let anchors = anchor_options();
         let decode = DecodeOptions {
             num_coords: 18,
             box_coord_offset: 0,
@@ -61,6 +50,22 @@ impl PalmDetector {
         let detector = SsdDetector::new(&anchors, decode, range, NMS_IOU);
         debug_assert_eq!(detector.anchor_count(), NUM_BOXES);
         Self(detector)
+    }
+}
+
+/// MediaPipe's palm anchors (`palm_detection_cpu.pbtxt`'s SsdAnchorsCalculator options).
+fn anchor_options() -> AnchorOptions {
+    AnchorOptions {
+        input_width: INPUT_SIZE as u32,
+        input_height: INPUT_SIZE as u32,
+        min_scale: 0.1484375,
+        max_scale: 0.75,
+        anchor_offset_x: 0.5,
+        anchor_offset_y: 0.5,
+        strides: vec![8, 16, 16, 16],
+        aspect_ratios: vec![1.0],
+        interpolated_scale_aspect_ratio: 1.0,
+        fixed_anchor_size: true,
     }
 }
 
@@ -175,4 +180,23 @@ pub fn landmarks_to_roi(lm: &[[f32; 3]], width: u32, height: u32) -> Option<Norm
     };
     let ok = rect.width > 0.0 && rect.height > 0.0 && rect.x_center.is_finite();
     ok.then(|| rect.transform(width, height, &FROM_LANDMARKS_TRANSFORM))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_palm_anchors_are_2016_in_row_major_cells() {
+        let a = crate::vision::anchors::generate(&anchor_options());
+        assert_eq!(a.len(), NUM_BOXES);
+        assert_eq!(a.len(), 24 * 24 * 2 + 12 * 12 * 6);
+        assert_eq!(a[0].x_center, 0.5 / 24.0);
+        assert_eq!(
+            a[2].x_center,
+            1.5 / 24.0,
+            "two anchors per cell, then the next column"
+        );
+        assert_eq!(a[24 * 24 * 2].x_center, 0.5 / 12.0);
+    }
 }

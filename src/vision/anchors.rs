@@ -97,33 +97,3 @@ pub fn generate(options: &AnchorOptions) -> Vec<Anchor> {
     }
     anchors
 }
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn palm_detector_has_2016_anchors_in_row_major_cells() {
-        let palm = AnchorOptions {
-            input_width: 192,
-            input_height: 192,
-            min_scale: 0.1484375,
-            max_scale: 0.75,
-            anchor_offset_x: 0.5,
-            anchor_offset_y: 0.5,
-            strides: vec![8, 16, 16, 16],
-            aspect_ratios: vec![1.0],
-            interpolated_scale_aspect_ratio: 1.0,
-            fixed_anchor_size: true,
-        };
-        let a = generate(&palm);
-        assert_eq!(a.len(), 24 * 24 * 2 + 12 * 12 * 6);
-        assert_eq!(a[0].x_center, 0.5 / 24.0);
-        assert_eq!(
-            a[2].x_center,
-            1.5 / 24.0,
-            "two anchors per cell, then the next column"
-        );
-        assert_eq!(a[24 * 24 * 2].x_center, 0.5 / 12.0);
-    }
-}
