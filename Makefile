@@ -38,7 +38,7 @@ tools/.venv-deploy/.done: tools/requirements-deploy.txt
 	tools/.venv-deploy/bin/pip install -q -r tools/requirements-deploy.txt
 	touch $@
 
-## The Python grpcio client the gRPC tests drive (tests/grpc_python.rs).
+## The Python grpcio client the gRPC tests drive (tests/it/grpc_python.rs).
 grpc-venv: tools/.venv-grpc/.done
 
 tools/.venv-grpc/.done: tools/requirements-grpc.txt

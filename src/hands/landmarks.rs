@@ -68,7 +68,7 @@ pub fn decode(
     }
     let size = INPUT_SIZE as f32;
     // The model's score is of the hand MediaPipe labels `Left` (checked against
-    // `mp.solutions.hands` on the fixtures: tests/http_hands.rs).
+    // `mp.solutions.hands` on the fixtures: tests/it/http_hands.rs).
     let (label, score) = if handedness > 0.5 {
         (Handedness::Left, handedness)
     } else {

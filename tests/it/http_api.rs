@@ -1,6 +1,6 @@
 //! The REST surface over a real socket: bad input, readiness, models, metrics, OpenAPI.
 
-mod common;
+use crate::common;
 
 use std::io::Cursor;
 

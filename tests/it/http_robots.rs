@@ -1,7 +1,7 @@
 //! Robot commands over a real socket: `GET /v1/robots`, `robot` in `/v1/keypoints`,
 //! governed motion from a previous command, holds, and an unknown robot.
 
-mod common;
+use crate::common;
 
 use reqwest::{Client, StatusCode};
 use serde_json::{json, Value};

@@ -2,7 +2,7 @@
 //! make unary calls and hold a teleop stream against the real server. The venv comes from
 //! `tools/requirements-grpc.txt` (`make test` creates it).
 
-mod common;
+use crate::common;
 
 use std::path::Path;
 

@@ -1,6 +1,6 @@
 //! `POST /v1/frames` against MediaPipe 0.10.14's own keypoints, over a real socket.
 
-mod common;
+use crate::common;
 
 use serde_json::Value;
 

@@ -1,7 +1,7 @@
 //! The unary gRPC API over a real socket: the same core and error map as REST, health
 //! that turns SERVING only once the models are warm, and server reflection.
 
-mod common;
+use crate::common;
 
 use pb::inference_client::InferenceClient;
 use posebridge::api::grpc::pb;

@@ -1,5 +1,4 @@
 //! Shared test helpers: a real server on a loopback port-0 socket.
-#![allow(dead_code)]
 
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};

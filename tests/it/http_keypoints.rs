@@ -1,7 +1,7 @@
 //! `POST /v1/keypoints` over a real socket: fills, every validation rule, and joints in
 //! `/v1/frames`.
 
-mod common;
+use crate::common;
 
 use reqwest::{Client, StatusCode};
 use serde_json::{json, Value};

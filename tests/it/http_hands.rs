@@ -2,7 +2,7 @@
 //! static mode) on real photos (tests/fixtures/hands: the npm package fingerpose's assets,
 //! MIT). Target: mean landmark error ≤ 1.5 % of the hand's size.
 
-mod common;
+use crate::common;
 
 use serde_json::Value;
 

@@ -3,7 +3,7 @@
 //! latch, refused inputs, disconnect cleanup, the final HOLD on shutdown, and the
 //! sequence model filling an occluded elbow from the stream's history.
 
-mod common;
+use crate::common;
 
 use std::time::{Duration, Instant};
 

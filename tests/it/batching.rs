@@ -1,7 +1,7 @@
 //! Batching on the real models: batched runs equal single runs, the batcher routes each
 //! caller's outputs back, and overload and deadlines surface over HTTP as specified.
 
-mod common;
+use crate::common;
 
 use std::sync::Arc;
 use std::time::{Duration, Instant};

@@ -1,0 +1,17 @@
+//! The integration tests, one crate so that the suite links once: real servers on
+//! loopback port-0 sockets, the real models, real clients.
+
+mod batching;
+mod binary;
+#[allow(dead_code)]
+mod common;
+mod governor_props;
+mod grpc_python;
+mod grpc_teleop;
+mod grpc_unary;
+mod http_api;
+mod http_hands;
+mod http_keypoints;
+mod http_pose;
+mod http_robots;
+mod ik_eval;
