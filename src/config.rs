@@ -45,12 +45,27 @@ pub struct TeleopConfig {
     /// The range a session may set its own hold timeout within.
     pub min_hold_timeout_ms: u64,
     pub max_hold_timeout_ms: u64,
-    /// The watchdog's period: a hold arrives at most this late after the timeout.
+    /// The control period: commands are scheduled on multiples of it, and between inputs
+    /// a command goes out every period (a hold arrives at most this late after the
+    /// timeout).
     pub tick_ms: u64,
     /// Streams open at once; beyond it a new stream is refused (RESOURCE_EXHAUSTED).
     pub max_sessions: usize,
     /// A stream must send its configuration within this long.
     pub config_timeout_ms: u64,
+    /// A session asking to take over a robot held by another may do so (else refused).
+    pub allow_takeover: bool,
+    /// A session may start without a measured robot state, from home (simulation only).
+    pub allow_home_start: bool,
+    /// A session without valid input for this long ends (its robot slot is freed).
+    pub idle_timeout_ms: u64,
+    /// Resume needs a measured state at most this old.
+    pub max_state_age_ms: u64,
+    /// A command's execution time is this far after the control period it is sent in.
+    pub execute_delay_ms: u64,
+    /// Distinct `robot_id`s the server keeps (their latches and state); beyond it a new
+    /// one is refused (RESOURCE_EXHAUSTED).
+    pub max_robots: usize,
 }
 
 impl Default for TeleopConfig {
@@ -62,6 +77,12 @@ impl Default for TeleopConfig {
             tick_ms: 10,
             max_sessions: 8,
             config_timeout_ms: 5_000,
+            allow_takeover: false,
+            allow_home_start: false,
+            idle_timeout_ms: 30_000,
+            max_state_age_ms: 250,
+            execute_delay_ms: 20,
+            max_robots: 64,
         }
     }
 }
@@ -384,6 +405,30 @@ impl Config {
             "teleop.config_timeout_ms",
             t.config_timeout_ms,
             "must be 1..=600000",
+        )?;
+        check(
+            (t.max_hold_timeout_ms..=3_600_000).contains(&t.idle_timeout_ms),
+            "teleop.idle_timeout_ms",
+            t.idle_timeout_ms,
+            "must be teleop.max_hold_timeout_ms..=3600000",
+        )?;
+        check(
+            (1..=10_000).contains(&t.max_state_age_ms),
+            "teleop.max_state_age_ms",
+            t.max_state_age_ms,
+            "must be 1..=10000",
+        )?;
+        check(
+            (t.tick_ms..=1_000).contains(&t.execute_delay_ms),
+            "teleop.execute_delay_ms",
+            t.execute_delay_ms,
+            "must be teleop.tick_ms..=1000",
+        )?;
+        check(
+            (1..=100_000).contains(&t.max_robots),
+            "teleop.max_robots",
+            t.max_robots,
+            "must be 1..=100000",
         )?;
         let p = &self.pose;
         let unit = |v: f32| (0.0..=1.0).contains(&v);

@@ -64,17 +64,8 @@ pub const GRPC_METHODS: &[&str] = &[
     "FillKeypoints",
     "ListRobots",
     "ListModels",
+    "StopAll",
     "Teleop.Stream",
-];
-/// Teleop session events, pre-initialised.
-pub const TELEOP_EVENTS: &[&str] = &[
-    "tracking_lost",
-    "tracking_found",
-    "watchdog",
-    "estop",
-    "resumed",
-    "shutdown",
-    "input_rejected",
 ];
 
 fn histogram(name: &str, help: &str, labels: &[&str], buckets: &[f64]) -> HistogramVec {
@@ -271,7 +262,7 @@ impl Metrics {
         for kind in ["frame", "keypoints"] {
             m.teleop_dropped.with_label_values(&[kind]);
         }
-        for kind in TELEOP_EVENTS {
+        for kind in crate::teleop::types::SessionEvent::KINDS {
             m.teleop_events.with_label_values(&[kind]);
         }
         for source in ["ik_geometric", "ik_mlp", "held"] {

@@ -95,13 +95,23 @@ pub async fn serve(
         }),
     )
     .with_graceful_shutdown(shutdown.clone().cancelled_owned());
+    // One registry of robot sessions for both gRPC ports: StopAll (unary) latches the
+    // robots the teleop port drives.
+    let sessions = Arc::new(crate::teleop::sessions::Sessions::new(engine.clone()));
     let inference = grpc::serve_inference(
         listeners.grpc,
         engine.clone(),
+        sessions.clone(),
         inference_health_service,
         shutdown.clone(),
     );
-    let teleop = grpc::serve_teleop(listeners.teleop, engine, teleop_health_service, shutdown);
+    let teleop = grpc::serve_teleop(
+        listeners.teleop,
+        engine,
+        sessions,
+        teleop_health_service,
+        shutdown,
+    );
     let (h, i, t) = tokio::join!(
         async { http.await.map_err(ServeError::from) },
         async { inference.await.map_err(ServeError::from) },

@@ -174,7 +174,7 @@ impl HumanState {
 }
 
 /// The driving arm's landmark names.
-fn arm_names(robot: &Robot) -> ArmNames {
+pub fn arm_names(robot: &Robot) -> ArmNames {
     match Side::from(robot.config.arm) {
         Side::Left => ("left_shoulder", "left_elbow", "left_wrist"),
         Side::Right => ("right_shoulder", "right_elbow", "right_wrist"),

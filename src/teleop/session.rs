@@ -1,720 +1,286 @@
-//! One teleop session: the state a stream keeps between frames and the step that turns
-//! one input into one governed command. Transport-neutral: the gRPC layer feeds it inputs
-//! and ticks and sends what it returns.
-//!
-//! Per session: the tracked ROI (the detector runs only when tracking is lost), One-Euro
-//! filters on the world keypoints, bone-length calibration for IK, the previous frame's
-//! joints (speed plausibility), and the governor with the last command and its velocities.
+//! A session's controller: the governed half of a step, cheap enough to run every control
+//! period. It keeps the operator's last target, the robot's measured state and the
+//! commands by execution time; it anchors the governor on the measured state at the start
+//! and on every resume, so the first commands start where the robot is and converge on the
+//! operator's pose within the limits (flagged `engaging` until they first reach it).
 
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use crate::engine::{Engine, EngineError};
-use crate::ik::fill::{Frame, Joint, Observed};
-use crate::ik::history::ArmHistory;
-use crate::ik::mlp::Side;
-use crate::ik::request::{InvalidInput, KeypointIn, KeypointsRequest};
-use crate::ik::Point;
-use crate::pose::pipeline::PosePipeline;
-use crate::robot::retarget::{
-    command as retarget, hold_all, scaled_governor_for, Command, Flag, Inputs, RetargetMode,
-};
-use crate::safety::governor::Governor;
-use crate::vision::image::RgbImage;
-use crate::vision::rect::NormRect;
+use crate::ik::request::InvalidInput;
+use crate::robot::hand::RobotHand;
+use crate::robot::registry::Robot;
+use crate::robot::retarget::{command as retarget, hold_all, Command, Flag, Inputs};
+use crate::safety::governor::{Governor, Intervention, JointState};
 
-use super::filter::{OneEuro, OneEuroParams};
+use super::perceive::{Arm, Hand, Perceiver, Percept, Tracking};
+use super::run::{BoxFuture, Driver};
+use super::schedule::Slot;
+use super::settings::SessionSettings;
+use super::shim;
+use super::state::{validate, Commanded};
+use super::types::{HoldKind, MeasuredState, SessionEvent, SessionInput, Step, StepLatency};
 
-/// What a client chose for its session, validated against the server's bounds.
-#[derive(Clone, Debug, PartialEq)]
-pub struct SessionSettings {
+/// What a robot keeps between sessions (in the registry): its robot type and perception.
+#[derive(Debug)]
+pub struct Kept {
     pub robot: String,
-    pub mode: RetargetMode,
-    pub client_id: String,
-    pub hold_timeout: Duration,
-    /// `None`: raw keypoints.
-    pub filter: Option<OneEuroParams>,
-    /// Scales the robot's velocity and acceleration limits, (0, 1].
-    pub speed_scale: f64,
-    pub detect_every_frame: bool,
-    /// A robot hand driven by the operator's hand, if any.
-    pub hand: Option<HandSettings>,
-    /// The least time between processed inputs (`max_rate_hz`), if limited.
-    pub min_interval: Option<Duration>,
+    pub tracking: Tracking,
 }
 
-/// A session's robot hand.
-#[derive(Clone, Debug, PartialEq)]
-pub struct HandSettings {
-    pub robot: String,
-    pub mode: crate::robot::hand::HandMode,
-    /// The person's right hand (else left).
-    pub right: bool,
-}
-
-/// A session request as a client sends it; zeros mean "the server's default".
-#[derive(Clone, Debug, Default, PartialEq)]
-pub struct SessionRequest {
-    pub robot: String,
-    pub mode: RetargetMode,
-    pub client_id: String,
-    pub hold_timeout_ms: u32,
-    pub filter: Option<OneEuroParams>,
-    pub disable_filter: bool,
-    pub speed_scale: f32,
-    pub detect_every_frame: bool,
-    /// Empty for none.
-    pub hand_robot: String,
-    /// "", "vector" or "direct".
-    pub hand_mode: String,
-    /// "", "right" or "left".
-    pub hand_side: String,
-    /// 0 for unlimited.
-    pub max_rate_hz: f32,
-}
-
-fn invalid(field: &str, message: impl Into<String>) -> InvalidInput {
-    InvalidInput {
-        field: field.to_string(),
-        message: message.into(),
-    }
-}
-
-impl SessionRequest {
-    /// Fills defaults and checks every value against the server's bounds.
-    ///
-    /// ```
-    /// use posebridge::config::TeleopConfig;
-    /// use posebridge::teleop::session::SessionRequest;
-    /// let c = TeleopConfig::default();
-    /// let ok = SessionRequest { robot: "ur5e".into(), ..Default::default() };
-    /// assert_eq!(ok.settings(&c).unwrap().hold_timeout.as_millis(), 100); // the default
-    /// let at_max = SessionRequest { hold_timeout_ms: 1000, ..ok.clone() };
-    /// assert!(at_max.settings(&c).is_ok());
-    /// let over = SessionRequest { hold_timeout_ms: 1001, ..ok.clone() };
-    /// assert_eq!(over.settings(&c).unwrap_err().field, "config.hold_timeout_ms");
-    /// let fast = SessionRequest { speed_scale: 1.5, ..ok };
-    /// assert_eq!(fast.settings(&c).unwrap_err().field, "config.speed_scale");
-    /// ```
-    pub fn settings(
-        &self,
-        bounds: &crate::config::TeleopConfig,
-    ) -> Result<SessionSettings, InvalidInput> {
-        if self.robot.is_empty() {
-            return Err(invalid("config.robot", "name a robot (ListRobots)"));
-        }
-        if self.client_id.len() > 128 {
-            return Err(invalid("config.client_id", "at most 128 bytes"));
-        }
-        let hold = match self.hold_timeout_ms {
-            0 => bounds.hold_timeout_ms,
-            ms => ms as u64,
-        };
-        let hold_ok = (bounds.min_hold_timeout_ms..=bounds.max_hold_timeout_ms).contains(&hold);
-        if !hold_ok {
-            return Err(invalid(
-                "config.hold_timeout_ms",
-                format!(
-                    "{hold} ms is outside the server's [{}, {}] ms",
-                    bounds.min_hold_timeout_ms, bounds.max_hold_timeout_ms
-                ),
-            ));
-        }
-        let speed_scale = match self.speed_scale {
-            0.0 => 1.0,
-            s => s as f64,
-        };
-        let speed_ok = speed_scale > 0.0 && speed_scale <= 1.0;
-        if !speed_ok {
-            return Err(invalid("config.speed_scale", "must be in (0, 1]"));
-        }
-        let filter = if self.disable_filter {
-            None
-        } else {
-            let p = self.filter.unwrap_or_default();
-            let d = OneEuroParams::default();
-            let or = |v: f64, default: f64| if v == 0.0 { default } else { v };
-            let p = OneEuroParams {
-                min_cutoff: or(p.min_cutoff, d.min_cutoff),
-                beta: p.beta,
-                d_cutoff: or(p.d_cutoff, d.d_cutoff),
-            };
-            let p = if self.filter.is_none() { d } else { p };
-            let ok = (0.001..=100.0).contains(&p.min_cutoff)
-                && (0.0..=1000.0).contains(&p.beta)
-                && (0.001..=100.0).contains(&p.d_cutoff);
-            if !ok {
-                return Err(invalid(
-                    "config.filter",
-                    "min_cutoff and d_cutoff in [0.001, 100] Hz, beta in [0, 1000]",
-                ));
-            }
-            Some(p)
-        };
-        let hand = if self.hand_robot.is_empty() {
-            None
-        } else {
-            let mode = crate::robot::hand::HandMode::parse(&self.hand_mode).ok_or_else(|| {
-                invalid(
-                    "config.hand_mode",
-                    format!("{:?}: use vector or direct", self.hand_mode),
-                )
-            })?;
-            let right = crate::robot::hand::parse_side(&self.hand_side).ok_or_else(|| {
-                invalid(
-                    "config.hand_side",
-                    format!("{:?}: use right or left", self.hand_side),
-                )
-            })?;
-            Some(HandSettings {
-                robot: self.hand_robot.clone(),
-                mode,
-                right,
-            })
-        };
-        let min_interval = match self.max_rate_hz {
-            0.0 => None,
-            hz if (1.0..=240.0).contains(&hz) => Some(Duration::from_secs_f64(1.0 / hz as f64)),
-            hz => {
-                return Err(invalid(
-                    "config.max_rate_hz",
-                    format!("{hz} Hz is outside [1, 240] (0 for unlimited)"),
-                ))
-            }
-        };
-        Ok(SessionSettings {
-            min_interval,
-            hand,
-            robot: self.robot.clone(),
-            mode: self.mode,
-            client_id: self.client_id.clone(),
-            hold_timeout: Duration::from_millis(hold),
-            filter,
-            speed_scale,
-            detect_every_frame: self.detect_every_frame,
-        })
-    }
-}
-
-/// One input from the client.
+/// A measured state and when it arrived (µs, server clock).
 #[derive(Clone, Debug)]
-pub enum SessionInput {
-    /// An encoded JPEG or PNG.
-    Encoded {
-        bytes: bytes::Bytes,
-        capture_us: u64,
-    },
-    /// Packed RGB.
-    Raw {
-        width: u32,
-        height: u32,
-        rgb: Vec<u8>,
-        capture_us: u64,
-    },
-    /// World keypoints from the client's own tracker.
-    Keypoints {
-        keypoints: Vec<KeypointIn>,
-        capture_us: u64,
-    },
+struct Measured {
+    state: JointState,
+    received_us: u64,
 }
 
-impl SessionInput {
-    pub fn capture_us(&self) -> u64 {
-        match self {
-            SessionInput::Encoded { capture_us, .. }
-            | SessionInput::Raw { capture_us, .. }
-            | SessionInput::Keypoints { capture_us, .. } => *capture_us,
-        }
-    }
-
-    /// `frame` or `keypoints`, for metrics.
-    pub fn kind(&self) -> &'static str {
-        match self {
-            SessionInput::Encoded { .. } | SessionInput::Raw { .. } => "frame",
-            SessionInput::Keypoints { .. } => "keypoints",
-        }
-    }
-}
-
-/// Something a client should know about its session.
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub enum SessionEvent {
-    TrackingLost,
-    TrackingFound,
-    /// Input stopped for longer than the hold timeout; the robot holds.
-    Watchdog,
-    EStop {
-        reason: String,
-    },
-    Resumed,
-    /// The server is shutting down; this was the final HOLD.
-    Shutdown,
-    /// An input was refused (it changed nothing); the message says why.
-    InputRejected {
-        message: String,
-    },
-}
-
-impl SessionEvent {
-    /// The metrics label.
-    pub fn kind(&self) -> &'static str {
-        match self {
-            SessionEvent::TrackingLost => "tracking_lost",
-            SessionEvent::TrackingFound => "tracking_found",
-            SessionEvent::Watchdog => "watchdog",
-            SessionEvent::EStop { .. } => "estop",
-            SessionEvent::Resumed => "resumed",
-            SessionEvent::Shutdown => "shutdown",
-            SessionEvent::InputRejected { .. } => "input_rejected",
-        }
-    }
-}
-
-/// Milliseconds spent on one input.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct StepLatency {
-    pub queued: f64,
-    pub decode: f64,
-    pub detect: f64,
-    pub landmarks: f64,
-    pub ik: f64,
-    pub retarget: f64,
-}
-
-/// One governed command and what happened on the way.
-#[derive(Clone, Debug)]
-pub struct Step {
-    pub seq: u64,
-    pub capture_us: u64,
-    pub command: Command,
-    /// The robot hand's command, when the session has one, and whether its ROI was tracked.
-    pub hand: Option<(Command, bool)>,
-    pub tracked: bool,
-    pub latency: StepLatency,
-    pub events: Vec<SessionEvent>,
-}
-
-/// A session's state.
-pub struct Session {
+/// A session's governed half.
+pub struct Controller {
     engine: Arc<Engine>,
-    settings: SessionSettings,
+    settings: Arc<SessionSettings>,
+    robot: Robot,
     governor: Governor,
-    roi: Option<NormRect>,
-    filters: Vec<[OneEuro; 3]>,
-    /// Per arm: calibrated bones and the sequence model's history.
-    arms: [ArmHistory; 2],
-    started: Instant,
-    previous_joints: Option<Vec<Joint>>,
-    last_input: Option<Instant>,
-    last_step: Instant,
-    last_valid: Instant,
-    seq: u64,
-    estop: bool,
-    watchdog_holding: bool,
-    person_present: Option<bool>,
-    hand: Option<HandState>,
+    hand: Option<(RobotHand, Governor)>,
+    target: Option<Arm>,
+    hand_target: Option<Hand>,
+    measured: Option<Measured>,
+    commanded: Commanded,
+    engaging: bool,
+    max_state_age_us: u64,
 }
 
-/// A hand as a frame showed it: landmarks (normalised image), world landmarks (metres),
-/// and its hand flag.
-type SeenHand = (Vec<[f32; 3]>, Vec<[f32; 3]>, f32);
-
-/// A session's robot-hand state: its governor and the hand ROI tracked between frames.
-struct HandState {
-    governor: Governor,
-    roi: Option<NormRect>,
+fn hold_flags(kind: Option<HoldKind>) -> (&'static [Flag], Option<&'static str>) {
+    match kind {
+        Some(HoldKind::EStop) => (&[Flag::EStop], None),
+        Some(HoldKind::TrackingError) => (&[], Some(shim::TRACKING_ERROR)),
+        Some(HoldKind::Watchdog) => (&[Flag::Watchdog], None),
+        Some(HoldKind::Shutdown) | None => (&[], None),
+    }
 }
 
-fn ms(d: Duration) -> f64 {
-    d.as_secs_f64() * 1e3
-}
-
-impl Session {
-    /// A session for `settings.robot` (NOT_FOUND when unknown), the robot at home, at rest.
-    pub fn new(engine: Arc<Engine>, settings: SessionSettings) -> Result<Self, EngineError> {
-        let robot = engine.robot(&settings.robot)?;
-        let governor = scaled_governor_for(robot, None, settings.speed_scale);
-        if settings.mode == RetargetMode::Cartesian && robot.config.cartesian.is_none() {
-            return Err(EngineError::InvalidInput(invalid(
-                "config.mode",
-                format!("robot {} has no cartesian mode", robot.name),
-            )));
+impl Controller {
+    /// A controller for `robot` anchored at `start` (the measured state, or home at rest
+    /// for a simulation start, `measured_us` 0 then: never fresh).
+    pub fn new(
+        engine: Arc<Engine>,
+        settings: Arc<SessionSettings>,
+        robot: Robot,
+        start: &JointState,
+        measured_us: Option<u64>,
+        max_state_age_ms: u64,
+    ) -> Result<Self, EngineError> {
+        if settings.mode == crate::robot::retarget::RetargetMode::Cartesian
+            && robot.config.cartesian.is_none()
+        {
+            return Err(EngineError::InvalidInput(InvalidInput {
+                field: "config.mode".to_string(),
+                message: format!("robot {} has no cartesian mode", robot.name),
+            }));
         }
         let hand = match &settings.hand {
-            Some(h) => Some(HandState {
-                governor: engine.robot_hand(&h.robot)?.governor(None),
-                roi: None,
-            }),
+            Some(h) => {
+                let hand = engine.robot_hand(&h.robot)?.clone();
+                let governor = hand.governor(None);
+                Some((hand, governor))
+            }
             None => None,
         };
-        let now = Instant::now();
+        let governor = shim::anchored(&robot, start, settings.speed_scale);
+        let mut commanded = Commanded::default();
+        commanded.anchor(super::run::now_us(), &start.positions);
         Ok(Self {
-            hand,
-            engine,
-            settings,
             governor,
-            roi: None,
-            filters: vec![Default::default(); crate::pose::topology::BODY_LANDMARKS],
-            arms: [ArmHistory::new(30), ArmHistory::new(30)],
-            started: now,
-            previous_joints: None,
-            last_input: None,
-            last_step: now,
-            last_valid: now,
-            seq: 0,
-            estop: false,
-            watchdog_holding: false,
-            person_present: None,
-        })
-    }
-
-    pub fn settings(&self) -> &SessionSettings {
-        &self.settings
-    }
-
-    /// The robot's joint names.
-    pub fn joint_names(&self) -> Vec<String> {
-        self.engine
-            .robot(&self.settings.robot)
-            .map(|r| {
-                r.model
-                    .joint_names()
-                    .iter()
-                    .map(|s| s.to_string())
-                    .collect()
-            })
-            .unwrap_or_default()
-    }
-
-    pub fn is_estopped(&self) -> bool {
-        self.estop
-    }
-
-    /// Latches the e-stop; returns whether it was newly latched.
-    pub fn estop(&mut self) -> bool {
-        !std::mem::replace(&mut self.estop, true)
-    }
-
-    /// Releases the e-stop; returns whether it was latched.
-    pub fn resume(&mut self) -> bool {
-        std::mem::replace(&mut self.estop, false)
-    }
-
-    fn next_seq(&mut self) -> u64 {
-        self.seq += 1;
-        self.seq
-    }
-
-    /// Governs one step of holding every joint (decelerating within the acceleration
-    /// limits), flagged with `flags`.
-    pub fn hold(&mut self, now: Instant, flags: &[Flag]) -> Result<Step, EngineError> {
-        let robot = self.engine.robot(&self.settings.robot)?;
-        let dt = now.saturating_duration_since(self.last_step).as_secs_f64();
-        self.last_step = now;
-        let command = hold_all(robot, &mut self.governor, Some(dt), flags);
-        self.engine.count_interventions(&command);
-        let hand = self.hold_hand(Some(dt), flags).map(|c| (c, false));
-        Ok(Step {
-            seq: self.next_seq(),
-            capture_us: 0,
             hand,
-            command,
-            tracked: false,
-            latency: StepLatency::default(),
-            events: Vec::new(),
+            target: None,
+            hand_target: None,
+            measured: measured_us.map(|received_us| Measured {
+                state: start.clone(),
+                received_us,
+            }),
+            commanded,
+            engaging: true,
+            max_state_age_us: max_state_age_ms * 1000,
+            robot,
+            settings,
+            engine,
         })
     }
 
-    /// Whether the robot (or its hand) is still moving (a hold has more decelerating to do).
-    pub fn moving(&self) -> bool {
-        let hand = self
-            .hand
-            .as_ref()
-            .is_some_and(|h| h.governor.state().velocities.iter().any(|v| *v != 0.0));
-        hand || self.governor.state().velocities.iter().any(|v| *v != 0.0)
-    }
-
-    /// One hold step of the robot hand, if the session has one.
-    fn hold_hand(&mut self, dt: Option<f64>, flags: &[Flag]) -> Option<Command> {
-        let settings = self.settings.hand.as_ref()?;
-        let state = self.hand.as_mut()?;
-        let robot = self.engine.robot_hand(&settings.robot).ok()?;
-        let n = robot.model.dof();
-        let out = state
-            .governor
-            .step(&vec![f64::NAN; n], &vec![false; n], dt.unwrap_or(0.0));
-        let names = robot.model.joints.iter().map(|j| j.name.clone()).collect();
-        let command = crate::robot::retarget::assemble(&robot.name, names, out, flags);
-        self.engine.count_interventions(&command);
-        Some(command)
-    }
-
-    /// The robot hand's command from this frame: the hand in the ROI tracked from the last
-    /// frame, else from the body's wrist or the palm detector; the chosen hand's landmarks
-    /// drive the hand robot; with no hand it holds.
-    async fn hand_step(
-        &mut self,
-        image: &Arc<RgbImage>,
-        person: Option<&crate::pose::landmarks::PoseLandmarks>,
-        dt: f64,
-        deadline: Instant,
-    ) -> Result<Option<(Command, bool)>, EngineError> {
-        use crate::hands::detector::landmarks_to_roi;
-        use crate::hands::landmarks::Handedness;
-        let (Some(settings), Some(state)) = (self.settings.hand.clone(), self.hand.as_mut()) else {
-            return Ok(None);
-        };
-        let robot = self.engine.robot_hand(&settings.robot)?;
-        // MediaPipe labels assume a mirrored image: the person's right hand is `Left`.
-        let label = if settings.right {
-            Handedness::Left
-        } else {
-            Handedness::Right
-        };
-        let mut tracked = false;
-        // Landmarks (normalised image), world landmarks (metres), hand flag.
-        let mut hand: Option<SeenHand> = None;
-        if let Some(roi) = state.roi.filter(|_| !self.settings.detect_every_frame) {
-            let found = self
-                .engine
-                .hands_in(image.clone(), vec![roi], deadline)
-                .await?;
-            // The tracked ROI holds the hand chosen before: identity comes from tracking,
-            // not from re-classifying (the classifier can flip in a tight crop).
-            if let Some(h) = found.into_iter().next() {
-                hand = Some((h.landmarks, h.world, h.score));
-                tracked = true;
-            }
-        }
-        if hand.is_none() {
-            let found = self.engine.find_hands(image, person, deadline).await?;
-            let (w, ht) = (image.width as f32, image.height as f32);
-            hand = found.into_iter().find(|h| h.handedness == label).map(|h| {
-                (
-                    h.keypoints
-                        .iter()
-                        .map(|k| [k.x / w, k.y / ht, k.z / w])
-                        .collect(),
-                    h.world_keypoints.iter().map(|k| [k.x, k.y, k.z]).collect(),
+    /// One step of the robot hand, if the session has one.
+    fn hand_step(&mut self, dt: f64, hold: Option<HoldKind>) -> Option<(Command, bool)> {
+        let (robot, governor) = self.hand.as_mut()?;
+        let right = self.settings.hand.as_ref().is_some_and(|h| h.right);
+        let mode = self.settings.hand.as_ref()?.mode;
+        let (flags, extra) = hold_flags(hold);
+        let (mut command, tracked) = match (&self.hand_target, hold) {
+            (Some(h), None) => (
+                crate::robot::hand::hand_command(
+                    robot,
+                    mode,
+                    &h.world,
                     h.score,
-                )
-            });
-        }
-        state.roi = hand
-            .as_ref()
-            .and_then(|(lm, _, _)| landmarks_to_roi(lm, image.width, image.height));
-        let command = match hand {
-            Some((_, world, score)) => crate::robot::hand::hand_command(
-                robot,
-                settings.mode,
-                &world,
-                score,
-                !settings.right,
-                &mut state.governor,
-                Some(dt),
+                    !right,
+                    governor,
+                    Some(dt),
+                ),
+                h.tracked,
             ),
-            None => {
+            _ => {
                 let n = robot.model.dof();
-                let out = state.governor.step(&vec![f64::NAN; n], &vec![false; n], dt);
+                let out = governor.step(&vec![f64::NAN; n], &vec![false; n], dt);
                 let names = robot.model.joints.iter().map(|j| j.name.clone()).collect();
-                crate::robot::retarget::assemble(&robot.name, names, out, &[])
+                (
+                    crate::robot::retarget::assemble(&robot.name, names, out, flags),
+                    false,
+                )
             }
         };
+        if let Some(e) = extra {
+            command.status.push(e.to_string());
+        }
         self.engine.count_interventions(&command);
-        Ok(Some((command, tracked)))
+        Some((command, tracked))
     }
+}
 
-    /// The watchdog: when no valid input came for the hold timeout, one HOLD step (and a
-    /// `Watchdog` event the first time); `None` while input is fresh or once the robot is
-    /// at rest in the hold.
-    pub fn watchdog(&mut self, now: Instant) -> Option<Result<Step, EngineError>> {
-        let stale = now.saturating_duration_since(self.last_valid) >= self.settings.hold_timeout;
-        if !stale {
-            return None;
-        }
-        let first = !self.watchdog_holding;
-        if !first && !self.moving() {
-            return None;
-        }
-        self.watchdog_holding = true;
-        Some(self.hold(now, &[Flag::Watchdog]).map(|mut step| {
-            if first {
-                step.events.push(SessionEvent::Watchdog);
-            }
-            step
-        }))
-    }
+impl Driver for Controller {
+    type Perceiver = Perceiver;
+    type Percept = Percept;
 
-    /// One input → one governed command. An input that is refused (undecodable, invalid
-    /// keypoints) is an error and changes nothing; it does not feed the watchdog.
-    pub async fn process(
-        &mut self,
+    fn perceive(
+        mut perceiver: Perceiver,
         input: SessionInput,
-        received: Instant,
-    ) -> Result<Step, EngineError> {
-        let started = Instant::now();
-        let mut latency = StepLatency {
-            queued: ms(started.saturating_duration_since(received)),
-            ..Default::default()
-        };
-        let deadline = started + self.engine.config().request_timeout();
-        let capture_us = input.capture_us();
-        let threshold = self.engine.config().ik.threshold;
-        let mut events = Vec::new();
-        let mut tracked = false;
-        // The frame and its person, kept for the hand step.
-        let mut seen: Option<(Arc<RgbImage>, Option<crate::pose::landmarks::PoseLandmarks>)> = None;
-        let frame: Option<Frame> = match input {
-            SessionInput::Keypoints { keypoints, .. } => {
-                let request = KeypointsRequest {
-                    keypoints,
-                    bones: None,
-                    robot: None,
-                    mode: self.settings.mode,
-                    timestamp: None,
-                    previous: None,
-                };
-                Some(request.validate()?.frame)
-            }
-            SessionInput::Encoded { .. } | SessionInput::Raw { .. } => {
-                let t = Instant::now();
-                let image = match input {
-                    SessionInput::Encoded { bytes, .. } => self.engine.decode_frame(bytes).await?,
-                    SessionInput::Raw {
-                        width, height, rgb, ..
-                    } => self.engine.raw_frame(width, height, rgb)?,
-                    // Keypoints took the arm above.
-                    SessionInput::Keypoints { .. } => {
-                        return Err(EngineError::Internal {
-                            message: "keypoints input in the frame path".to_string(),
-                        })
-                    }
-                };
-                latency.decode = ms(t.elapsed());
-                let image = Arc::new(image);
-                let roi = self.roi.filter(|_| !self.settings.detect_every_frame);
-                let (person, timings, was_tracked) = self
-                    .engine
-                    .track_person(image.clone(), roi, deadline)
-                    .await?;
-                latency.detect = ms(timings.detect);
-                latency.landmarks = ms(timings.landmarks);
-                tracked = was_tracked;
-                self.roi = person
-                    .as_ref()
-                    .and_then(|p| PosePipeline::next_roi(p, image.width, image.height));
-                let present = person.is_some();
-                match (self.person_present, present) {
-                    (Some(true), false) => events.push(SessionEvent::TrackingLost),
-                    (Some(false) | None, true) => events.push(SessionEvent::TrackingFound),
-                    _ => {}
+        received: tokio::time::Instant,
+    ) -> BoxFuture<super::run::Perceived<Self>> {
+        Box::pin(async move {
+            let r = perceiver
+                .perceive(input, received.into_std())
+                .await
+                .map_err(|e| e.to_string());
+            (perceiver, r)
+        })
+    }
+
+    fn command(&mut self, slot: &Slot, percept: Option<Percept>, hold: Option<HoldKind>) -> Step {
+        let t = Instant::now();
+        let mut flags: Vec<Flag> = Vec::new();
+        let (mut capture_us, mut latency, mut tracked, mut events) =
+            (0, StepLatency::default(), false, Vec::new());
+        let mut received = None;
+        if let Some(p) = percept {
+            capture_us = p.capture_us;
+            received = Some(p.received);
+            latency = p.latency;
+            tracked = p.tracked;
+            events = p.events;
+            self.target = match p.arm {
+                Some(_) if !p.speed_ok => {
+                    flags.push(Flag::ImplausibleSpeed);
+                    None
                 }
-                self.person_present = Some(present);
-                let frame = person.as_ref().map(|p| {
-                    std::array::from_fn(|i| {
-                        Some(Observed {
-                            position: Point::from(p.world[i]),
-                            visibility: p.landmarks[i].visibility,
-                        })
-                    })
-                });
-                seen = Some((image, person));
-                frame
+                arm => arm,
+            };
+            if let Some(hand) = p.hand {
+                self.hand_target = hand;
             }
-        };
-        // A valid input arrived: the watchdog is satisfied even if nobody is in view (then
-        // the robot holds by confidence, decelerating, like any lost joint).
-        let now = Instant::now();
-        let dt_input = self
-            .last_input
-            .map(|t| now.saturating_duration_since(t).as_secs_f64());
-        self.last_input = Some(now);
-        self.last_valid = now;
-        self.watchdog_holding = false;
-
-        let t = Instant::now();
-        let joints = match frame {
-            Some(mut frame) => {
-                self.smooth(&mut frame, dt_input);
-                let t_s = now.saturating_duration_since(self.started).as_secs_f64();
-                let history = [Side::Left, Side::Right]
-                    .map(|side| self.arms[side as usize].observe(&frame, side, threshold, t_s));
-                let bones = [self.arms[0].bones(), self.arms[1].bones()];
-                Some((
-                    self.engine
-                        .fill_frame(&frame, bones, &history, deadline)
-                        .await?,
-                    frame,
-                ))
-            }
-            None => None,
-        };
-        latency.ik = ms(t.elapsed());
-
-        let t = Instant::now();
-        let robot = self.engine.robot(&self.settings.robot)?;
-        let dt = now.saturating_duration_since(self.last_step).as_secs_f64();
-        self.last_step = now;
-        let command = match (&joints, self.estop) {
-            (_, true) => hold_all(robot, &mut self.governor, Some(dt), &[Flag::EStop]),
-            (None, false) => hold_all(robot, &mut self.governor, Some(dt), &[]),
-            (Some((joints, frame)), false) => {
-                let side = match robot.config.arm {
-                    crate::robot::registry::ArmSide::Left => 0,
-                    crate::robot::registry::ArmSide::Right => 1,
-                };
-                let reference =
-                    crate::ik::fill::arm_bones(frame, threshold, self.arms[side].bones());
+        }
+        let dt = Some(slot.dt);
+        let (hold_flag, extra) = hold_flags(hold);
+        flags.extend_from_slice(hold_flag);
+        let robot = &self.robot;
+        let mut command = match (&self.target, hold) {
+            (Some(arm), None) => {
                 let inputs = Inputs {
-                    joints,
-                    previous_joints: self.previous_joints.as_deref(),
-                    dt: Some(dt),
-                    reference: &reference,
+                    joints: &arm.joints,
+                    previous_joints: None,
+                    dt,
+                    reference: &arm.reference,
                 };
                 retarget(robot, self.settings.mode, &mut self.governor, &inputs)
-                    .unwrap_or_else(|| hold_all(robot, &mut self.governor, Some(dt), &[]))
+                    .unwrap_or_else(|| hold_all(robot, &mut self.governor, dt, &flags))
             }
+            _ => hold_all(robot, &mut self.governor, dt, &flags),
         };
-        self.previous_joints = joints.map(|(j, _)| j);
+        if let Some(e) = extra {
+            command.status.push(e.to_string());
+        }
+        if self.engaging {
+            let following = hold.is_none() && self.target.is_some();
+            let limited = command.limited_by.iter().flatten().any(|i| {
+                matches!(
+                    i,
+                    Intervention::VelocityLimit | Intervention::AccelerationLimit
+                )
+            });
+            if following && !limited {
+                self.engaging = false;
+                events.push(SessionEvent::Engaged);
+            } else {
+                command.status.retain(|s| s != "ok");
+                command.status.push(shim::ENGAGING.to_string());
+            }
+        }
         self.engine.count_interventions(&command);
-        let hand = match (&seen, self.estop) {
-            (Some((image, person)), false) => {
-                self.hand_step(image, person.as_ref(), dt, deadline).await?
-            }
-            (_, estop) => {
-                let flags: &[Flag] = if estop { &[Flag::EStop] } else { &[] };
-                self.hold_hand(Some(dt), flags).map(|c| (c, false))
-            }
-        };
-        latency.retarget = ms(t.elapsed());
-        Ok(Step {
-            seq: self.next_seq(),
+        self.commanded.push(slot.execute_at_us, &command.positions);
+        let hand = self.hand_step(slot.dt, hold);
+        latency.retarget = t.elapsed().as_secs_f64() * 1e3;
+        Step {
+            seq: 0,
+            execute_at_us: 0,
             capture_us,
-            hand,
+            received,
             command,
+            hand,
             tracked,
             latency,
             events,
-        })
+        }
     }
 
-    /// One-Euro filtering of the world keypoints, per coordinate; missing joints reset
-    /// their filters.
-    fn smooth(&mut self, frame: &mut Frame, dt: Option<f64>) {
-        let Some(params) = self.settings.filter else {
-            return;
+    fn measured(&mut self, state: MeasuredState, now_us: u64) -> Result<Option<String>, String> {
+        let s = validate(&self.robot, &state, "state").map_err(|e| e.to_string())?;
+        let at = if state.time_us == 0 {
+            now_us
+        } else {
+            state.time_us
         };
-        for (o, f) in frame.iter_mut().zip(&mut self.filters) {
-            match o {
-                Some(o) => {
-                    let dt = dt.unwrap_or(0.0);
-                    let p = &mut o.position;
-                    p.x = f[0].filter(p.x as f64, dt, &params) as f32;
-                    p.y = f[1].filter(p.y as f64, dt, &params) as f32;
-                    p.z = f[2].filter(p.z as f64, dt, &params) as f32;
-                }
-                None => f.iter_mut().for_each(OneEuro::reset),
+        let limit = shim::max_tracking_error(&self.robot);
+        let diverged = self.commanded.diverged(at, &s.positions, limit);
+        self.measured = Some(Measured {
+            state: s,
+            received_us: now_us,
+        });
+        Ok(diverged.map(|(i, m, c)| {
+            format!(
+                "{}: measured {m:.3}, commanded {c:.3} (more than {limit} apart)",
+                self.robot.model.joints[i].name
+            )
+        }))
+    }
+
+    fn resume(&mut self, now_us: u64) -> Result<(), String> {
+        let age = self
+            .measured
+            .as_ref()
+            .map(|m| now_us.saturating_sub(m.received_us));
+        let limit = self.max_state_age_us;
+        match (&self.measured, age) {
+            (Some(m), Some(age)) if age <= limit => {
+                self.governor = shim::anchored(&self.robot, &m.state, self.settings.speed_scale);
+                self.commanded.anchor(now_us, &m.state.positions);
+                self.engaging = true;
+                Ok(())
             }
+            (_, age) => Err(format!(
+                "resume: needs the robot's measured state (send `state`) at most {} ms old; {}",
+                limit / 1000,
+                match age {
+                    Some(a) => format!("the last is {} ms old", a / 1000),
+                    None => "none was sent".to_string(),
+                }
+            )),
         }
     }
 }

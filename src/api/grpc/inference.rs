@@ -14,6 +14,8 @@ use crate::vision::image::FrameFormat;
 
 pub struct InferenceService {
     pub engine: Arc<Engine>,
+    /// The teleop sessions, for `StopAll`.
+    pub teleop: Arc<crate::teleop::sessions::Sessions>,
 }
 
 #[tonic::async_trait]
@@ -141,6 +143,20 @@ impl pb::inference_server::Inference for InferenceService {
                 })
                 .collect();
             Ok(Response::new(pb::ListModelsResponse { models }))
+        })
+        .await
+    }
+
+    async fn stop_all(
+        &self,
+        request: Request<pb::StopAllRequest>,
+    ) -> Result<Response<pb::StopAllResponse>, Status> {
+        observe(self.engine.metrics(), "StopAll", async {
+            let robot_ids = self
+                .teleop
+                .stop_all(&request.into_inner().reason)
+                .map_err(|e| status(&e.into()))?;
+            Ok(Response::new(pb::StopAllResponse { robot_ids }))
         })
         .await
     }

@@ -18,6 +18,7 @@ use tonic_health::ServingStatus;
 
 use crate::engine::Engine;
 use crate::metrics::Metrics;
+use crate::teleop::sessions::Sessions;
 
 /// The generated protobuf types and services.
 pub mod pb {
@@ -99,19 +100,23 @@ pub async fn health(
     (health, server)
 }
 
-/// Serves `posebridge.v1.Inference` (plus health and reflection) until `shutdown`.
+/// Serves `posebridge.v1.Inference` (plus health and reflection) until `shutdown`;
+/// `StopAll` latches the robots of `sessions`.
 pub async fn serve_inference(
     listener: TcpListener,
     engine: Arc<Engine>,
+    sessions: Arc<Sessions>,
     health: tonic_health::pb::health_server::HealthServer<
         impl tonic_health::pb::health_server::Health,
     >,
     shutdown: CancellationToken,
 ) -> Result<(), tonic::transport::Error> {
     let limit = engine.config().server.max_body_bytes;
-    let service =
-        pb::inference_server::InferenceServer::new(inference::InferenceService { engine })
-            .max_decoding_message_size(limit);
+    let service = pb::inference_server::InferenceServer::new(inference::InferenceService {
+        engine,
+        teleop: sessions,
+    })
+    .max_decoding_message_size(limit);
     builder(health)
         .add_service(service)
         .serve_with_incoming_shutdown(TcpListenerStream::new(listener), shutdown.cancelled_owned())
@@ -123,15 +128,18 @@ pub async fn serve_inference(
 pub async fn serve_teleop(
     listener: TcpListener,
     engine: Arc<Engine>,
+    sessions: Arc<Sessions>,
     health: tonic_health::pb::health_server::HealthServer<
         impl tonic_health::pb::health_server::Health,
     >,
     shutdown: CancellationToken,
 ) -> Result<(), tonic::transport::Error> {
     let limit = engine.config().server.max_body_bytes;
-    let service =
-        pb::teleop_server::TeleopServer::new(teleop::TeleopService::new(engine, shutdown.clone()))
-            .max_decoding_message_size(limit);
+    let service = pb::teleop_server::TeleopServer::new(teleop::TeleopService::new(
+        sessions,
+        shutdown.clone(),
+    ))
+    .max_decoding_message_size(limit);
     builder(health)
         .add_service(service)
         .serve_with_incoming_shutdown(TcpListenerStream::new(listener), shutdown.cancelled_owned())

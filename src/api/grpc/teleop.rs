@@ -1,69 +1,69 @@
-//! The `posebridge.v1.Teleop` bidirectional stream.
-//!
-//! Two tasks per stream. The reader takes messages off the wire at once: inputs go into a
-//! one-slot mailbox (a newer input replaces an unprocessed one, which is counted as
-//! dropped), control messages (e-stop, resume, heartbeat) into a channel. The processor
-//! runs the session: the newest input, the watchdog tick, control, and shutdown. So a
-//! stale frame is never queued, and an e-stop never waits behind frames.
+//! The `posebridge.v1.Teleop` bidirectional stream: message conversion only. The session
+//! (registry, run loop, perception, governor) is `crate::teleop`; this reads the
+//! configuration, opens the session, and then turns wire messages into the session's
+//! inputs, control messages and e-stops, and its outputs into replies.
 
-use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
-use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::sync::Arc;
 
-use tokio::sync::{mpsc, Notify};
-use tokio_stream::wrappers::ReceiverStream;
+use futures::StreamExt;
 use tokio_util::sync::CancellationToken;
-use tonic::{Request, Response, Status, Streaming};
+use tonic::{Code, Request, Response, Status, Streaming};
 
 use super::error::{invalid, status};
 use super::{convert, observe, pb};
-use crate::engine::{Engine, EngineError};
-use crate::robot::retarget::Flag;
+use crate::robot::retarget::RetargetMode;
+use crate::teleop::error::TeleopError;
 use crate::teleop::filter::OneEuroParams;
-use crate::teleop::session::{Session, SessionEvent, SessionInput, SessionRequest, Step};
+use crate::teleop::latch::StopKind;
+use crate::teleop::run::{Control, Handle, Output};
+use crate::teleop::sessions::{check_reason, Opened, Sessions};
+use crate::teleop::settings::{SessionRequest, SessionSettings};
+use crate::teleop::types::{MeasuredState, SessionEvent, SessionInput, Step};
 
 type Reply = Result<pb::TeleopReply, Status>;
 
 pub struct TeleopService {
-    engine: Arc<Engine>,
+    sessions: Arc<Sessions>,
     shutdown: CancellationToken,
-    open: Arc<AtomicUsize>,
 }
 
 impl TeleopService {
-    pub fn new(engine: Arc<Engine>, shutdown: CancellationToken) -> Self {
-        Self {
-            engine,
-            shutdown,
-            open: Arc::new(AtomicUsize::new(0)),
+    pub fn new(sessions: Arc<Sessions>, shutdown: CancellationToken) -> Self {
+        Self { sessions, shutdown }
+    }
+}
+
+/// The status for a teleop error: every variant mapped, the engine's by its own map.
+pub fn teleop_status(e: &TeleopError) -> Status {
+    let code = match e {
+        TeleopError::Engine(e) => return status(e),
+        TeleopError::Held { .. } => Code::AlreadyExists,
+        TeleopError::TooManySessions { .. } | TeleopError::TooManyRobots { .. } => {
+            Code::ResourceExhausted
         }
+        TeleopError::Busy { .. } => Code::Unavailable,
+    };
+    let mut s = Status::new(code, e.to_string());
+    if let Ok(kind) = e.kind().parse() {
+        s.metadata_mut().insert("posebridge-kind", kind);
     }
+    s
 }
 
-/// Counts a session in the gauge and against `max_sessions` for as long as it lives.
-struct SessionGuard {
-    engine: Arc<Engine>,
-    open: Arc<AtomicUsize>,
-}
-
-impl Drop for SessionGuard {
-    fn drop(&mut self) {
-        self.open.fetch_sub(1, Ordering::AcqRel);
-        self.engine.metrics().teleop_sessions.dec();
+fn state(s: pb::RobotState) -> MeasuredState {
+    MeasuredState {
+        positions: s.positions,
+        velocities: s.velocities,
+        time_us: s.time_us,
     }
-}
-
-fn micros(t: SystemTime) -> u64 {
-    t.duration_since(UNIX_EPOCH).unwrap_or_default().as_micros() as u64
-}
-
-fn now_us() -> u64 {
-    micros(SystemTime::now())
 }
 
 fn session_request(c: pb::SessionConfig) -> Result<SessionRequest, Status> {
     Ok(SessionRequest {
         robot: c.robot,
+        robot_id: c.robot_id,
+        take_over: c.take_over,
+        robot_state: c.robot_state.map(state),
         mode: convert::mode(c.mode, "config.mode")?,
         client_id: c.client_id,
         hold_timeout_ms: c.hold_timeout_ms,
@@ -82,14 +82,16 @@ fn session_request(c: pb::SessionConfig) -> Result<SessionRequest, Status> {
     })
 }
 
-fn settings_reply(session: &Session) -> pb::SessionConfig {
-    let s = session.settings();
+fn settings_reply(s: &SessionSettings) -> pb::SessionConfig {
     let f = s.filter.unwrap_or_default();
     pb::SessionConfig {
         robot: s.robot.clone(),
+        robot_id: s.robot_id.clone(),
+        take_over: s.take_over,
+        robot_state: None,
         mode: match s.mode {
-            crate::robot::retarget::RetargetMode::Joint => pb::RetargetMode::Joint,
-            crate::robot::retarget::RetargetMode::Cartesian => pb::RetargetMode::Cartesian,
+            RetargetMode::Joint => pb::RetargetMode::Joint,
+            RetargetMode::Cartesian => pb::RetargetMode::Cartesian,
         } as i32,
         client_id: s.client_id.clone(),
         hold_timeout_ms: s.hold_timeout.as_millis() as u32,
@@ -122,200 +124,154 @@ fn settings_reply(session: &Session) -> pb::SessionConfig {
 
 #[tonic::async_trait]
 impl pb::teleop_server::Teleop for TeleopService {
-    type StreamStream = ReceiverStream<Reply>;
+    type StreamStream = futures::stream::BoxStream<'static, Reply>;
 
     async fn stream(
         &self,
         request: Request<Streaming<pb::TeleopRequest>>,
     ) -> Result<Response<Self::StreamStream>, Status> {
-        observe(self.engine.metrics(), "Teleop.Stream", self.open(request)).await
+        let metrics = self.sessions.metrics();
+        observe(&metrics, "Teleop.Stream", self.open(request)).await
     }
 }
 
 impl TeleopService {
-    /// Reads and checks the configuration, then starts the session's tasks.
+    /// Reads and checks the configuration, then starts the session and its reader.
     async fn open(
         &self,
         request: Request<Streaming<pb::TeleopRequest>>,
-    ) -> Result<Response<ReceiverStream<Reply>>, Status> {
-        if !self.engine.is_ready() {
-            return Err(status(&EngineError::NotReady));
-        }
-        let bounds = self.engine.config().teleop.clone();
+    ) -> Result<Response<futures::stream::BoxStream<'static, Reply>>, Status> {
+        let config_timeout = self.sessions.config_timeout();
         let mut inbound = request.into_inner();
-        let first = tokio::time::timeout(
-            Duration::from_millis(bounds.config_timeout_ms),
-            inbound.message(),
-        )
-        .await
-        .map_err(|_| {
-            invalid(
-                "config",
-                format!(
-                    "no SessionConfig within {} ms of opening the stream",
-                    bounds.config_timeout_ms
-                ),
-            )
-        })??
-        .ok_or_else(|| invalid("config", "the stream closed before its SessionConfig"))?;
+        let first = tokio::time::timeout(config_timeout, inbound.message())
+            .await
+            .map_err(|_| {
+                invalid(
+                    "config",
+                    format!(
+                        "no SessionConfig within {} ms of opening the stream",
+                        config_timeout.as_millis()
+                    ),
+                )
+            })??
+            .ok_or_else(|| invalid("config", "the stream closed before its SessionConfig"))?;
         let Some(pb::teleop_request::Msg::Config(config)) = first.msg else {
             return Err(invalid(
                 "config",
                 "the first message must be a SessionConfig",
             ));
         };
-        let settings = session_request(config)?
-            .settings(&bounds)
-            .map_err(|e| status(&EngineError::InvalidInput(e)))?;
-        let session = Session::new(self.engine.clone(), settings).map_err(|e| status(&e))?;
-        let open = self.open.fetch_add(1, Ordering::AcqRel);
-        self.engine.metrics().teleop_sessions.inc();
-        let guard = SessionGuard {
-            engine: self.engine.clone(),
-            open: self.open.clone(),
-        };
-        if open >= bounds.max_sessions {
-            return Err(status(&EngineError::InFlightFull {
-                limit: bounds.max_sessions,
-            }));
-        }
-        let (tx, rx) = mpsc::channel(64);
+        let request = session_request(config)?;
+        let opened: Opened<Status> = self
+            .sessions
+            .open(request, self.shutdown.clone())
+            .await
+            .map_err(|e| teleop_status(&e))?;
         let started = pb::TeleopReply {
             msg: Some(pb::teleop_reply::Msg::Started(pb::SessionStarted {
-                session_id: format!("{:016x}", rand_id()),
-                robot: session.settings().robot.clone(),
-                joint_names: session.joint_names(),
-                config: Some(settings_reply(&session)),
+                session_id: opened.session_id.clone(),
+                robot: opened.settings.robot.clone(),
+                joint_names: opened.joint_names.clone(),
+                config: Some(settings_reply(&opened.settings)),
+                estopped: opened.estopped,
+                period_us: opened.period.as_micros() as u64,
             })),
         };
-        tx.try_send(Ok(started)).expect("a new channel has room");
-        tracing::info!(
-            robot = %session.settings().robot,
-            client_id = %session.settings().client_id,
-            "teleop session started"
-        );
-        let tick = Duration::from_millis(bounds.tick_ms);
-        tokio::spawn(run(
-            session,
-            inbound,
-            tx,
-            self.shutdown.clone(),
-            tick,
-            guard,
-        ));
-        Ok(Response::new(ReceiverStream::new(rx)))
+        let metrics = self.sessions.metrics();
+        tokio::spawn(read(inbound, opened.handle, metrics.clone()));
+        let replies = tokio_stream::wrappers::ReceiverStream::new(opened.outputs)
+            .map(move |o| reply(o, &metrics));
+        Ok(Response::new(
+            futures::stream::once(async move { Ok(started) })
+                .chain(replies)
+                .boxed(),
+        ))
     }
 }
 
-/// A random-enough session id (no extra dependency: time and address entropy).
-fn rand_id() -> u64 {
-    let t = now_us();
-    let a = &t as *const u64 as u64;
-    t.wrapping_mul(6364136223846793005) ^ a.rotate_left(17)
-}
-
-/// The newest unprocessed input.
-#[derive(Default)]
-struct Mailbox {
-    slot: Mutex<Option<(SessionInput, Instant)>>,
-    notify: Notify,
-    dropped: AtomicU64,
-}
-
-impl Mailbox {
-    /// Puts `input` in the slot, replacing (and counting) an unprocessed one.
-    fn put(&self, input: SessionInput, engine: &Engine) {
-        let kind = input.kind();
-        let old = self
-            .slot
-            .lock()
-            .expect("mailbox lock")
-            .replace((input, Instant::now()));
-        if old.is_some() {
-            self.dropped.fetch_add(1, Ordering::Relaxed);
-            engine
-                .metrics()
-                .teleop_dropped
-                .with_label_values(&[kind])
-                .inc();
-        }
-        self.notify.notify_one();
-    }
-
-    fn take(&self) -> Option<(SessionInput, Instant)> {
-        self.slot.lock().expect("mailbox lock").take()
-    }
-}
-
-enum Control {
-    EStop(String),
-    Resume,
-    Heartbeat(u64),
-    Rejected(String),
-    /// The client closed its side (or the wire failed with this status).
-    Closed(Option<Status>),
-}
-
-/// Takes messages off the wire as they come.
+/// Takes messages off the wire as they come: inputs into the mailbox, e-stops straight
+/// into the robot's latch, the rest onto the bounded control channel. Ends when the
+/// client does, or when the session is gone.
 async fn read(
     mut inbound: Streaming<pb::TeleopRequest>,
-    mailbox: Arc<Mailbox>,
-    control: mpsc::UnboundedSender<Control>,
-    engine: Arc<Engine>,
+    handle: Handle<Status>,
+    metrics: Arc<crate::metrics::Metrics>,
 ) {
     use pb::teleop_request::Msg;
     let end = loop {
-        let message = match inbound.message().await {
+        let message = tokio::select! {
+            m = inbound.message() => m,
+            // The session ended (its receiver is gone): stop reading.
+            _ = handle.control.closed() => return,
+        };
+        let message = match message {
             Ok(Some(m)) => m,
             Ok(None) => break None,
             Err(s) => break Some(s),
         };
-        let c = match message.msg {
+        let input = match message.msg {
             Some(Msg::Frame(f)) => match f.image.and_then(|i| i.data) {
-                Some(pb::image::Data::Encoded(bytes)) => {
-                    let input = SessionInput::Encoded {
-                        bytes: bytes.into(),
-                        capture_us: f.capture_time_us,
-                    };
-                    mailbox.put(input, &engine);
-                    continue;
-                }
-                Some(pb::image::Data::Raw(raw)) => {
-                    let input = SessionInput::Raw {
-                        width: raw.width,
-                        height: raw.height,
-                        rgb: raw.rgb,
-                        capture_us: f.capture_time_us,
-                    };
-                    mailbox.put(input, &engine);
-                    continue;
-                }
-                None => Control::Rejected("frame.image: a frame needs an image".to_string()),
+                Some(pb::image::Data::Encoded(bytes)) => Ok(SessionInput::Encoded {
+                    bytes: bytes.into(),
+                    capture_us: f.capture_time_us,
+                }),
+                Some(pb::image::Data::Raw(raw)) => Ok(SessionInput::Raw {
+                    width: raw.width,
+                    height: raw.height,
+                    rgb: raw.rgb,
+                    capture_us: f.capture_time_us,
+                }),
+                None => Err(Control::Rejected(
+                    "frame.image: a frame needs an image".to_string(),
+                )),
             },
-            Some(Msg::Keypoints(k)) => {
-                let input = SessionInput::Keypoints {
-                    keypoints: convert::keypoints_in(k.keypoints),
-                    capture_us: k.capture_time_us,
+            Some(Msg::Keypoints(k)) => Ok(SessionInput::Keypoints {
+                keypoints: convert::keypoints_in(k.keypoints),
+                capture_us: k.capture_time_us,
+            }),
+            Some(Msg::Estop(e)) => {
+                // A stop is never refused: one with an oversized reason latches without it
+                // and the client is told.
+                let checked = check_reason("estop.reason", &e.reason);
+                let reason = if checked.is_ok() {
+                    e.reason
+                } else {
+                    String::new()
                 };
-                mailbox.put(input, &engine);
-                continue;
+                handle.latch.set(StopKind::EStop, reason);
+                match checked {
+                    Ok(()) => continue,
+                    Err(i) => Err(Control::Rejected(format!(
+                        "{i}; the e-stop was latched without it"
+                    ))),
+                }
             }
-            Some(Msg::Heartbeat(h)) => Control::Heartbeat(h.client_time_us),
-            Some(Msg::Estop(e)) => Control::EStop(e.reason),
-            Some(Msg::Resume(_)) => Control::Resume,
-            Some(Msg::Config(_)) => {
-                Control::Rejected("config: a session is configured once, first".to_string())
-            }
-            None => Control::Rejected("msg: empty message".to_string()),
+            Some(Msg::Heartbeat(h)) => Err(Control::Heartbeat(h.client_time_us)),
+            Some(Msg::Resume(_)) => Err(Control::Resume),
+            Some(Msg::State(s)) => Err(Control::State(state(s))),
+            Some(Msg::Config(_)) => Err(Control::Rejected(
+                "config: a session is configured once, first".to_string(),
+            )),
+            None => Err(Control::Rejected("msg: empty message".to_string())),
         };
-        if control.send(c).is_err() {
-            return;
+        match input {
+            Ok(input) => {
+                let kind = input.kind();
+                if handle.mailbox.put(input) {
+                    metrics.teleop_dropped.with_label_values(&[kind]).inc();
+                }
+            }
+            Err(c) => {
+                if handle.control.send(c).await.is_err() {
+                    return;
+                }
+            }
         }
     };
-    let _ = control.send(Control::Closed(end));
+    let _ = handle.control.send(Control::Closed(end)).await;
 }
 
-fn event(e: &SessionEvent) -> pb::TeleopReply {
+fn event(e: &SessionEvent, time_us: u64) -> pb::TeleopReply {
     use pb::session_event::Kind;
     let (kind, detail) = match e {
         SessionEvent::TrackingLost => (Kind::TrackingLost, String::new()),
@@ -325,49 +281,42 @@ fn event(e: &SessionEvent) -> pb::TeleopReply {
         SessionEvent::Resumed => (Kind::Resumed, String::new()),
         SessionEvent::Shutdown => (Kind::Shutdown, "server shutting down".to_string()),
         SessionEvent::InputRejected { message } => (Kind::InputRejected, message.clone()),
+        SessionEvent::TakenOver { by } => (Kind::TakenOver, format!("taken over by client {by:?}")),
+        SessionEvent::TrackingError { detail } => (Kind::TrackingError, detail.clone()),
+        SessionEvent::IdleTimeout => (
+            Kind::IdleTimeout,
+            "no valid input; session ended".to_string(),
+        ),
+        SessionEvent::Engaged => (Kind::Engaged, String::new()),
     };
     pb::TeleopReply {
         msg: Some(pb::teleop_reply::Msg::Event(pb::SessionEvent {
             kind: kind as i32,
             detail,
-            time_us: now_us(),
+            time_us,
         })),
     }
 }
 
-/// Sends one step: its events, then its command. Returns false once the client is gone.
-async fn send_step(
-    tx: &mpsc::Sender<Reply>,
-    engine: &Engine,
-    step: Step,
-    received: Option<Instant>,
-    dropped: u64,
-) -> bool {
-    for e in &step.events {
-        engine
-            .metrics()
-            .teleop_events
-            .with_label_values(&[e.kind()])
-            .inc();
-        if tx.send(Ok(event(e))).await.is_err() {
-            return false;
-        }
-    }
-    let sent = SystemTime::now();
-    let total = received.map(|r| r.elapsed()).unwrap_or_default();
-    if received.is_some() {
-        engine
-            .metrics()
+fn command(step: Step, dropped: u64, metrics: &crate::metrics::Metrics) -> pb::JointCommand {
+    let sent = crate::teleop::run::now_us();
+    let total = step.received.map(|r| r.elapsed()).unwrap_or_default();
+    if step.received.is_some() {
+        metrics
             .teleop_latency
             .with_label_values(&[if step.tracked { "true" } else { "false" }])
             .observe(total.as_secs_f64());
     }
     let l = step.latency;
-    let command = pb::JointCommand {
+    pb::JointCommand {
         seq: step.seq,
         capture_time_us: step.capture_us,
-        received_time_us: received.map(|_| micros(sent - total)).unwrap_or(0),
-        sent_time_us: micros(sent),
+        received_time_us: step
+            .received
+            .map(|_| sent.saturating_sub(total.as_micros() as u64))
+            .unwrap_or(0),
+        sent_time_us: sent,
+        execute_at_us: step.execute_at_us,
         positions: step.command.positions,
         velocities: step.command.velocities,
         status: step.command.status,
@@ -384,222 +333,23 @@ async fn send_step(
         dropped_inputs: dropped,
         hand_tracked: step.hand.as_ref().is_some_and(|h| h.1),
         hand: step.hand.as_ref().map(|h| convert::command(&h.0)),
-    };
-    tx.send(Ok(pb::TeleopReply {
-        msg: Some(pb::teleop_reply::Msg::Command(command)),
-    }))
-    .await
-    .is_ok()
-}
-
-/// A hold step with `flags` and `events`, or the error as a rejected-input event.
-fn hold(session: &mut Session, flags: &[Flag], events: Vec<SessionEvent>) -> Option<Step> {
-    match session.hold(Instant::now(), flags) {
-        Ok(mut step) => {
-            step.events.splice(0..0, events);
-            Some(step)
-        }
-        Err(e) => {
-            tracing::error!(error = %e, "teleop hold failed");
-            None
-        }
     }
 }
 
-/// What the processor does next.
-enum Flow {
-    Send(Box<Step>, Option<Instant>),
-    Continue,
-    Stop,
-}
-
-/// A session's processor and where its replies go.
-struct Processor {
-    session: Session,
-    tx: mpsc::Sender<Reply>,
-    engine: Arc<Engine>,
-    mailbox: Arc<Mailbox>,
-    /// With `max_rate_hz`: no input is processed before this.
-    next_allowed: Option<Instant>,
-}
-
-impl Processor {
-    fn dropped(&self) -> u64 {
-        self.mailbox.dropped.load(Ordering::Relaxed)
-    }
-
-    /// Sends a bare event; false once the client is gone.
-    async fn send_event(&self, e: SessionEvent) -> bool {
-        self.engine
-            .metrics()
-            .teleop_events
-            .with_label_values(&[e.kind()])
-            .inc();
-        self.tx.send(Ok(event(&e))).await.is_ok()
-    }
-
-    fn estop(&mut self, reason: String) -> Flow {
-        let events = if self.session.estop() {
-            vec![SessionEvent::EStop { reason }]
-        } else {
-            Vec::new()
-        };
-        match hold(&mut self.session, &[Flag::EStop], events) {
-            Some(step) => Flow::Send(Box::new(step), None),
-            None => Flow::Continue,
-        }
-    }
-
-    async fn control(&mut self, c: Option<Control>) -> Flow {
-        let alive = match c {
-            None | Some(Control::Closed(None)) => false,
-            Some(Control::Closed(Some(status))) => {
-                let _ = self.tx.send(Err(status)).await;
-                false
-            }
-            Some(Control::EStop(reason)) => return self.estop(reason),
-            Some(Control::Resume) => {
-                !self.session.resume() || self.send_event(SessionEvent::Resumed).await
-            }
-            Some(Control::Heartbeat(client_time_us)) => {
-                let ack = pb::TeleopReply {
-                    msg: Some(pb::teleop_reply::Msg::Heartbeat(pb::HeartbeatAck {
-                        client_time_us,
-                        server_time_us: now_us(),
-                    })),
-                };
-                self.tx.send(Ok(ack)).await.is_ok()
-            }
-            Some(Control::Rejected(message)) => {
-                self.send_event(SessionEvent::InputRejected { message })
-                    .await
-            }
-        };
-        if alive {
-            Flow::Continue
-        } else {
-            Flow::Stop
-        }
-    }
-
-    async fn input(&mut self) -> Flow {
-        let Some((input, received)) = self.mailbox.take() else {
-            return Flow::Continue;
-        };
-        if let Some(interval) = self.session.settings().min_interval {
-            self.next_allowed = Some(Instant::now() + interval);
-        }
-        match self.session.process(input, received).await {
-            Ok(step) => Flow::Send(Box::new(step), Some(received)),
-            Err(e) => {
-                let message = e.to_string();
-                if self
-                    .send_event(SessionEvent::InputRejected { message })
-                    .await
-                {
-                    Flow::Continue
-                } else {
-                    Flow::Stop
-                }
-            }
-        }
-    }
-
-    fn tick(&mut self) -> Flow {
-        let step = if self.session.is_estopped() && self.session.moving() {
-            hold(&mut self.session, &[Flag::EStop], Vec::new())
-        } else {
-            match self.session.watchdog(Instant::now()) {
-                Some(Ok(step)) => Some(step),
-                Some(Err(e)) => {
-                    tracing::error!(error = %e, "teleop watchdog hold failed");
-                    None
-                }
-                None => None,
-            }
-        };
-        step.map_or(Flow::Continue, |s| Flow::Send(Box::new(s), None))
-    }
-}
-
-/// The session's processor: runs until the client leaves or the server shuts down.
-async fn run(
-    session: Session,
-    inbound: Streaming<pb::TeleopRequest>,
-    tx: mpsc::Sender<Reply>,
-    shutdown: CancellationToken,
-    tick: Duration,
-    guard: SessionGuard,
-) {
-    let engine = guard.engine.clone();
-    let mailbox = Arc::new(Mailbox::default());
-    let (control_tx, mut control) = mpsc::unbounded_channel();
-    let reader = tokio::spawn(read(inbound, mailbox.clone(), control_tx, engine.clone()));
-    let mut ticks = tokio::time::interval(tick);
-    ticks.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-    let mut p = Processor {
-        session,
-        tx,
-        engine,
-        mailbox,
-        next_allowed: None,
-    };
-    // A control message read after an input's processing, handled before anything else.
-    let mut pending: Option<Control> = None;
-    loop {
-        let flow = if let Some(c) = pending.take() {
-            p.control(Some(c)).await
-        } else {
-            // Rate-limited: an input waiting for its turn is taken when the turn comes (a
-            // newer one may replace it meanwhile).
-            let throttle = p
-                .next_allowed
-                .filter(|t| *t > Instant::now())
-                .map(tokio::time::Instant::from_std);
-            tokio::select! {
-                biased;
-                _ = shutdown.cancelled() => {
-                    // The final HOLD: decelerate from wherever the robot is.
-                    if let Some(step) = hold(&mut p.session, &[], vec![SessionEvent::Shutdown]) {
-                        send_step(&p.tx, &p.engine, step, None, p.dropped()).await;
-                    }
-                    break;
-                }
-                _ = p.tx.closed() => break,
-                c = control.recv() => p.control(c).await,
-                _ = p.mailbox.notify.notified(), if throttle.is_none() => p.input().await,
-                _ = tokio::time::sleep_until(throttle.unwrap_or_else(tokio::time::Instant::now)),
-                    if throttle.is_some() => p.input().await,
-                _ = ticks.tick() => p.tick(),
-            }
-        };
-        let (step, received) = match flow {
-            Flow::Send(step, received) => (*step, received),
-            Flow::Continue => continue,
-            Flow::Stop => break,
-        };
-        // An e-stop that arrived while this input was processed wins over its command.
-        let step = match control.try_recv() {
-            Ok(Control::EStop(reason)) => match p.estop(reason) {
-                Flow::Send(hold, _) => *hold,
-                Flow::Continue | Flow::Stop => continue,
-            },
-            Ok(other) => {
-                pending = Some(other);
-                step
-            }
-            Err(_) => step,
-        };
-        if !send_step(&p.tx, &p.engine, step, received, p.dropped()).await {
-            break;
-        }
-    }
-    reader.abort();
-    tracing::info!(
-        robot = %p.session.settings().robot,
-        client_id = %p.session.settings().client_id,
-        dropped = p.dropped(),
-        "teleop session ended"
-    );
-    drop(guard);
+fn reply(o: Output<Status>, metrics: &crate::metrics::Metrics) -> Reply {
+    use pb::teleop_reply::Msg;
+    Ok(pb::TeleopReply {
+        msg: Some(match o {
+            Output::Step { step, dropped } => Msg::Command(command(*step, dropped, metrics)),
+            Output::Event { event: e, time_us } => return Ok(event(&e, time_us)),
+            Output::Heartbeat {
+                client_time_us,
+                server_time_us,
+            } => Msg::Heartbeat(pb::HeartbeatAck {
+                client_time_us,
+                server_time_us,
+            }),
+            Output::Failed(status) => return Err(status),
+        }),
+    })
 }
