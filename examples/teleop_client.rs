@@ -1,6 +1,9 @@
 //! A robot-controller client for the teleop stream: streams a folder of frames (or
 //! generated ones: a fixture panned across the view) at a fixed rate on one or more
-//! streams, and prints each command and its latency, then p50/p99 per stream.
+//! streams, and prints each command and its latency, then p50/p99 per stream. It plays
+//! the robot's controller too: a simulated robot that starts at home (from ListRobots)
+//! and executes every command at its `execute_at_us`, reporting that as its measured
+//! state. Each stream drives its own robot (`robot_id` `<robot>-<k>`).
 //!
 //! ```sh
 //! cargo run --release --example teleop_client -- --addr http://127.0.0.1:50052 --robot so101
@@ -23,6 +26,9 @@ struct Args {
     /// The teleop endpoint.
     #[arg(long, default_value = "http://127.0.0.1:50052")]
     addr: String,
+    /// The unary endpoint (ListRobots: the robot's home, where the simulated robot starts).
+    #[arg(long, default_value = "http://127.0.0.1:50051")]
+    inference: String,
     #[arg(long, default_value = "so101")]
     robot: String,
     /// A folder of JPEG/PNG frames, sent in name order (looped); generated frames if unset.
@@ -144,10 +150,27 @@ async fn run_stream(k: usize, args: Args, frames: Vec<pb::Image>) -> anyhow::Res
         .await?
         .max_decoding_message_size(64 << 20)
         .max_encoding_message_size(64 << 20);
+    let mut unary = pb::inference_client::InferenceClient::connect(args.inference.clone()).await?;
+    let robots = unary
+        .list_robots(pb::ListRobotsRequest {})
+        .await?
+        .into_inner();
+    let robot = robots
+        .robots
+        .iter()
+        .find(|r| r.name == args.robot)
+        .ok_or_else(|| anyhow::anyhow!("no robot {} on the server", args.robot))?;
+    let home = pb::RobotState {
+        positions: robot.joints.iter().map(|j| j.home).collect(),
+        velocities: vec![0.0; robot.joints.len()],
+        time_us: 0,
+    };
     let (tx, rx) = mpsc::channel(8);
     tx.send(pb::TeleopRequest {
         msg: Some(Msg::Config(pb::SessionConfig {
             robot: args.robot.clone(),
+            robot_id: format!("{}-{k}", args.robot),
+            robot_state: Some(home),
             client_id: format!("teleop_client/{k}"),
             detect_every_frame: args.detect_every_frame,
             hand_robot: args.hand_robot.clone(),
@@ -159,6 +182,7 @@ async fn run_stream(k: usize, args: Args, frames: Vec<pb::Image>) -> anyhow::Res
     let epoch = Instant::now();
     let n = (args.seconds * args.fps).round() as usize;
     let period = Duration::from_secs_f64(1.0 / args.fps);
+    let controller = tx.clone();
     let sender = tokio::spawn(async move {
         let mut ticks = tokio::time::interval(period);
         for i in 0..n {
@@ -183,6 +207,17 @@ async fn run_stream(k: usize, args: Args, frames: Vec<pb::Image>) -> anyhow::Res
     let mut server = Vec::new();
     let (mut tracked, mut dropped) = (0, 0);
     while let Some(reply) = replies.message().await? {
+        // The simulated robot executes every command exactly, at its execution time, and
+        // reports that state (best effort: a full channel skips a report).
+        if let Some(Reply::Command(c)) = &reply.msg {
+            let _ = controller.try_send(pb::TeleopRequest {
+                msg: Some(Msg::State(pb::RobotState {
+                    positions: c.positions.clone(),
+                    velocities: c.velocities.clone(),
+                    time_us: c.execute_at_us,
+                })),
+            });
+        }
         match reply.msg {
             Some(Reply::Command(c)) if c.capture_time_us > 0 => {
                 let now = epoch.elapsed().as_micros() as u64;

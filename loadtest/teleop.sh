@@ -23,7 +23,7 @@ for streams in 1 2 4; do
   for mode in tracking detect; do
     flag=""; [ "$mode" = detect ] && flag="--detect-every-frame"
     # shellcheck disable=SC2086
-    $client --addr http://127.0.0.1:18284 --streams "$streams" --fps 30 --seconds "$secs" \
+    $client --addr http://127.0.0.1:18284 --inference http://127.0.0.1:18283 --streams "$streams" --fps 30 --seconds "$secs" \
       --quiet --json $flag > "$out/$streams-$mode.json"
     python3 - "$out/$streams-$mode.json" "$streams" "$mode" <<'PY'
 import json, sys

@@ -46,9 +46,10 @@ impl Schedule {
         self.start + self.period * (self.last + 1) as u32
     }
 
-    /// The slot of a command sent at `now`: the period boundary nearest `now`, after the
-    /// last slot taken. A late wake-up (less than half a period) keeps its slot; a loop
-    /// that fell behind skips slots, and the governor gets the longer interval.
+    /// The slot of a command sent at `now`: the next one after the last slot taken, as
+    /// long as it still executes at least half a period after `now`. So a late wake-up
+    /// (up to the execution delay less half a period) keeps its slot, and a loop that fell
+    /// further behind skips slots: the governor gets the longer interval.
     ///
     /// ```
     /// use std::time::Duration;
@@ -61,15 +62,18 @@ impl Schedule {
     /// assert_eq!((a.index, a.dt, a.execute_at_us), (1, 0.01, 1_030_000));
     /// let b = s.take(t0 + ms(12)); // early: the next slot, never a second command in one
     /// assert_eq!(b.index, 2);
-    /// let c = s.take(t0 + ms(52)); // fell behind: slots 3 and 4 are skipped
+    /// let late = s.take(t0 + ms(44)); // 14 ms late: slot 3 still executes 6 ms ahead
+    /// assert_eq!(late.index, 3);
+    /// let c = s.take(t0 + ms(60)); // 20 ms late: slot 4 would execute now; skipped
     /// assert_eq!(c.index, 5);
-    /// assert!((c.dt - 0.03).abs() < 1e-12);
+    /// assert!((c.dt - 0.02).abs() < 1e-12);
+    /// assert!(c.execute_at_us >= 1_000_000 + 60_000 + 5_000);
     /// ```
     pub fn take(&mut self, now: Instant) -> Slot {
         let elapsed = now.saturating_duration_since(self.start).as_secs_f64();
         let period = self.period.as_secs_f64();
-        let nearest = (elapsed / period).round() as u64;
-        let index = nearest.max(self.last + 1);
+        let earliest = (elapsed + period / 2.0 - self.delay.as_secs_f64()) / period;
+        let index = (earliest.ceil().max(0.0) as u64).max(self.last + 1);
         let dt = (index - self.last) as f64 * period;
         self.last = index;
         let at = self.period.as_micros() as u64 * index + self.delay.as_micros() as u64;

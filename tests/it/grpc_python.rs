@@ -33,7 +33,7 @@ async fn a_grpcio_client_generated_from_the_proto_works() {
     );
     let summary: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
     assert_eq!(
-        summary["stream"]["seqs"],
+        summary["stream"]["inputs"],
         serde_json::json!([1, 2, 3, 4, 5])
     );
 }

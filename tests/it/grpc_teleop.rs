@@ -1,7 +1,9 @@
 //! The teleop stream over a real socket: configuration, one command per input in `seq`
-//! order, ROI tracking, the newest-input policy under a flood, the watchdog, the e-stop
-//! latch, refused inputs, disconnect cleanup, the final HOLD on shutdown, and the
-//! sequence model filling an occluded elbow from the stream's history.
+//! order, ROI tracking, the newest-input policy under a flood, the watchdog holding at the
+//! steady rate, the e-stop latch, refused inputs, disconnect cleanup, the final HOLD on
+//! shutdown, and the sequence model filling an occluded elbow from the stream's history.
+//! The robot-session tests (measured state, reconnect, one controller, stop-all, the sent
+//! stream's limits) are in `grpc_teleop_robots.rs` and share these helpers.
 
 use crate::common;
 
@@ -15,30 +17,52 @@ use tokio::sync::mpsc;
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Code, Streaming};
 
-fn right_arm(wrist_x: f32) -> Vec<pb::Keypoint3> {
+pub fn right_arm(wrist_x: f32) -> Vec<pb::Keypoint3> {
     common::pb_right_arm(wrist_x)
 }
 
-fn config(robot: &str) -> pb::TeleopRequest {
+/// The robot's definition, as the server loads it.
+pub fn robot(name: &str) -> posebridge::robot::registry::Robot {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("robots");
+    posebridge::robot::registry::Robot::load(&dir, name).unwrap()
+}
+
+/// A measured state: the robot at home, at rest.
+pub fn at_home(name: &str) -> pb::RobotState {
+    let r = robot(name);
+    pb::RobotState {
+        velocities: vec![0.0; r.config.home.len()],
+        positions: r.config.home,
+        time_us: 0,
+    }
+}
+
+/// A session for `robot` whose controller reports the robot at home.
+pub fn config(robot: &str) -> pb::TeleopRequest {
+    config_as(robot, "test", at_home(robot))
+}
+
+pub fn config_as(robot: &str, client_id: &str, state: pb::RobotState) -> pb::TeleopRequest {
     pb::TeleopRequest {
         msg: Some(Msg::Config(pb::SessionConfig {
             robot: robot.to_string(),
-            client_id: "test".into(),
+            client_id: client_id.into(),
+            robot_state: Some(state),
             ..Default::default()
         })),
     }
 }
 
 /// A session whose watchdog (1 s, the server's maximum) stays quiet while a slow (debug)
-/// build processes frames, so every reply is the input's own command.
-fn patient(mut c: pb::TeleopRequest) -> pb::TeleopRequest {
+/// build processes frames, so every input's command follows the input.
+pub fn patient(mut c: pb::TeleopRequest) -> pb::TeleopRequest {
     if let Some(Msg::Config(c)) = &mut c.msg {
         c.hold_timeout_ms = 1000;
     }
     c
 }
 
-fn keypoints(wrist_x: f32, capture_time_us: u64) -> pb::TeleopRequest {
+pub fn keypoints(wrist_x: f32, capture_time_us: u64) -> pb::TeleopRequest {
     pb::TeleopRequest {
         msg: Some(Msg::Keypoints(pb::KeypointsInput {
             keypoints: right_arm(wrist_x),
@@ -47,7 +71,7 @@ fn keypoints(wrist_x: f32, capture_time_us: u64) -> pb::TeleopRequest {
     }
 }
 
-fn frame(bytes: Vec<u8>, capture_time_us: u64) -> pb::TeleopRequest {
+pub fn frame(bytes: Vec<u8>, capture_time_us: u64) -> pb::TeleopRequest {
     pb::TeleopRequest {
         msg: Some(Msg::Frame(pb::FrameInput {
             image: Some(pb::Image {
@@ -58,17 +82,17 @@ fn frame(bytes: Vec<u8>, capture_time_us: u64) -> pb::TeleopRequest {
     }
 }
 
-struct Stream {
-    tx: mpsc::Sender<pb::TeleopRequest>,
-    rx: Streaming<pb::TeleopReply>,
+pub struct Stream {
+    pub tx: mpsc::Sender<pb::TeleopRequest>,
+    pub rx: Streaming<pb::TeleopReply>,
 }
 
 impl Stream {
-    async fn send(&self, m: pb::TeleopRequest) {
+    pub async fn send(&self, m: pb::TeleopRequest) {
         self.tx.send(m).await.unwrap();
     }
 
-    async fn next(&mut self) -> Reply {
+    pub async fn next(&mut self) -> Reply {
         tokio::time::timeout(Duration::from_secs(10), self.rx.message())
             .await
             .expect("a reply within 10 s")
@@ -79,7 +103,7 @@ impl Stream {
     }
 
     /// The detail of the next INPUT_REJECTED event.
-    async fn rejection(&mut self) -> String {
+    pub async fn rejection(&mut self) -> String {
         loop {
             if let Reply::Event(e) = self.next().await {
                 if e.kind == pb::session_event::Kind::InputRejected as i32 {
@@ -89,8 +113,21 @@ impl Stream {
         }
     }
 
-    /// The next command, skipping events (returned too).
-    async fn command(&mut self) -> (pb::JointCommand, Vec<pb::SessionEvent>) {
+    /// The next command made from an input (commands between inputs skipped), with the
+    /// events before it.
+    pub async fn command(&mut self) -> (pb::JointCommand, Vec<pb::SessionEvent>) {
+        let mut events = Vec::new();
+        loop {
+            let (c, e) = self.any_command().await;
+            events.extend(e);
+            if c.capture_time_us != 0 {
+                return (c, events);
+            }
+        }
+    }
+
+    /// The next command of any kind, with the events before it.
+    pub async fn any_command(&mut self) -> (pb::JointCommand, Vec<pb::SessionEvent>) {
         let mut events = Vec::new();
         loop {
             match self.next().await {
@@ -100,9 +137,32 @@ impl Stream {
             }
         }
     }
+
+    /// Commands until one has `status`, with every event on the way.
+    pub async fn until(&mut self, status: &str) -> (pb::JointCommand, Vec<pb::SessionEvent>) {
+        let mut events = Vec::new();
+        loop {
+            let (c, e) = self.any_command().await;
+            events.extend(e);
+            if has(&c, status) {
+                return (c, events);
+            }
+        }
+    }
+
+    /// Events until one of `kind`, which is returned.
+    pub async fn event(&mut self, kind: pb::session_event::Kind) -> pb::SessionEvent {
+        loop {
+            if let Reply::Event(e) = self.next().await {
+                if e.kind == kind as i32 {
+                    return e;
+                }
+            }
+        }
+    }
 }
 
-async fn open(
+pub async fn open(
     server: &common::FullServer,
     first: pb::TeleopRequest,
 ) -> Result<Stream, tonic::Status> {
@@ -113,7 +173,7 @@ async fn open(
     Ok(Stream { tx, rx })
 }
 
-async fn started(server: &common::FullServer, robot: &str) -> Stream {
+pub async fn started(server: &common::FullServer, robot: &str) -> Stream {
     let mut s = open(server, config(robot)).await.unwrap();
     let Reply::Started(st) = s.next().await else {
         panic!("the first reply is SessionStarted")
@@ -123,7 +183,7 @@ async fn started(server: &common::FullServer, robot: &str) -> Stream {
     s
 }
 
-async fn started_patient(server: &common::FullServer, robot: &str) -> Stream {
+pub async fn started_patient(server: &common::FullServer, robot: &str) -> Stream {
     let mut s = open(server, patient(config(robot))).await.unwrap();
     let Reply::Started(st) = s.next().await else {
         panic!("the first reply is SessionStarted")
@@ -132,7 +192,7 @@ async fn started_patient(server: &common::FullServer, robot: &str) -> Stream {
     s
 }
 
-fn has(c: &pb::JointCommand, status: &str) -> bool {
+pub fn has(c: &pb::JointCommand, status: &str) -> bool {
     c.status.iter().any(|s| s == status)
 }
 
@@ -160,7 +220,7 @@ async fn frames_get_one_command_each_in_seq_order_and_the_roi_is_tracked() {
         seqs.push(c.seq);
         tracked.push(c.tracked);
     }
-    assert_eq!(seqs, [1, 2, 3, 4, 5]);
+    assert!(seqs.windows(2).all(|w| w[0] < w[1]), "{seqs:?}");
     assert_eq!(
         tracked,
         [false, true, true, true, true],
@@ -186,7 +246,10 @@ async fn a_flood_processes_the_newest_input_and_drops_the_rest() {
             c.capture_time_us > last,
             "never an older frame after a newer one"
         );
-        assert_eq!(c.seq, seq + 1, "seq increases by one");
+        assert!(
+            c.seq > seq,
+            "seq increases (commands between inputs take some)"
+        );
         seq = c.seq;
         last = c.capture_time_us;
         commands += 1;
@@ -209,55 +272,72 @@ async fn the_watchdog_holds_within_the_timeout_plus_a_tick_and_fresh_input_resum
     // Moving: inputs every 33 ms for a while, the wrist sweeping.
     let mut last = None;
     for i in 0..15 {
-        s.send(keypoints(-0.25 + 0.01 * i as f32, i)).await;
+        s.send(keypoints(-0.25 + 0.01 * i as f32, i + 1)).await;
         let (c, _) = s.command().await;
         assert!(!has(&c, "watchdog"));
         last = Some((Instant::now(), c));
         tokio::time::sleep(Duration::from_millis(33)).await;
     }
-    let (t_last, c_last) = last.unwrap();
+    let (_, c_last) = last.unwrap();
     assert!(c_last.velocities.iter().any(|v| *v != 0.0), "moving");
-    // Input stops. The first HOLD comes after hold_timeout (100 ms), within one tick (10 ms)
-    // of it, plus scheduling slack on a shared machine.
-    let (hold, events) = s.command().await;
-    let waited = t_last.elapsed();
-    assert!(
-        has(&hold, "watchdog") && has(&hold, "held"),
-        "{:?}",
-        hold.status
-    );
+    // Input stops. Commands go on every period; the first HOLD comes hold_timeout (100 ms)
+    // after the last input was perceived, within one period (10 ms), plus scheduling slack
+    // on a shared machine. Measured on the server's clock: from the last input's receipt.
+    let (hold, events) = s.until("watchdog").await;
+    let waited = Duration::from_micros(hold.sent_time_us - c_last.received_time_us);
+    let perceived = Duration::from_secs_f64(c_last.latency.unwrap().total / 1e3);
+    assert!(has(&hold, "held"), "{:?}", hold.status);
     assert!(events
         .iter()
         .any(|e| e.kind == pb::session_event::Kind::Watchdog as i32));
     assert!(
-        waited >= Duration::from_millis(100 - 33) && waited <= Duration::from_millis(100 + 10 + 40),
-        "HOLD after {waited:?} (the last input was 33 ms before the sleep ended)"
+        waited >= Duration::from_millis(100)
+            && waited <= Duration::from_millis(100 + 10 + 40) + perceived,
+        "HOLD {waited:?} after the last input arrived (its command took {perceived:?})"
     );
-    // It decelerates within the acceleration limits (UR5e: 4 and 8 rad/s²) to rest.
+    // It decelerates within the acceleration limits (UR5e: 4 and 8 rad/s²) over the
+    // execution times' intervals, to rest.
     let accel = [4.0, 4.0, 4.0, 8.0, 8.0, 8.0];
-    let mut v = hold.velocities.clone();
-    let mut t = Instant::now();
+    let mut previous = hold.clone();
     loop {
-        let (c, _) = s.command().await;
-        let dt = t.elapsed().as_secs_f64().min(0.1) + 0.002;
-        for ((a, b), lim) in v.iter().zip(&c.velocities).zip(accel) {
+        let (c, _) = s.any_command().await;
+        assert!(has(&c, "watchdog"), "{:?}", c.status);
+        let gap = c.execute_at_us - previous.execute_at_us;
+        assert!(
+            gap > 0 && gap % 10_000 == 0,
+            "whole periods apart: {gap} µs"
+        );
+        let dt = gap as f64 * 1e-6;
+        for ((a, b), lim) in previous.velocities.iter().zip(&c.velocities).zip(accel) {
             assert!(
-                (a - b).abs() <= lim * (dt + 0.02),
+                (a - b).abs() <= lim * dt + 1e-9,
                 "decelerating within limits"
             );
         }
-        v = c.velocities.clone();
-        t = Instant::now();
-        if v.iter().all(|x| *x == 0.0) {
+        previous = c;
+        if previous.velocities.iter().all(|x| *x == 0.0) {
             break;
         }
     }
-    // At rest, holding: nothing more is sent until input resumes.
-    assert!(
-        tokio::time::timeout(Duration::from_millis(200), s.rx.message())
-            .await
-            .is_err()
-    );
+    // At rest, holding: holds keep coming at the steady rate (a slot is skipped only
+    // when the server falls behind by more than the execution delay), not moving.
+    let first_at = previous.execute_at_us;
+    for _ in 0..20 {
+        let (c, _) = s.any_command().await;
+        assert_eq!(c.positions, previous.positions);
+        let gap = c.execute_at_us - previous.execute_at_us;
+        assert!(gap > 0 && gap % 10_000 == 0, "{gap} µs");
+        assert!(has(&c, "watchdog"));
+        previous = c;
+    }
+    // The schedule keeps to the clock: never further ahead than the execution delay and a
+    // period.
+    assert!(previous.execute_at_us - first_at >= 200_000);
+    let now_us = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_micros() as u64;
+    assert!(previous.execute_at_us <= now_us + 20_000 + 10_000);
     s.send(keypoints(-0.2, 99)).await;
     let (c, _) = s.command().await;
     assert!(!has(&c, "watchdog"), "fresh input resumes: {:?}", c.status);
@@ -275,7 +355,7 @@ async fn the_estop_latches_until_resume() {
         })),
     })
     .await;
-    let (c, events) = s.command().await;
+    let (c, events) = s.until("estop").await;
     assert!(has(&c, "estop"), "{:?}", c.status);
     let e = events
         .iter()
@@ -289,6 +369,12 @@ async fn the_estop_latches_until_resume() {
         assert!(has(&c, "estop") && has(&c, "held"), "{:?}", c.status);
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
+    // Resume needs a fresh measured state.
+    let home = at_home("ur5e");
+    s.send(pb::TeleopRequest {
+        msg: Some(Msg::State(home)),
+    })
+    .await;
     s.send(pb::TeleopRequest {
         msg: Some(Msg::Resume(pb::Resume {})),
     })
@@ -324,7 +410,10 @@ async fn bad_first_messages_and_bad_inputs_are_refused() {
         "config.hold_timeout_ms"
     );
     // An unknown robot.
-    let e = open(&server, config("ur6")).await.err().unwrap();
+    let e = open(&server, config_as("ur6", "t", pb::RobotState::default()))
+        .await
+        .err()
+        .unwrap();
     assert_eq!(e.code(), Code::NotFound);
 
     // Bad inputs are rejected as events and the stream goes on.
@@ -378,8 +467,12 @@ async fn a_client_leaving_ends_its_session_and_frees_it() {
     let server = common::serve_all(common::test_config(), true).await;
     let gauge = || server.metrics.teleop_sessions.get();
     let mut streams = Vec::new();
-    for _ in 0..3 {
-        let mut s = started(&server, "so101").await;
+    for k in 0..3 {
+        let mut c = config("so101");
+        if let Some(Msg::Config(c)) = &mut c.msg {
+            c.robot_id = format!("so101-{k}");
+        }
+        let mut s = open(&server, c).await.unwrap();
         s.send(keypoints(-0.2, 1)).await;
         s.command().await;
         streams.push(s);
@@ -400,7 +493,13 @@ async fn shutdown_sends_a_final_hold_then_closes() {
     s.send(keypoints(-0.25, 1)).await;
     s.command().await;
     server.shutdown.cancel();
-    let (c, events) = s.command().await;
+    let shutdown = pb::session_event::Kind::Shutdown as i32;
+    let (c, events) = loop {
+        let (c, events) = s.any_command().await;
+        if events.iter().any(|e| e.kind == shutdown) {
+            break (c, events);
+        }
+    };
     assert!(
         has(&c, "held") || c.velocities.iter().all(|v| *v == 0.0),
         "{:?}",
@@ -425,6 +524,7 @@ async fn a_session_commands_a_robot_hand_and_tracks_the_hand() {
         pb::TeleopRequest {
             msg: Some(Msg::Config(pb::SessionConfig {
                 robot: "so101".into(),
+                robot_state: Some(at_home("so101")),
                 hand_robot: "hand12".into(),
                 hold_timeout_ms: 1000,
                 ..Default::default()
@@ -446,6 +546,7 @@ async fn a_session_commands_a_robot_hand_and_tracks_the_hand() {
     .unwrap();
     let mut tracked = Vec::new();
     let mut last = None;
+    let mut first = None;
     for i in 1..=4 {
         s.send(frame(photo.clone(), i)).await;
         let (c, _) = s.command().await;
@@ -453,6 +554,7 @@ async fn a_session_commands_a_robot_hand_and_tracks_the_hand() {
         assert_eq!(hand.robot, "hand12");
         assert_eq!(hand.positions.len(), 12);
         tracked.push(c.hand_tracked);
+        first.get_or_insert_with(|| hand.clone());
         last = Some(hand);
     }
     assert_eq!(
@@ -460,22 +562,20 @@ async fn a_session_commands_a_robot_hand_and_tracks_the_hand() {
         [false, true, true, true],
         "the hand ROI is tracked after the first"
     );
-    let hand = last.unwrap();
-    assert!(
-        hand.velocities.iter().any(|v| *v != 0.0),
-        "the hand moves: {hand:?}"
-    );
+    let (first, hand) = (first.unwrap(), last.unwrap());
+    assert_ne!(first.positions, hand.positions, "the hand moves: {hand:?}");
     // The e-stop holds the hand too.
     s.send(pb::TeleopRequest {
         msg: Some(Msg::Estop(pb::EStop { reason: "x".into() })),
     })
     .await;
-    let (c, _) = s.command().await;
+    let (c, _) = s.until("estop").await;
     assert!(c.hand.unwrap().status.iter().any(|st| st == "estop"));
     // A bad hand config is refused.
     let bad = pb::TeleopRequest {
         msg: Some(Msg::Config(pb::SessionConfig {
             robot: "so101".into(),
+            robot_state: Some(at_home("so101")),
             hand_robot: "hand12".into(),
             hand_side: "middle".into(),
             ..Default::default()

@@ -8,6 +8,7 @@ mod common;
 mod governor_props;
 mod grpc_python;
 mod grpc_teleop;
+mod grpc_teleop_robots;
 mod grpc_unary;
 mod http_api;
 mod http_hands;

@@ -70,6 +70,11 @@ def main() -> None:
             stub = inf_grpc.InferenceStub(channel)
             robots = stub.ListRobots(inf.ListRobotsRequest())
             summary["robots"] = [r.name for r in robots.robots]
+            so101 = next(r for r in robots.robots if r.name == "so101")
+            # The controller reports the robot's measured state; here: at home, at rest.
+            measured = pb.RobotState(
+                positions=[j.home for j in so101.joints], velocities=[0.0] * len(so101.joints)
+            )
             check("ur5e" in summary["robots"], "ur5e listed")
             filled = stub.FillKeypoints(
                 inf.FillKeypointsRequest(keypoints=arm(pb), command=pb.CommandRequest(robot="ur5e"))
@@ -97,7 +102,13 @@ def main() -> None:
         with grpc.insecure_channel(args.teleop) as channel:
             outbox = queue.Queue()
             # A patient watchdog (the server allows up to 1 s): only frame replies are expected here.
-            outbox.put(tel.TeleopRequest(config=tel.SessionConfig(robot="so101", client_id="python", hold_timeout_ms=1000)))
+            outbox.put(
+                tel.TeleopRequest(
+                    config=tel.SessionConfig(
+                        robot="so101", client_id="python", hold_timeout_ms=1000, robot_state=measured
+                    )
+                )
+            )
 
             def requests():
                 while True:
@@ -110,17 +121,26 @@ def main() -> None:
             first = next(replies)
             check(first.WhichOneof("msg") == "started", "SessionStarted first")
             check(list(first.started.joint_names)[-1] == "gripper", "so101 joints")
-            seqs, tracked = [], []
+            period_us = first.started.period_us
+            check(period_us > 0, "a control period")
+            seqs, inputs, tracked, execute_at = [], [], [], []
             for i in range(1, 6):
                 outbox.put(tel.TeleopRequest(frame=tel.FrameInput(image=pb.Image(encoded=frame), capture_time_us=i)))
                 while True:
                     r = next(replies)
-                    if r.WhichOneof("msg") == "command":
+                    if r.WhichOneof("msg") != "command":
+                        continue
+                    seqs.append(r.command.seq)
+                    execute_at.append(r.command.execute_at_us)
+                    # Commands between inputs (capture time 0) keep the schedule steady.
+                    if r.command.capture_time_us != 0:
                         check(r.command.capture_time_us == i, "capture time echoed")
-                        seqs.append(r.command.seq)
+                        inputs.append(i)
                         tracked.append(r.command.tracked)
                         break
-            check(seqs == [1, 2, 3, 4, 5], f"seq order {seqs}")
+            check(all(a < b for a, b in zip(seqs, seqs[1:])), f"seq order {seqs}")
+            steps = [b - a for a, b in zip(execute_at, execute_at[1:])]
+            check(all(s > 0 and s % period_us == 0 for s in steps), f"execution times {steps}")
             check(tracked[1:] == [True] * 4, f"tracked after the first frame {tracked}")
             outbox.put(tel.TeleopRequest(estop=tel.EStop(reason="python")))
             saw_estop = False
@@ -133,7 +153,7 @@ def main() -> None:
             check(saw_estop, "an ESTOP event")
             outbox.put(None)
             replies.cancel()
-            summary["stream"] = {"seqs": seqs, "tracked": tracked}
+            summary["stream"] = {"inputs": inputs, "tracked": tracked}
     print(json.dumps(summary))
 
 
