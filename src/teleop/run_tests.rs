@@ -380,3 +380,125 @@ async fn shutdown_sends_a_final_hold_and_a_closed_client_ends_the_session() {
         .unwrap();
     assert_eq!(r.task.await.unwrap(), Ended::ClientLeft);
 }
+
+/// A driver over the real governor: targets come from percepts (teleports included), and
+/// every step is governed with the slot's interval.
+struct Governed {
+    governor: crate::safety::governor::Governor,
+    target: f64,
+}
+
+impl Driver for Governed {
+    type Perceiver = ();
+    type Percept = f64;
+
+    fn perceive(_: (), input: SessionInput, _: Instant) -> BoxFuture<Perceived<Self>> {
+        Box::pin(async move {
+            let c = input.capture_us();
+            // Perception takes 1–20 ms; the target is in the capture time's low digits.
+            tokio::time::sleep(Duration::from_millis(1 + c % 20)).await;
+            ((), Ok((c / 100 % 1000) as f64 / 1000.0 * 6.0 - 3.0))
+        })
+    }
+
+    fn command(&mut self, slot: &Slot, percept: Option<f64>, hold: Option<HoldKind>) -> Step {
+        if let Some(t) = percept {
+            self.target = t;
+        }
+        let out = self
+            .governor
+            .step(&[self.target], &[hold.is_none()], slot.dt);
+        let mut step = Fake::default().command(slot, None, hold);
+        step.command.positions = out.state.positions;
+        step.command.velocities = out.state.velocities;
+        step
+    }
+
+    fn measured(&mut self, _: MeasuredState, _: u64) -> Result<Option<String>, String> {
+        Ok(None)
+    }
+
+    fn resume(&mut self, _: u64) -> Result<(), String> {
+        Ok(())
+    }
+}
+
+proptest::proptest! {
+    #![proptest_config(proptest::prelude::ProptestConfig::with_cases(24))]
+
+    /// From the sent stream alone (positions and execution times): within the position,
+    /// velocity and acceleration limits whatever the input timing (2–200 ms gaps),
+    /// teleporting targets, e-stops and their release.
+    #[test]
+    fn the_sent_stream_keeps_the_limits_under_irregular_input(
+        inputs in proptest::collection::vec((2u64..=200, 0u64..1000, 0u8..20), 5..60),
+    ) {
+        use crate::safety::governor::{GovernorOptions, JointLimits};
+        let limits = JointLimits { lower: -3.0, upper: 3.0, velocity: 2.0, acceleration: 5.0 };
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_time()
+            .start_paused(true)
+            .build()
+            .unwrap();
+        let sent: Vec<(u64, f64)> = rt.block_on(async {
+            let mailbox = Arc::new(Mailbox::default());
+            let latch = Arc::new(Latch::default());
+            let (control, control_rx) = mpsc::channel::<Control<String>>(16);
+            let (out_tx, mut out) = mpsc::channel(1 << 16);
+            let parts = Parts {
+                driver: Governed {
+                    governor: crate::safety::governor::Governor::new(
+                        vec![limits],
+                        GovernorOptions::default(),
+                        &[0.0],
+                    ),
+                    target: 0.0,
+                },
+                perceiver: (),
+                mailbox: mailbox.clone(),
+                control: control_rx,
+                latch: latch.clone(),
+                out: out_tx,
+                shutdown: CancellationToken::new(),
+                displaced: CancellationToken::new(),
+                displaced_by: Box::new(String::new),
+                metrics: Arc::new(Metrics::new(&[])),
+            };
+            let task = tokio::spawn(run(parts, config()));
+            for (k, (gap, target, action)) in inputs.iter().enumerate() {
+                tokio::time::sleep(Duration::from_millis(*gap)).await;
+                match action {
+                    0 => {
+                        latch.set(StopKind::EStop, "prop");
+                    }
+                    1 => control.send(Control::Resume).await.unwrap(),
+                    _ => {
+                        mailbox.put(input(k as u64 * 100_000 + target * 100 + 1));
+                    }
+                }
+            }
+            tokio::time::sleep(Duration::from_millis(300)).await;
+            task.abort();
+            let mut sent = Vec::new();
+            while let Ok(o) = out.try_recv() {
+                if let Output::Step { step, .. } = o {
+                    sent.push((step.execute_at_us, step.command.positions[0]));
+                }
+            }
+            sent
+        });
+        proptest::prop_assert!(sent.len() > 10);
+        let mut v_prev = 0.0;
+        for w in sent.windows(2) {
+            let dt = (w[1].0 - w[0].0) as f64 * 1e-6;
+            proptest::prop_assert!(dt > 0.0);
+            let q = w[1].1;
+            proptest::prop_assert!(q.is_finite() && (limits.lower..=limits.upper).contains(&q));
+            let v = (w[1].1 - w[0].1) / dt;
+            proptest::prop_assert!(v.abs() <= limits.velocity + 1e-9, "v {v}");
+            proptest::prop_assert!((v - v_prev).abs() / dt <= limits.acceleration + 1e-6,
+                "a {}", (v - v_prev) / dt);
+            v_prev = v;
+        }
+    }
+}
