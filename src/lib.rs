@@ -15,6 +15,7 @@ pub mod hands;
 pub mod ik;
 pub mod metrics;
 pub mod pose;
+pub mod request;
 pub mod robot;
 pub mod runtime;
 pub mod safety;

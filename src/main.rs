@@ -9,7 +9,7 @@ use std::sync::Arc;
 use anyhow::Context;
 use clap::{Args, Parser, Subcommand};
 use posebridge::config::{Config, LogFormat, ThreadPool};
-use posebridge::engine::{Engine, POSE_DETECTOR, POSE_LANDMARKS};
+use posebridge::engine::{Engine, MODEL_NAMES};
 use posebridge::metrics::Metrics;
 use posebridge::runtime::session::ExecutionProvider;
 use posebridge::vision::image::FrameFormat;
@@ -243,7 +243,7 @@ fn init_logging(config: &Config) {
 }
 
 pub fn load_engine(config: &Config) -> anyhow::Result<(Arc<Engine>, Arc<Metrics>)> {
-    let metrics = Arc::new(Metrics::new(&[POSE_DETECTOR, POSE_LANDMARKS]));
+    let metrics = Arc::new(Metrics::new(&MODEL_NAMES));
     let engine = Engine::load(config, metrics.clone())?;
     Ok((Arc::new(engine), metrics))
 }

@@ -5,7 +5,7 @@ use std::time::{Duration, Instant};
 
 use super::detector::{palm_to_roi, PalmDetector};
 use super::landmarks::{self, HandLandmarks};
-use crate::batch::Batcher;
+use crate::batch::{BatchError, Batcher};
 use crate::pose::pipeline::{blocking, output as take, PoseError};
 use crate::vision::image::RgbImage;
 use crate::vision::rect::NormRect;
@@ -14,6 +14,25 @@ use crate::vision::rect::NormRect;
 pub const PALM_OUTPUTS: &[&str] = &["boxes", "scores"];
 /// Hand landmark outputs read, in order.
 pub const HAND_OUTPUTS: &[&str] = &["landmarks", "hand_flag", "handedness", "world_landmarks"];
+
+/// Why a frame got no hands.
+#[derive(Debug, thiserror::Error)]
+pub enum HandError {
+    #[error(transparent)]
+    Batch(#[from] BatchError),
+    #[error("hand model output malformed: {0}")]
+    Output(String),
+}
+
+// The pre-processing and output helpers are shared with the pose pipeline.
+impl From<PoseError> for HandError {
+    fn from(e: PoseError) -> Self {
+        match e {
+            PoseError::Batch(b) => HandError::Batch(b),
+            PoseError::Output(message) => HandError::Output(message),
+        }
+    }
+}
 
 /// Thresholds (MediaPipe's Python names).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -58,7 +77,7 @@ impl HandPipeline {
         &self,
         image: Arc<RgbImage>,
         deadline: Instant,
-    ) -> Result<(Vec<HandLandmarks>, HandTimings), PoseError> {
+    ) -> Result<(Vec<HandLandmarks>, HandTimings), HandError> {
         let mut t = HandTimings::default();
         let started = Instant::now();
         let (detector, img) = (self.detector.clone(), image.clone());
@@ -85,7 +104,7 @@ impl HandPipeline {
         rois: Vec<NormRect>,
         deadline: Instant,
         t: &mut HandTimings,
-    ) -> Result<Vec<HandLandmarks>, PoseError> {
+    ) -> Result<Vec<HandLandmarks>, HandError> {
         let started = Instant::now();
         let min_presence = self.options.min_presence_confidence;
         let runs = rois.into_iter().map(|roi| {
@@ -102,7 +121,7 @@ impl HandPipeline {
                 let world = take(&mut item, 3, "hand")?;
                 let hand =
                     landmarks::decode(&lms, flag, side, &world, &roi, &padding, min_presence);
-                Ok::<_, PoseError>((hand, item.queue_wait))
+                Ok::<_, HandError>((hand, item.queue_wait))
             }
         });
         let mut hands = Vec::new();

@@ -9,7 +9,7 @@
 //! - [`mlp`]: the inputs and outputs of the elbow networks: the thesis replica, the
 //!   single-frame model and the sequence model; [`history`]: what a stream remembers of
 //!   each arm for the sequence model.
-//! - [`fill`]: one frame's fill, [`request`]: `/v1/keypoints` validation, [`eval`]: the
+//! - [`fill`]: one frame's fill ([`crate::request`] validates `/v1/keypoints`), [`eval`]: the
 //!   hold-out evaluation behind docs/ik.md.
 //!
 //! Coordinates are BlazePose world coordinates: metres, origin between the hips, x to the
@@ -21,7 +21,6 @@ pub mod fill;
 pub mod geometric;
 pub mod history;
 pub mod mlp;
-pub mod request;
 
 /// A point in BlazePose world coordinates (metres).
 pub type Point = nalgebra::Vector3<f32>;

@@ -6,5 +6,4 @@ pub mod human;
 pub mod kinematics;
 pub mod model;
 pub mod registry;
-pub mod request;
 pub mod retarget;

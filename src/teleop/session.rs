@@ -13,9 +13,9 @@ use crate::engine::{Engine, EngineError};
 use crate::ik::fill::{Frame, Joint, Observed};
 use crate::ik::history::ArmHistory;
 use crate::ik::mlp::Side;
-use crate::ik::request::{InvalidInput, KeypointIn, KeypointsRequest};
 use crate::ik::Point;
 use crate::pose::pipeline::PosePipeline;
+use crate::request::{InvalidInput, KeypointIn, KeypointsRequest};
 use crate::robot::retarget::{
     command as retarget, hold_all, scaled_governor_for, Command, Flag, Inputs, RetargetMode,
 };
@@ -73,13 +73,6 @@ pub struct SessionRequest {
     pub max_rate_hz: f32,
 }
 
-fn invalid(field: &str, message: impl Into<String>) -> InvalidInput {
-    InvalidInput {
-        field: field.to_string(),
-        message: message.into(),
-    }
-}
-
 impl SessionRequest {
     /// Fills defaults and checks every value against the server's bounds.
     ///
@@ -101,10 +94,13 @@ impl SessionRequest {
         bounds: &crate::config::TeleopConfig,
     ) -> Result<SessionSettings, InvalidInput> {
         if self.robot.is_empty() {
-            return Err(invalid("config.robot", "name a robot (ListRobots)"));
+            return Err(InvalidInput::new(
+                "config.robot",
+                "name a robot (ListRobots)",
+            ));
         }
         if self.client_id.len() > 128 {
-            return Err(invalid("config.client_id", "at most 128 bytes"));
+            return Err(InvalidInput::new("config.client_id", "at most 128 bytes"));
         }
         let hold = match self.hold_timeout_ms {
             0 => bounds.hold_timeout_ms,
@@ -112,7 +108,7 @@ impl SessionRequest {
         };
         let hold_ok = (bounds.min_hold_timeout_ms..=bounds.max_hold_timeout_ms).contains(&hold);
         if !hold_ok {
-            return Err(invalid(
+            return Err(InvalidInput::new(
                 "config.hold_timeout_ms",
                 format!(
                     "{hold} ms is outside the server's [{}, {}] ms",
@@ -126,7 +122,7 @@ impl SessionRequest {
         };
         let speed_ok = speed_scale > 0.0 && speed_scale <= 1.0;
         if !speed_ok {
-            return Err(invalid("config.speed_scale", "must be in (0, 1]"));
+            return Err(InvalidInput::new("config.speed_scale", "must be in (0, 1]"));
         }
         let filter = if self.disable_filter {
             None
@@ -144,7 +140,7 @@ impl SessionRequest {
                 && (0.0..=1000.0).contains(&p.beta)
                 && (0.001..=100.0).contains(&p.d_cutoff);
             if !ok {
-                return Err(invalid(
+                return Err(InvalidInput::new(
                     "config.filter",
                     "min_cutoff and d_cutoff in [0.001, 100] Hz, beta in [0, 1000]",
                 ));
@@ -155,13 +151,13 @@ impl SessionRequest {
             None
         } else {
             let mode = crate::robot::hand::HandMode::parse(&self.hand_mode).ok_or_else(|| {
-                invalid(
+                InvalidInput::new(
                     "config.hand_mode",
                     format!("{:?}: use vector or direct", self.hand_mode),
                 )
             })?;
             let right = crate::robot::hand::parse_side(&self.hand_side).ok_or_else(|| {
-                invalid(
+                InvalidInput::new(
                     "config.hand_side",
                     format!("{:?}: use right or left", self.hand_side),
                 )
@@ -176,7 +172,7 @@ impl SessionRequest {
             0.0 => None,
             hz if (1.0..=240.0).contains(&hz) => Some(Duration::from_secs_f64(1.0 / hz as f64)),
             hz => {
-                return Err(invalid(
+                return Err(InvalidInput::new(
                     "config.max_rate_hz",
                     format!("{hz} Hz is outside [1, 240] (0 for unlimited)"),
                 ))
@@ -335,7 +331,7 @@ impl Session {
         let robot = engine.robot(&settings.robot)?;
         let governor = scaled_governor_for(robot, None, settings.speed_scale);
         if settings.mode == RetargetMode::Cartesian && robot.config.cartesian.is_none() {
-            return Err(EngineError::InvalidInput(invalid(
+            return Err(EngineError::InvalidInput(InvalidInput::new(
                 "config.mode",
                 format!("robot {} has no cartesian mode", robot.name),
             )));

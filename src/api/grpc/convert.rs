@@ -7,7 +7,7 @@ use super::error::invalid;
 use super::pb;
 use crate::engine::{FrameAnalysis, KeypointsResult};
 use crate::ik::fill::{Joint, JointSource};
-use crate::ik::request::{ArmBonesIn, BonesIn, KeypointIn, KeypointsRequest};
+use crate::request::{ArmBonesIn, BonesIn, KeypointIn, KeypointsRequest};
 use crate::robot::retarget::{Command, PreviousCommand, PreviousKeypoint, RetargetMode};
 
 /// The retargeting mode of a wire enum value (unspecified = joint mapping).

@@ -22,7 +22,9 @@ pub fn code(e: &EngineError) -> (Code, Option<String>) {
         }
         EngineError::DeadlineExceeded { .. } => (Code::DeadlineExceeded, None),
         EngineError::NotReady => (Code::Unavailable, None),
-        EngineError::Internal { .. } => (Code::Internal, None),
+        EngineError::Internal { .. } | EngineError::Runtime(_) | EngineError::Robots(_) => {
+            (Code::Internal, None)
+        }
     }
 }
 
@@ -44,10 +46,7 @@ pub fn status(e: &EngineError) -> Status {
 /// unknown enum value).
 pub fn invalid(field: &str, message: impl Into<String>) -> Status {
     status(&EngineError::InvalidInput(
-        crate::ik::request::InvalidInput {
-            field: field.to_string(),
-            message: message.into(),
-        },
+        crate::request::InvalidInput::new(field, message),
     ))
 }
 

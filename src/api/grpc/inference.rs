@@ -9,7 +9,7 @@ use tonic::{Request, Response, Status};
 use super::error::{invalid, status};
 use super::{convert, observe, pb};
 use crate::engine::Engine;
-use crate::robot::request::CommandSpec;
+use crate::request::CommandSpec;
 use crate::vision::image::FrameFormat;
 
 pub struct InferenceService {

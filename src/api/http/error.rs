@@ -65,7 +65,9 @@ impl ApiError {
                     EngineError::DeadlineExceeded { .. } | EngineError::NotReady => {
                         (StatusCode::SERVICE_UNAVAILABLE, None)
                     }
-                    EngineError::Internal { .. } => (StatusCode::INTERNAL_SERVER_ERROR, None),
+                    EngineError::Internal { .. }
+                    | EngineError::Runtime(_)
+                    | EngineError::Robots(_) => (StatusCode::INTERNAL_SERVER_ERROR, None),
                 };
                 (status, e.kind(), field)
             }

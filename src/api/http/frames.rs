@@ -11,7 +11,7 @@ use http_body_util::{BodyExt, LengthLimitError, Limited};
 use super::error::{ApiError, ErrorBody};
 use super::AppState;
 use crate::engine::{FrameAnalysis, StageTimings};
-use crate::robot::request::CommandSpec;
+use crate::request::CommandSpec;
 use crate::robot::retarget::{PreviousCommand, RetargetMode};
 use crate::vision::image::FrameFormat;
 use serde::Deserialize;

@@ -8,7 +8,7 @@ use super::error::{ApiError, ErrorBody};
 use super::frames::read_limited;
 use super::AppState;
 use crate::engine::KeypointsResult;
-use crate::ik::request::KeypointsRequest;
+use crate::request::KeypointsRequest;
 
 /// Parses JSON keeping the path of a shape error (e.g. `keypoints[2].x`) for the reply.
 fn parse(bytes: &[u8]) -> Result<KeypointsRequest, ApiError> {

@@ -6,7 +6,7 @@ use std::sync::Arc;
 
 use posebridge::api::http::{app, AppState};
 use posebridge::config::Config;
-use posebridge::engine::{Engine, POSE_DETECTOR, POSE_LANDMARKS};
+use posebridge::engine::{Engine, MODEL_NAMES};
 use posebridge::metrics::Metrics;
 
 pub fn fixtures() -> PathBuf {
@@ -39,7 +39,7 @@ impl Server {
 /// Loads the real models and serves the real router on 127.0.0.1:0. `warm` controls
 /// whether the engine is warmed (ready) before the server is returned.
 pub async fn serve(config: Config, warm: bool) -> Server {
-    let metrics = Arc::new(Metrics::new(&[POSE_DETECTOR, POSE_LANDMARKS]));
+    let metrics = Arc::new(Metrics::new(&MODEL_NAMES));
     let engine = Arc::new(
         Engine::load(&config, metrics.clone()).expect("engine loads (run `make setup` first)"),
     );
@@ -137,7 +137,7 @@ impl FullServer {
 
 /// Starts every listener through `posebridge::server::serve`, as `main` does.
 pub async fn serve_all(config: Config, warm: bool) -> FullServer {
-    let metrics = Arc::new(Metrics::new(&[POSE_DETECTOR, POSE_LANDMARKS]));
+    let metrics = Arc::new(Metrics::new(&MODEL_NAMES));
     let engine = Arc::new(
         Engine::load(&config, metrics.clone()).expect("engine loads (run `make setup` first)"),
     );

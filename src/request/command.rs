@@ -1,10 +1,10 @@
 //! What a request asks of a robot, and its validation in one place (shared by
 //! `/v1/keypoints`, `/v1/frames` and the gRPC unary calls).
 
-use super::retarget::{PreviousCommand, RetargetMode};
+use super::{check_coordinates, InvalidInput};
 use crate::ik::fill::{Joint, JointSource};
-use crate::ik::request::{check_coordinates, InvalidInput};
 use crate::pose::topology::{index_of, LANDMARK_NAMES};
+use crate::robot::retarget::{PreviousCommand, RetargetMode};
 
 /// A robot command request, borrowed from whichever transport carried it.
 #[derive(Clone, Copy, Debug)]
@@ -16,19 +16,12 @@ pub struct CommandSpec<'a> {
     pub previous: Option<&'a PreviousCommand>,
 }
 
-fn invalid(field: impl Into<String>, message: impl Into<String>) -> InvalidInput {
-    InvalidInput {
-        field: field.into(),
-        message: message.into(),
-    }
-}
-
 impl CommandSpec<'_> {
     /// Checks the timestamps, the previous state and the previous keypoints; returns the
     /// previous keypoints as joints (for the speed check), if any.
     ///
     /// ```
-    /// use posebridge::robot::request::CommandSpec;
+    /// use posebridge::request::CommandSpec;
     /// use posebridge::robot::retarget::{PreviousCommand, RetargetMode};
     /// let previous: PreviousCommand = serde_json::from_str(
     ///     r#"{"positions": [0.0], "timestamp": 1.0, "keypoints": [{"name": "left_wrist", "x": 0, "y": 0, "z": 11}]}"#).unwrap();
@@ -37,7 +30,7 @@ impl CommandSpec<'_> {
     /// ```
     pub fn validate(&self) -> Result<Option<Vec<Joint>>, InvalidInput> {
         if let Some(t) = self.timestamp.filter(|t| !t.is_finite()) {
-            return Err(invalid(
+            return Err(InvalidInput::new(
                 "timestamp",
                 format!("{t} is not a finite number of seconds"),
             ));
@@ -46,19 +39,19 @@ impl CommandSpec<'_> {
             return Ok(None);
         };
         if !p.timestamp.is_finite() {
-            return Err(invalid(
+            return Err(InvalidInput::new(
                 "previous.timestamp",
                 "must be a finite number of seconds",
             ));
         }
         if let Some(i) = p.positions.iter().position(|v| !v.is_finite()) {
-            return Err(invalid(
+            return Err(InvalidInput::new(
                 format!("previous.positions[{i}]"),
                 "must be finite",
             ));
         }
         if let Some(i) = p.velocities.iter().flatten().position(|v| !v.is_finite()) {
-            return Err(invalid(
+            return Err(InvalidInput::new(
                 format!("previous.velocities[{i}]"),
                 "must be finite",
             ));
@@ -70,7 +63,7 @@ impl CommandSpec<'_> {
         for (i, k) in keypoints.iter().enumerate() {
             let at = |f: &str| format!("previous.keypoints[{i}].{f}");
             let index = index_of(&k.name).ok_or_else(|| {
-                invalid(
+                InvalidInput::new(
                     at("name"),
                     format!("unknown BlazePose landmark {:?}", k.name),
                 )

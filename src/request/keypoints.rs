@@ -3,13 +3,12 @@
 
 use serde::Deserialize;
 
-use super::bones::ArmBones;
-use super::fill::{Frame, Observed};
-use super::Point;
+use super::{check_coordinates, CommandSpec, InvalidInput};
+use crate::ik::bones::ArmBones;
+use crate::ik::fill::{Frame, Observed};
+use crate::ik::Point;
 use crate::pose::topology::{index_of, BODY_LANDMARKS};
 
-/// Coordinates beyond this many metres from the hips are not a person.
-pub const MAX_COORDINATE_M: f32 = 10.0;
 /// Joints every request must carry: the torso frame the fill works in.
 pub const REQUIRED: [&str; 4] = ["left_shoulder", "right_shoulder", "left_hip", "right_hip"];
 
@@ -68,43 +67,6 @@ pub struct ArmBonesIn {
     pub forearm: f32,
 }
 
-/// Why a request was refused: the field and the rule.
-#[derive(Clone, Debug, PartialEq, thiserror::Error)]
-#[error("{field}: {message}")]
-pub struct InvalidInput {
-    pub field: String,
-    pub message: String,
-}
-
-/// Each of x, y, z must be a finite number of metres within [`MAX_COORDINATE_M`] of the
-/// hips; `at` names the field (`keypoints[3].` + `x`).
-///
-/// ```
-/// use posebridge::ik::request::check_coordinates;
-/// let at = |f: &str| format!("k.{f}");
-/// assert!(check_coordinates(&at, [0.0, -10.0, 10.0]).is_ok()); // the bounds are inclusive
-/// assert_eq!(check_coordinates(&at, [0.0, 10.01, 0.0]).unwrap_err().field, "k.y");
-/// assert_eq!(check_coordinates(&at, [f32::NAN, 0.0, 0.0]).unwrap_err().field, "k.x");
-/// ```
-pub fn check_coordinates(at: &dyn Fn(&str) -> String, xyz: [f32; 3]) -> Result<(), InvalidInput> {
-    for (f, v) in ["x", "y", "z"].into_iter().zip(xyz) {
-        if !v.is_finite() {
-            return Err(invalid(at(f), "must be a finite number"));
-        }
-        if v.abs() > MAX_COORDINATE_M {
-            return Err(invalid(at(f), format!("{v} m is too far from the hips (limit {MAX_COORDINATE_M} m); coordinates are metres")));
-        }
-    }
-    Ok(())
-}
-
-fn invalid(field: impl Into<String>, message: impl Into<String>) -> InvalidInput {
-    InvalidInput {
-        field: field.into(),
-        message: message.into(),
-    }
-}
-
 /// A validated request.
 #[derive(Clone, Debug)]
 pub struct Validated {
@@ -116,8 +78,8 @@ pub struct Validated {
 
 impl KeypointsRequest {
     /// The robot part of the request.
-    pub fn command_spec<'a>(&'a self, robot: &'a str) -> crate::robot::request::CommandSpec<'a> {
-        crate::robot::request::CommandSpec {
+    pub fn command_spec<'a>(&'a self, robot: &'a str) -> CommandSpec<'a> {
+        CommandSpec {
             robot,
             mode: self.mode,
             timestamp: self.timestamp,
@@ -128,7 +90,7 @@ impl KeypointsRequest {
     /// Checks every rule; the first violation is returned.
     ///
     /// ```
-    /// use posebridge::ik::request::KeypointsRequest;
+    /// use posebridge::request::KeypointsRequest;
     /// let req: KeypointsRequest = serde_json::from_str(r#"{"keypoints": [
     ///     {"name": "left_shoulder", "x": 0.2, "y": -0.5, "z": 0.0},
     ///     {"name": "right_shoulder", "x": -0.2, "y": -0.5, "z": 0.0},
@@ -138,10 +100,10 @@ impl KeypointsRequest {
     /// ```
     pub fn validate(&self) -> Result<Validated, InvalidInput> {
         if self.keypoints.is_empty() {
-            return Err(invalid("keypoints", "must not be empty"));
+            return Err(InvalidInput::new("keypoints", "must not be empty"));
         }
         if self.keypoints.len() > BODY_LANDMARKS {
-            return Err(invalid(
+            return Err(InvalidInput::new(
                 "keypoints",
                 format!("at most {BODY_LANDMARKS} keypoints"),
             ));
@@ -150,18 +112,21 @@ impl KeypointsRequest {
         for (i, k) in self.keypoints.iter().enumerate() {
             let at = |f: &str| format!("keypoints[{i}].{f}");
             let index = index_of(&k.name).ok_or_else(|| {
-                invalid(
+                InvalidInput::new(
                     at("name"),
                     format!("unknown BlazePose landmark {:?}", k.name),
                 )
             })?;
             if frame[index].is_some() {
-                return Err(invalid(at("name"), format!("{} given twice", k.name)));
+                return Err(InvalidInput::new(
+                    at("name"),
+                    format!("{} given twice", k.name),
+                ));
             }
             check_coordinates(&at, [k.x, k.y, k.z])?;
             let visibility = k.visibility.unwrap_or(1.0);
             if !(0.0..=1.0).contains(&visibility) {
-                return Err(invalid(at("visibility"), "must be in [0, 1]"));
+                return Err(InvalidInput::new(at("visibility"), "must be in [0, 1]"));
             }
             frame[index] = Some(Observed {
                 position: Point::new(k.x, k.y, k.z),
@@ -170,7 +135,10 @@ impl KeypointsRequest {
         }
         for name in REQUIRED {
             if frame[index_of(name).expect("known name")].is_none() {
-                return Err(invalid("keypoints", format!("{name} is required")));
+                return Err(InvalidInput::new(
+                    "keypoints",
+                    format!("{name} is required"),
+                ));
             }
         }
         let mut bones = [None, None];
@@ -185,7 +153,7 @@ impl KeypointsRequest {
                         forearm: a.forearm,
                     };
                     if !bone.is_plausible() {
-                        return Err(invalid(
+                        return Err(InvalidInput::new(
                             format!("bones.{side}"),
                             "each bone must be 0.05–0.6 m",
                         ));

@@ -1,0 +1,326 @@
+//! The frame path: decoding (in one place, off the async threads), the pose pipeline,
+//! the fill, a robot command from the first person and, when asked, hands.
+
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use serde::Serialize;
+
+use super::hands::{Hand, HandSpec};
+use super::keypoints::{world_keypoints, WorldKeypoint};
+use super::{Admission, Engine, EngineError};
+use crate::ik::fill::{Frame, Joint, Observed};
+use crate::ik::Point;
+use crate::pose::landmarks::PoseLandmarks;
+use crate::pose::topology::LANDMARK_NAMES;
+use crate::request::CommandSpec;
+use crate::robot::registry::Robot;
+use crate::robot::retarget::{governor_for, hold_all, Command};
+use crate::vision::image::{check_size, decode, DecodeError, FrameFormat, RgbImage};
+use crate::vision::rect::NormRect;
+
+/// An image keypoint: x, y in pixels; z on the scale of x (MediaPipe's z × image width),
+/// negative towards the camera.
+#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+pub struct Keypoint {
+    pub name: &'static str,
+    pub x: f32,
+    pub y: f32,
+    pub z: f32,
+    pub visibility: f32,
+    pub presence: f32,
+}
+
+/// One person.
+#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+pub struct Person {
+    /// The landmark model's pose flag.
+    pub score: f32,
+    /// The region the landmarks were computed in (normalised, rotation in radians).
+    pub roi: NormRect,
+    pub keypoints: Vec<Keypoint>,
+    pub world_keypoints: Vec<WorldKeypoint>,
+    /// The world keypoints with occluded arm joints filled (`source` says which).
+    pub joints: Vec<Joint>,
+}
+
+/// Milliseconds spent per stage of one frame.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, utoipa::ToSchema)]
+pub struct StageTimings {
+    pub decode: f64,
+    pub detect: f64,
+    pub landmarks: f64,
+    /// Occlusion fill of the world keypoints.
+    pub ik: f64,
+    /// The hand pipeline (when hands were asked for).
+    pub hands: f64,
+    /// Time spent queued for the models (not included in detect or landmarks).
+    pub queue: f64,
+    pub total: f64,
+}
+
+/// The result for one frame.
+#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+pub struct FrameAnalysis {
+    pub width: u32,
+    pub height: u32,
+    pub people: Vec<Person>,
+    /// Hands, when asked for (`?hands=true` or `hands.enabled`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub hands: Option<Vec<Hand>>,
+    /// The governed robot command from the first person, when the request named a robot.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub command: Option<Command>,
+    pub timings_ms: StageTimings,
+}
+
+/// What a frame request asks for beyond the body keypoints.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct FrameOptions<'a> {
+    /// A robot command from the first person.
+    pub command: Option<&'a CommandSpec<'a>>,
+    /// Hands (also on when `hands.enabled`).
+    pub hands: bool,
+    /// A robot-hand command from one of the hands (implies `hands`).
+    pub hand: Option<HandSpec<'a>>,
+}
+
+/// A frame request's robot part, checked once before any work.
+struct Checked<'a> {
+    command: Option<(&'a Robot, &'a CommandSpec<'a>)>,
+    previous_joints: Option<Vec<Joint>>,
+}
+
+impl Engine {
+    /// Decodes an encoded (JPEG/PNG, by signature) frame off the async threads, within the
+    /// pixel limit.
+    pub async fn decode_frame(&self, bytes: bytes::Bytes) -> Result<RgbImage, EngineError> {
+        let format = FrameFormat::sniff(&bytes).ok_or(DecodeError::Undecodable {
+            format: "image",
+            message: "neither a JPEG nor a PNG signature".to_string(),
+        })?;
+        self.decode(bytes, format).await
+    }
+
+    /// The one place frames are decoded: on tokio's blocking pool, within `max_pixels`.
+    async fn decode(
+        &self,
+        bytes: bytes::Bytes,
+        format: FrameFormat,
+    ) -> Result<RgbImage, EngineError> {
+        let max_pixels = self.config.pose.max_pixels;
+        tokio::task::spawn_blocking(move || decode(&bytes, format, max_pixels))
+            .await
+            .map_err(|e| EngineError::internal(format!("decode task failed: {e}")))?
+            .map_err(EngineError::from)
+    }
+
+    /// Checks a raw RGB frame against its declared size and the pixel limit.
+    pub fn raw_frame(
+        &self,
+        width: u32,
+        height: u32,
+        rgb: Vec<u8>,
+    ) -> Result<RgbImage, EngineError> {
+        check_size(width, height, self.config.pose.max_pixels)?;
+        let pixels = width as u64 * height as u64;
+        if rgb.len() as u64 != pixels * 3 {
+            return Err(DecodeError::Undecodable {
+                format: "raw RGB",
+                message: format!(
+                    "{width}x{height} needs {} bytes, got {}",
+                    pixels * 3,
+                    rgb.len()
+                ),
+            }
+            .into());
+        }
+        Ok(RgbImage {
+            width,
+            height,
+            pixels: rgb,
+        })
+    }
+
+    /// Refuses a bad robot or robot-hand request before any decoding or inference.
+    fn check<'a>(&'a self, options: &FrameOptions<'a>) -> Result<Checked<'a>, EngineError> {
+        if let Some(h) = &options.hand {
+            self.robot_hand(h.robot)?;
+        }
+        let Some(spec) = options.command else {
+            return Ok(Checked {
+                command: None,
+                previous_joints: None,
+            });
+        };
+        let robot = self.robot(spec.robot)?;
+        let previous_joints = spec.validate()?;
+        Ok(Checked {
+            command: Some((robot, spec)),
+            previous_joints,
+        })
+    }
+
+    /// Decodes an admitted frame and returns every person's keypoints (and, as `options`
+    /// ask, hands and a robot command).
+    pub async fn analyze_frame(
+        &self,
+        admission: &Admission,
+        bytes: bytes::Bytes,
+        format: FrameFormat,
+        options: &FrameOptions<'_>,
+    ) -> Result<FrameAnalysis, EngineError> {
+        let started = Instant::now();
+        let checked = self.check(options)?;
+        let image = self.decode(bytes, format).await?;
+        self.analyze(admission, image, started, options, checked)
+            .await
+    }
+
+    /// [`Engine::analyze_frame`] for an already decoded image; `started` is when the
+    /// request arrived (decoding counts from there).
+    pub async fn analyze_image(
+        &self,
+        admission: &Admission,
+        image: RgbImage,
+        started: Instant,
+        options: &FrameOptions<'_>,
+    ) -> Result<FrameAnalysis, EngineError> {
+        let checked = self.check(options)?;
+        self.analyze(admission, image, started, options, checked)
+            .await
+    }
+
+    async fn analyze(
+        &self,
+        _admission: &Admission,
+        image: RgbImage,
+        started: Instant,
+        options: &FrameOptions<'_>,
+        checked: Checked<'_>,
+    ) -> Result<FrameAnalysis, EngineError> {
+        let deadline = started + self.config.request_timeout();
+        let image = Arc::new(image);
+        let decode_time = started.elapsed();
+        let (people, t) = self.pose.estimate(image.clone(), deadline).await?;
+        let ik_started = Instant::now();
+        let mut out = Vec::with_capacity(people.len());
+        let mut command = None;
+        for (k, p) in people.iter().enumerate() {
+            let frame: Frame = std::array::from_fn(|i| {
+                Some(Observed {
+                    position: Point::from(p.world[i]),
+                    visibility: p.landmarks[i].visibility,
+                })
+            });
+            let joints = self
+                .fill_frame(&frame, [None, None], &[None, None], deadline)
+                .await?;
+            if let (0, Some((r, s))) = (k, checked.command) {
+                command = Some(self.command(
+                    r,
+                    s,
+                    &joints,
+                    &frame,
+                    [None, None],
+                    checked.previous_joints.as_deref(),
+                )?);
+            }
+            out.push(person(p, image.width, image.height, joints));
+        }
+        // Nobody in view: the robot holds, decelerating from its previous command.
+        if let (None, Some((r, s))) = (&command, checked.command) {
+            let mut governor = governor_for(r, s.previous);
+            let held = hold_all(r, &mut governor, s.dt(), &[]);
+            self.count_interventions(&held);
+            command = Some(held);
+        }
+        let ik_time = ik_started.elapsed();
+        let hands_started = Instant::now();
+        let hands = if options.hands || options.hand.is_some() || self.config.hands.enabled {
+            let mut hands = self.find_hands(&image, people.first(), deadline).await?;
+            if let Some(h) = &options.hand {
+                self.command_hand(h, &mut hands)?;
+            }
+            Some(hands)
+        } else {
+            None
+        };
+        let hands_time = hands_started.elapsed();
+        let total = started.elapsed();
+        let ms = |d: Duration| d.as_secs_f64() * 1e3;
+        let timings = StageTimings {
+            decode: ms(decode_time),
+            detect: ms(t.detect),
+            landmarks: ms(t.landmarks),
+            ik: ms(ik_time),
+            hands: ms(hands_time),
+            queue: ms(t.queue),
+            total: ms(total),
+        };
+        for (stage, d) in [
+            ("decode", decode_time),
+            ("detect", t.detect),
+            ("landmarks", t.landmarks),
+            ("ik", ik_time),
+            ("hands", hands_time),
+            ("total", total),
+        ] {
+            self.metrics
+                .stage_duration
+                .with_label_values(&[stage])
+                .observe(d.as_secs_f64());
+        }
+        Ok(FrameAnalysis {
+            width: image.width,
+            height: image.height,
+            people: out,
+            hands,
+            command,
+            timings_ms: timings,
+        })
+    }
+
+    /// One person in a stream frame: the landmark model on the tracked ROI, the detector
+    /// only when there is none or the person was lost (see
+    /// [`crate::pose::pipeline::PosePipeline::estimate_tracked`]).
+    pub async fn track_person(
+        &self,
+        image: Arc<RgbImage>,
+        roi: Option<NormRect>,
+        deadline: Instant,
+    ) -> Result<
+        (
+            Option<PoseLandmarks>,
+            crate::pose::pipeline::PoseTimings,
+            bool,
+        ),
+        EngineError,
+    > {
+        Ok(self.pose.estimate_tracked(image, roi, deadline).await?)
+    }
+}
+
+/// A person: the landmarks scaled from normalised coordinates to pixels, and named.
+fn person(p: &PoseLandmarks, width: u32, height: u32, joints: Vec<Joint>) -> Person {
+    let (w, h) = (width as f32, height as f32);
+    Person {
+        score: p.score,
+        roi: p.roi,
+        keypoints: p
+            .landmarks
+            .iter()
+            .zip(LANDMARK_NAMES)
+            .map(|(l, name)| Keypoint {
+                name,
+                x: l.x * w,
+                y: l.y * h,
+                z: l.z * w,
+                visibility: l.visibility,
+                presence: l.presence,
+            })
+            .collect(),
+        world_keypoints: world_keypoints(&p.world, &LANDMARK_NAMES),
+        joints,
+    }
+}

@@ -1,0 +1,155 @@
+//! The model table: every model the engine serves and the outputs it reads. Loading
+//! (one batcher per model, all built from the same runtime and batching options), metric
+//! pre-registration and `GET /v1/models` all walk this one table.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Duration;
+
+use ort::environment::Environment;
+use serde::Serialize;
+
+use super::EngineError;
+use crate::batch::{BatchConfig, Batcher};
+use crate::config::Config;
+use crate::metrics::Metrics;
+use crate::runtime::manifest::{Manifest, ModelEntry};
+use crate::runtime::session::{Model, SessionOptions};
+
+/// The detector model's manifest name.
+pub const POSE_DETECTOR: &str = "pose_detection";
+/// The landmark model's manifest name (`model_complexity=1`).
+pub const POSE_LANDMARKS: &str = "pose_landmark_full";
+/// MediaPipe Hands' palm detector (`model_complexity=1`).
+pub const PALM_DETECTOR: &str = "palm_detection_full";
+/// MediaPipe Hands' landmark model (`model_complexity=1`).
+pub const HAND_LANDMARKS: &str = "hand_landmark_full";
+/// The elbow MLP used for occlusion fill of single frames.
+pub const IK_MLP: &str = "ik_mlp_posebridge";
+/// The elbow MLP used in streams, with the arm's history.
+pub const IK_MLP_SEQUENCE: &str = "ik_mlp_posebridge_seq";
+
+/// One row of the model table.
+#[derive(Clone, Copy, Debug)]
+pub struct ModelSpec {
+    /// The manifest name.
+    pub name: &'static str,
+    /// The outputs read, in the order the batcher returns them.
+    pub outputs: &'static [&'static str],
+}
+
+/// Every model the engine loads, in load order.
+pub const MODELS: [ModelSpec; 6] = [
+    ModelSpec {
+        name: POSE_DETECTOR,
+        outputs: crate::pose::pipeline::DETECTOR_OUTPUTS,
+    },
+    ModelSpec {
+        name: POSE_LANDMARKS,
+        outputs: crate::pose::pipeline::LANDMARK_OUTPUTS,
+    },
+    ModelSpec {
+        name: PALM_DETECTOR,
+        outputs: crate::hands::pipeline::PALM_OUTPUTS,
+    },
+    ModelSpec {
+        name: HAND_LANDMARKS,
+        outputs: crate::hands::pipeline::HAND_OUTPUTS,
+    },
+    ModelSpec {
+        name: IK_MLP,
+        outputs: &["elbow"],
+    },
+    ModelSpec {
+        name: IK_MLP_SEQUENCE,
+        outputs: &["elbow"],
+    },
+];
+
+/// The names of [`MODELS`], for pre-registering the per-model metric series.
+///
+/// ```
+/// use posebridge::engine::{MODEL_NAMES, POSE_DETECTOR, IK_MLP_SEQUENCE};
+/// assert_eq!(MODEL_NAMES.len(), 6);
+/// assert_eq!((MODEL_NAMES[0], MODEL_NAMES[5]), (POSE_DETECTOR, IK_MLP_SEQUENCE));
+/// ```
+pub const MODEL_NAMES: [&str; MODELS.len()] = {
+    let mut names = [""; MODELS.len()];
+    let mut i = 0;
+    while i < MODELS.len() {
+        names[i] = MODELS[i].name;
+        i += 1;
+    }
+    names
+};
+
+/// A model as `GET /v1/models` lists it.
+#[derive(Clone, Debug, Serialize, utoipa::ToSchema)]
+pub struct ModelInfo {
+    pub name: String,
+    #[schema(value_type = String)]
+    pub path: PathBuf,
+    pub workers: usize,
+    #[serde(flatten)]
+    pub entry: ModelEntry,
+}
+
+/// The batchers of every model in the table, taken out by name as the pipelines are built.
+pub(super) struct Batchers {
+    batchers: BTreeMap<&'static str, Batcher>,
+}
+
+impl Batchers {
+    /// Loads `config.runtime.workers` sessions of every model in [`MODELS`] (checksums
+    /// verified) and starts a batcher for each.
+    pub(super) fn spawn(
+        env: &Environment,
+        config: &Config,
+        dir: &Path,
+        manifest: &Manifest,
+        metrics: &Arc<Metrics>,
+    ) -> Result<(Self, Vec<ModelInfo>), EngineError> {
+        let r = &config.runtime;
+        let options = SessionOptions {
+            intra_threads: r.intra_threads,
+            spinning: r.spinning,
+            provider: r.execution_provider,
+        };
+        let b = &config.batching;
+        let batch = BatchConfig {
+            max_batch: b.max_batch,
+            max_queue_delay: Duration::from_millis(b.max_queue_delay_ms),
+            queue_capacity: b.queue_capacity,
+            worker_nice: r.worker_nice,
+        };
+        let mut batchers = BTreeMap::new();
+        let mut infos = Vec::with_capacity(MODELS.len());
+        for spec in MODELS {
+            let sessions = (0..r.workers)
+                .map(|_| Model::load(env, dir, manifest, spec.name, spec.outputs, &options))
+                .collect::<Result<Vec<_>, _>>()?;
+            let entry = manifest.entry(spec.name)?;
+            infos.push(ModelInfo {
+                name: spec.name.to_string(),
+                path: dir.join(&entry.file),
+                workers: r.workers,
+                entry: entry.clone(),
+            });
+            metrics
+                .queue_capacity
+                .with_label_values(&[spec.name])
+                .set(b.queue_capacity as i64);
+            let batcher = Batcher::spawn(spec.name, sessions, batch, metrics.clone());
+            batchers.insert(spec.name, batcher);
+        }
+        Ok((Self { batchers }, infos))
+    }
+
+    /// Takes one model's batcher out.
+    pub(super) fn take(&mut self, name: &str) -> Result<Batcher, EngineError> {
+        self.batchers
+            .remove(name)
+            .ok_or_else(|| EngineError::internal(format!("model {name} is not in the table")))
+    }
+}
