@@ -213,7 +213,8 @@ impl Default for RuntimeConfig {
 impl Default for BatchingConfig {
     fn default() -> Self {
         Self {
-            max_batch: 4,
+            // The sweep in docs/performance.md: batching buys nothing on CPU.
+            max_batch: 1,
             max_queue_delay_ms: 0,
             queue_capacity: 64,
         }
@@ -322,6 +323,13 @@ impl Config {
             s.request_timeout_ms,
             "must be 1..=600000",
         )?;
+        // Zero would refuse every frame with 429.
+        check(
+            s.max_in_flight >= 1,
+            "server.max_in_flight",
+            s.max_in_flight,
+            "must be at least 1",
+        )?;
         let r = &self.runtime;
         check(
             (1..=64).contains(&r.workers),
@@ -417,6 +425,17 @@ impl Config {
             p.max_pixels,
             "must be 1..=200000000",
         )?;
+        // An unknown default robot hand would answer every hand request with 404.
+        if let Some(name) = &self.hands.robot {
+            let known = crate::robot::registry::config_names(&self.robots_dir().join("hands"))
+                .unwrap_or_default();
+            check(
+                known.contains(name),
+                "hands.robot",
+                name,
+                "is not a robot hand in the robots directory's hands/ (GET /v1/robots lists them)",
+            )?;
+        }
         Ok(())
     }
 
@@ -450,8 +469,6 @@ impl Config {
     }
 }
 
-/// A configured directory, else the first of `./<name>`, `<exe>/<name>`,
-/// `<exe>/../share/posebridge/<name>` and the source tree's `<name>` that `ok` accepts.
 /// Replaces the values of keys that name secrets (`password`, `secret`, `token`, `key`,
 /// `credential`), recursively.
 pub fn redact(value: serde_json::Value) -> serde_json::Value {
@@ -475,6 +492,8 @@ pub fn redact(value: serde_json::Value) -> serde_json::Value {
     }
 }
 
+/// A configured directory, else the first of `./<name>`, `<exe>/<name>`,
+/// `<exe>/../share/posebridge/<name>` and the source tree's `<name>` that `ok` accepts.
 fn find_dir(configured: Option<&Path>, name: &str, ok: impl Fn(&Path) -> bool) -> PathBuf {
     if let Some(dir) = configured {
         return dir.to_path_buf();
@@ -520,5 +539,51 @@ mod tests {
                 .starts_with("pose.min_detection_confidence = NaN"),
             "{err}"
         );
+    }
+
+    /// The README's configuration block is the effective default configuration, value
+    /// for value (its commented-out keys have no default).
+    #[test]
+    fn the_readme_toml_block_is_the_default_configuration() {
+        let readme = include_str!("../README.md");
+        let block = readme
+            .split("```toml\n")
+            .nth(1)
+            .and_then(|rest| rest.split("```").next())
+            .expect("README has a ```toml block");
+        let documented: toml::Value = toml::from_str(block).unwrap();
+        let parsed: Config = toml::from_str(block).unwrap();
+        assert_eq!(parsed, Config::default());
+        // Every default the code has is written in the README, not just parsed to it.
+        let defaults = toml::Value::try_from(Config::default()).unwrap();
+        let (toml::Value::Table(doc), toml::Value::Table(def)) = (&documented, &defaults) else {
+            panic!("tables")
+        };
+        for (section, values) in def {
+            let toml::Value::Table(values) = values else {
+                continue;
+            };
+            for key in values.keys() {
+                assert!(
+                    doc.get(section).and_then(|s| s.get(key)).is_some(),
+                    "README's [{section}] lacks {key}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn zero_in_flight_and_an_unknown_hand_robot_are_refused_by_name() {
+        let mut c = Config::default();
+        c.server.max_in_flight = 0;
+        let err = c.validate().unwrap_err().to_string();
+        assert!(err.starts_with("server.max_in_flight = 0"), "{err}");
+        c.server.max_in_flight = 1;
+        assert!(c.validate().is_ok(), "1 is the inclusive bound");
+        c.hands.robot = Some("hand13".to_string());
+        let err = c.validate().unwrap_err().to_string();
+        assert!(err.starts_with("hands.robot = hand13"), "{err}");
+        c.hands.robot = Some("hand12".to_string());
+        assert!(c.validate().is_ok(), "the shipped robot hand is known");
     }
 }

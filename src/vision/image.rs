@@ -20,14 +20,6 @@ pub enum FrameFormat {
 }
 
 impl FrameFormat {
-    /// Parses a media type (parameters ignored); `None` for anything but JPEG and PNG.
-    ///
-    /// ```
-    /// use posebridge::vision::image::FrameFormat;
-    /// assert_eq!(FrameFormat::from_media_type("image/jpeg"), Some(FrameFormat::Jpeg));
-    /// assert_eq!(FrameFormat::from_media_type("Image/PNG; q=1"), Some(FrameFormat::Png));
-    /// assert_eq!(FrameFormat::from_media_type("image/gif"), None);
-    /// ```
     /// The format from the file signature (JPEG `FF D8 FF`, PNG `89 50 4E 47 …`).
     ///
     /// ```
@@ -46,6 +38,14 @@ impl FrameFormat {
         }
     }
 
+    /// Parses a media type (parameters ignored); `None` for anything but JPEG and PNG.
+    ///
+    /// ```
+    /// use posebridge::vision::image::FrameFormat;
+    /// assert_eq!(FrameFormat::from_media_type("image/jpeg"), Some(FrameFormat::Jpeg));
+    /// assert_eq!(FrameFormat::from_media_type("Image/PNG; q=1"), Some(FrameFormat::Png));
+    /// assert_eq!(FrameFormat::from_media_type("image/gif"), None);
+    /// ```
     pub fn from_media_type(media_type: &str) -> Option<Self> {
         let essence = media_type.split(';').next()?.trim().to_ascii_lowercase();
         match essence.as_str() {
