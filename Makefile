@@ -5,7 +5,7 @@ CARGO ?= cargo
 PYTHON ?= python3
 BIN := target/release/posebridge
 
-.PHONY: setup grpc-venv deploy-venv verify-deploy build run test lint bench bench-teleop bench-mediapipe models fixtures ik-data ik-train ik-eval clean
+.PHONY: setup grpc-venv deploy-venv schemathesis-venv schemathesis openapi verify-deploy build run test lint bench bench-teleop bench-mediapipe models fixtures ik-data ik-train ik-eval clean
 
 ## Install the ONNX Runtime shared library (from the PyPI onnxruntime wheel) into .local/.
 setup:
@@ -19,11 +19,29 @@ run: build
 	$(BIN) serve
 
 ## Formatting, lints and the whole test suite (unit, doc and integration tests on the real models).
-test: setup grpc-venv deploy-venv
+test: setup grpc-venv deploy-venv schemathesis-venv
 	$(CARGO) fmt --all -- --check
 	$(CARGO) clippy --workspace --all-targets --locked -- -D warnings
 	$(CARGO) test --workspace --locked
+	tools/schemathesis.sh
 	deploy/verify.sh
+
+## Schemathesis, every check, against a live server and the committed docs/openapi.json
+## (tools/schemathesis.sh; SCHEMATHESIS_EXAMPLES=n per operation, default 100).
+schemathesis: setup schemathesis-venv
+	$(CARGO) build --locked --bin posebridge
+	tools/schemathesis.sh
+
+schemathesis-venv: tools/.venv-schemathesis/.done
+
+tools/.venv-schemathesis/.done: tools/requirements-schemathesis.txt
+	$(PYTHON) -m venv tools/.venv-schemathesis
+	tools/.venv-schemathesis/bin/pip install -q -r tools/requirements-schemathesis.txt
+	touch $@
+
+## Rewrite docs/openapi.json after a deliberate API change (a unit test holds it to the code).
+openapi:
+	UPDATE_OPENAPI=1 $(CARGO) test --lib --locked openapi
 
 ## The container layout, promtool, a real Prometheus scrape, dashboard/alert metric names,
 ## and the Kubernetes manifests against the API schemas (deploy/verify.sh).

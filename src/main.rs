@@ -1,4 +1,6 @@
-//! The `posebridge` binary: `serve`, `pose <image>`, `bench`.
+//! The `posebridge` binary. Subcommands: `serve` (REST, unary gRPC, the teleop stream),
+//! `check-config`, `probe` (a container health check), `pose <image>`, `bench`,
+//! `bench-robot`, `ik-eval` and `hand-eval` (the measurements behind docs/).
 
 mod bench;
 

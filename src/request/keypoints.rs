@@ -18,6 +18,7 @@ pub const REQUIRED: [&str; 4] = ["left_shoulder", "right_shoulder", "left_hip", 
 pub struct KeypointsRequest {
     /// BlazePose-named world keypoints, metres, hip-centred; any subset that includes the
     /// shoulders and hips.
+    #[schema(min_items = 1, max_items = 33)]
     pub keypoints: Vec<KeypointIn>,
     /// The person's bone lengths, when known (else estimated from shoulder width).
     #[serde(default)]
@@ -41,13 +42,28 @@ pub struct KeypointsRequest {
 #[derive(Clone, Debug, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct KeypointIn {
+    /// A BlazePose landmark name, each at most once.
+    #[schema(schema_with = landmark_name)]
     pub name: String,
+    /// Metres from the hips, within [`super::MAX_COORDINATE_M`].
+    #[schema(minimum = -10.0, maximum = 10.0)]
     pub x: f32,
+    #[schema(minimum = -10.0, maximum = 10.0)]
     pub y: f32,
+    #[schema(minimum = -10.0, maximum = 10.0)]
     pub z: f32,
     /// In [0, 1]; 1 when absent.
     #[serde(default)]
+    #[schema(minimum = 0.0, maximum = 1.0)]
     pub visibility: Option<f32>,
+}
+
+/// The OpenAPI schema of a landmark name: one of BlazePose's 33.
+fn landmark_name() -> utoipa::openapi::Object {
+    utoipa::openapi::ObjectBuilder::new()
+        .schema_type(utoipa::openapi::schema::Type::String)
+        .enum_values(Some(crate::pose::topology::LANDMARK_NAMES))
+        .build()
 }
 
 /// Bone lengths per arm, metres.
@@ -63,7 +79,10 @@ pub struct BonesIn {
 #[derive(Clone, Copy, Debug, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ArmBonesIn {
+    /// Metres, within [`ArmBones::is_plausible`]'s 0.05–0.6.
+    #[schema(minimum = 0.05, maximum = 0.6)]
     pub upper_arm: f32,
+    #[schema(minimum = 0.05, maximum = 0.6)]
     pub forearm: f32,
 }
 

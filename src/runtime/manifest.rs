@@ -36,10 +36,33 @@ pub struct ModelEntry {
 #[derive(Clone, Debug, Deserialize, Serialize, utoipa::ToSchema)]
 pub struct TensorSpec {
     pub name: String,
-    #[schema(value_type = Vec<Object>)]
-    pub shape: Vec<serde_json::Value>,
+    pub shape: Vec<Dim>,
     #[serde(default)]
     pub role: Option<String>,
+}
+
+/// One dimension of a tensor's shape: a size, or the name of a dynamic one (`"batch"`).
+#[derive(Clone, Debug, PartialEq, Eq, Deserialize, Serialize, utoipa::ToSchema)]
+#[serde(untagged)]
+pub enum Dim {
+    Fixed(u64),
+    Named(String),
+}
+
+impl Dim {
+    /// The size, when fixed.
+    ///
+    /// ```
+    /// use posebridge::runtime::manifest::Dim;
+    /// let shape: Vec<Dim> = serde_json::from_str(r#"["batch", 3]"#).unwrap();
+    /// assert_eq!((shape[0].as_u64(), shape[1].as_u64()), (None, Some(3)));
+    /// ```
+    pub fn as_u64(&self) -> Option<u64> {
+        match self {
+            Dim::Fixed(v) => Some(*v),
+            Dim::Named(_) => None,
+        }
+    }
 }
 
 /// The lowercase hex SHA-256 of `data`.

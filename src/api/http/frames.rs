@@ -44,7 +44,7 @@ pub struct FramesQuery {
     /// A robot to command (`GET /v1/robots`); the response then carries `command`.
     pub robot: Option<String>,
     /// `joint` (default) or `cartesian`.
-    #[param(value_type = Option<String>)]
+    #[param(inline)]
     pub mode: Option<RetargetMode>,
     /// When the frame was captured, seconds (the clock of the `previous` part's timestamp).
     pub timestamp: Option<f64>,
@@ -54,10 +54,10 @@ pub struct FramesQuery {
     /// to `hands.robot` from the configuration.
     pub hand_robot: Option<String>,
     /// `vector` (default: the optimiser) or `direct`.
-    #[param(value_type = Option<String>)]
+    #[param(inline)]
     pub hand_mode: Option<crate::robot::hand::HandMode>,
     /// The person's hand that drives it: `right` (default) or `left`.
-    #[param(value_type = Option<String>)]
+    #[param(inline)]
     pub hand_side: Option<crate::robot::registry::ArmSide>,
 }
 
@@ -70,6 +70,28 @@ fn parse_query(query: &str) -> Result<FramesQuery, ApiError> {
         },
         message: e.into_inner().to_string(),
     })
+}
+
+/// An encoded frame, as the OpenAPI document describes the body (never constructed).
+#[derive(utoipa::ToSchema)]
+#[schema(value_type = String, format = Binary)]
+#[allow(dead_code)]
+pub struct EncodedImage(Vec<u8>);
+
+/// The multipart form, as the OpenAPI document describes it (never constructed: the
+/// handler reads the parts as they stream in).
+#[derive(Deserialize, utoipa::ToSchema)]
+#[serde(deny_unknown_fields)]
+#[allow(dead_code)]
+pub struct FrameForm {
+    /// The frame, JPEG or PNG: the part's content type decides, else its filename's
+    /// extension.
+    #[schema(value_type = String, format = Binary)]
+    image: Vec<u8>,
+    /// JSON: the robot's previous command, as `previous` in `/v1/keypoints`.
+    previous: Option<PreviousCommand>,
+    /// JSON: the robot hand's previous command (positions, velocities, timestamp).
+    hand_previous: Option<PreviousCommand>,
 }
 
 /// What a frames request carries: the image, and in multipart the optional `previous`.
@@ -229,9 +251,9 @@ pub fn server_timing(t: &StageTimings) -> HeaderValue {
     request_body(
         description = "A JPEG or PNG image, or multipart/form-data with an `image` part and, for a robot command, an optional `previous` part (JSON: the previous command, as in `/v1/keypoints`).",
         content(
-            (Vec<u8> = "image/jpeg"),
-            (Vec<u8> = "image/png"),
-            (Vec<u8> = "multipart/form-data")
+            (EncodedImage = "image/jpeg"),
+            (EncodedImage = "image/png"),
+            (FrameForm = "multipart/form-data", encoding(("image" = (content_type = "image/jpeg, image/png"))))
         )
     ),
     responses(

@@ -42,6 +42,7 @@ fn parse(bytes: &[u8]) -> Result<KeypointsRequest, ApiError> {
     responses(
         (status = 200, description = "Joints; filled ones carry `source` and `confidence`.", body = KeypointsResult),
         (status = 400, description = "Malformed JSON.", body = ErrorBody),
+        (status = 404, description = "Unknown robot.", body = ErrorBody),
         (status = 413, description = "Body over the size limit.", body = ErrorBody),
         (status = 415, description = "Not application/json.", body = ErrorBody),
         (status = 422, description = "A field breaks a rule; `field` names it.", body = ErrorBody),

@@ -150,3 +150,33 @@ async fn metrics(State(state): State<AppState>) -> impl IntoResponse {
         state.metrics.render(),
     )
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The committed OpenAPI document is the one served. `UPDATE_OPENAPI=1 cargo test --lib
+    /// openapi` rewrites it after a deliberate API change.
+    #[test]
+    fn the_openapi_document_matches_its_snapshot() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/docs/openapi.json");
+        let served = ApiDoc::openapi().to_pretty_json().unwrap() + "\n";
+        if std::env::var_os("UPDATE_OPENAPI").is_some() {
+            std::fs::write(path, &served).unwrap();
+        }
+        let committed = std::fs::read_to_string(path).unwrap_or_default();
+        assert!(
+            committed == served,
+            "docs/openapi.json differs from the served document; run \
+             `UPDATE_OPENAPI=1 cargo test --lib openapi` and review the diff"
+        );
+    }
+
+    #[test]
+    fn the_keypoints_bounds_in_the_document_are_the_validated_ones() {
+        let doc = serde_json::to_value(ApiDoc::openapi()).unwrap();
+        let k = &doc["components"]["schemas"]["KeypointsRequest"]["properties"]["keypoints"];
+        assert_eq!(k["minItems"], 1);
+        assert_eq!(k["maxItems"], crate::pose::topology::BODY_LANDMARKS);
+    }
+}
