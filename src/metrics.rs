@@ -274,8 +274,8 @@ impl Metrics {
         for kind in TELEOP_EVENTS {
             m.teleop_events.with_label_values(&[kind]);
         }
-        for source in ["ik_geometric", "ik_mlp", "held"] {
-            m.ik_fills.with_label_values(&[source]);
+        for source in crate::ik::fill::JointSource::FILLED {
+            m.ik_fills.with_label_values(&[source.as_str()]);
         }
         for stage in STAGES {
             m.stage_duration.with_label_values(&[stage]);
@@ -315,5 +315,39 @@ mod tests {
         ] {
             assert!(text.contains(needle), "missing {needle}");
         }
+    }
+
+    /// The event labels are the session events' kinds, every one (the teleop layer sits
+    /// above this one, so the list is checked here rather than imported).
+    #[test]
+    fn teleop_event_labels_are_the_session_event_kinds() {
+        use crate::teleop::session::SessionEvent as E;
+        let every = [
+            E::TrackingLost,
+            E::TrackingFound,
+            E::Watchdog,
+            E::EStop {
+                reason: String::new(),
+            },
+            E::Resumed,
+            E::Shutdown,
+            E::InputRejected {
+                message: String::new(),
+            },
+        ];
+        // A new variant fails to compile here until it is listed.
+        for e in &every {
+            match e {
+                E::TrackingLost
+                | E::TrackingFound
+                | E::Watchdog
+                | E::EStop { .. }
+                | E::Resumed
+                | E::Shutdown
+                | E::InputRejected { .. } => {}
+            }
+        }
+        let kinds: Vec<&str> = every.iter().map(E::kind).collect();
+        assert_eq!(kinds, TELEOP_EVENTS);
     }
 }

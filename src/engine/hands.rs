@@ -12,6 +12,7 @@ use crate::hands::detector::{landmarks_to_roi, pose_to_roi};
 use crate::hands::landmarks::{HandLandmarks, Handedness};
 use crate::hands::pipeline::HandTimings;
 use crate::pose::landmarks::PoseLandmarks;
+use crate::pose::topology::Side;
 use crate::robot::hand::{hand_command, HandMode, RobotHand};
 use crate::robot::retarget::Command;
 use crate::safety::governor::JointState;
@@ -61,8 +62,8 @@ pub struct Hand {
 pub struct HandSpec<'a> {
     pub robot: &'a str,
     pub mode: HandMode,
-    /// The person's hand that drives it: right (`true`) or left.
-    pub right: bool,
+    /// The person's hand that drives it.
+    pub side: Side,
     /// The previous hand command and the time since it, for the governor.
     pub previous: Option<&'a JointState>,
     pub dt: Option<f64>,
@@ -87,11 +88,7 @@ impl Engine {
         hands: &mut [Hand],
     ) -> Result<(), EngineError> {
         let robot = self.robot_hand(spec.robot)?;
-        let label = if spec.right {
-            Handedness::Left
-        } else {
-            Handedness::Right
-        };
+        let label = Handedness::of(spec.side);
         let mut governor = robot.governor(spec.previous);
         if let Some(hand) = hands.iter_mut().find(|h| h.handedness == label) {
             let world: Vec<[f32; 3]> = hand
@@ -104,7 +101,7 @@ impl Engine {
                 spec.mode,
                 &world,
                 hand.score,
-                !spec.right,
+                spec.side,
                 &mut governor,
                 spec.dt,
             );
@@ -157,10 +154,11 @@ impl Engine {
         // Wrist, pinky, index per side; MediaPipe Holistic needs the wrist's visibility > 0.1.
         let rois: Vec<NormRect> = person
             .map(|p| {
-                [(15, 17, 19), (16, 18, 20)]
+                Side::BOTH
+                    .map(Side::hand)
                     .into_iter()
-                    .filter(|&(w, _, _)| p.landmarks[w].visibility > 0.1)
-                    .map(|(w, pk, ix)| {
+                    .filter(|&[w, _, _]| p.landmarks[w].visibility > 0.1)
+                    .map(|[w, pk, ix]| {
                         let xy = |i: usize| [p.landmarks[i].x, p.landmarks[i].y];
                         pose_to_roi(xy(w), xy(pk), xy(ix), image.width, image.height)
                     })

@@ -11,7 +11,7 @@ use crate::ik::bones::ArmBones;
 use crate::ik::fill::{arm_bones, fill, mlp_rows, Frame, Joint, JointSource, MlpInput};
 use crate::ik::mlp::History;
 use crate::request::{CommandSpec, InvalidInput, KeypointsRequest};
-use crate::robot::registry::{ArmSide, Robot};
+use crate::robot::registry::Robot;
 use crate::robot::retarget::{command as retarget, governor_for, Command, Inputs};
 
 /// A world keypoint in metres, origin between the hips, y down (BlazePose world axes).
@@ -76,14 +76,11 @@ impl Engine {
             arm_bones(frame, ik.threshold, given[1]),
         ];
         let joints = fill(frame, ik.threshold, ik.method, bones, &predicted);
-        for j in &joints {
-            let label = match j.source {
-                JointSource::Detected => continue,
-                JointSource::IkGeometric => "ik_geometric",
-                JointSource::IkMlp => "ik_mlp",
-                JointSource::Held => "held",
-            };
-            self.metrics.ik_fills.with_label_values(&[label]).inc();
+        for j in joints.iter().filter(|j| j.source != JointSource::Detected) {
+            self.metrics
+                .ik_fills
+                .with_label_values(&[j.source.as_str()])
+                .inc();
         }
         Ok(joints)
     }
@@ -100,11 +97,11 @@ impl Engine {
         bones: [Option<ArmBones>; 2],
         previous_joints: Option<&[Joint]>,
     ) -> Result<Command, EngineError> {
-        let side = match robot.config.arm {
-            ArmSide::Left => 0,
-            ArmSide::Right => 1,
-        };
-        let reference = arm_bones(frame, self.config.ik.threshold, bones[side]);
+        let reference = arm_bones(
+            frame,
+            self.config.ik.threshold,
+            bones[robot.config.arm.index()],
+        );
         let mut governor = governor_for(robot, spec.previous);
         let inputs = Inputs {
             joints,

@@ -18,6 +18,21 @@ pub enum Handedness {
     Right,
 }
 
+impl Handedness {
+    /// The label MediaPipe gives the person's `side` hand on an unmirrored camera image.
+    ///
+    /// ```
+    /// use posebridge::{hands::landmarks::Handedness, pose::topology::Side};
+    /// assert_eq!(Handedness::of(Side::Right), Handedness::Left);
+    /// ```
+    pub fn of(side: crate::pose::topology::Side) -> Self {
+        match side {
+            crate::pose::topology::Side::Right => Handedness::Left,
+            crate::pose::topology::Side::Left => Handedness::Right,
+        }
+    }
+}
+
 /// One hand.
 #[derive(Clone, Debug, PartialEq)]
 pub struct HandLandmarks {

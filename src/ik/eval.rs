@@ -12,8 +12,9 @@ use super::bones::ArmBones;
 use super::fill::{mlp_rows, FillMethod, Frame, MlpRow, Observed};
 use super::geometric::{extend_forearm, solve_elbow};
 use super::history::ArmHistory;
-use super::mlp::{thesis_features, History, Side};
+use super::mlp::{thesis_features, History};
 use super::Point;
+use crate::pose::topology::Side;
 
 /// One hold-out set.
 #[derive(Debug, Deserialize)]

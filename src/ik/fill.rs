@@ -14,11 +14,11 @@ use serde::{Deserialize, Serialize};
 use super::bones::ArmBones;
 use super::geometric::{extend_forearm, solve_elbow};
 use super::mlp::{
-    posebridge_elbow, posebridge_features, sequence_features, ArmContext, History, Side,
+    posebridge_elbow, posebridge_features, sequence_features, ArmContext, History,
     POSEBRIDGE_INPUTS, SEQUENCE_INPUTS,
 };
 use super::Point;
-use crate::pose::topology::{BODY_LANDMARKS, LANDMARK_NAMES};
+use crate::pose::topology::{Side, BODY_LANDMARKS, LANDMARK_NAMES};
 
 /// How occluded elbows are filled.
 #[derive(
@@ -56,6 +56,32 @@ pub enum JointSource {
     Held,
 }
 
+impl JointSource {
+    /// The sources of a joint that was not detected (the fill metric's labels).
+    pub const FILLED: [JointSource; 3] = [
+        JointSource::IkGeometric,
+        JointSource::IkMlp,
+        JointSource::Held,
+    ];
+
+    /// The wire name (as serialised) and metric label.
+    ///
+    /// ```
+    /// use posebridge::ik::fill::JointSource;
+    /// for s in JointSource::FILLED {
+    ///     assert_eq!(serde_json::to_value(s).unwrap(), s.as_str());
+    /// }
+    /// ```
+    pub fn as_str(self) -> &'static str {
+        match self {
+            JointSource::Detected => "detected",
+            JointSource::IkGeometric => "ik_geometric",
+            JointSource::IkMlp => "ik_mlp",
+            JointSource::Held => "held",
+        }
+    }
+}
+
 /// A joint as returned.
 #[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct Joint {
@@ -89,15 +115,10 @@ pub const MEAN_BONES: ArmBones = ArmBones {
     forearm: 0.255,
 };
 
-const LEFT: [usize; 3] = [11, 13, 15];
-const RIGHT: [usize; 3] = [12, 14, 16];
-const HIPS: [usize; 2] = [23, 24];
-
+/// An arm's shoulder, elbow and wrist, the other shoulder, and its own hip then the other.
 fn arm(side: Side) -> ([usize; 3], usize, [usize; 2]) {
-    match side {
-        Side::Left => (LEFT, RIGHT[0], HIPS),
-        Side::Right => (RIGHT, LEFT[0], [HIPS[1], HIPS[0]]),
-    }
+    let other = side.other();
+    (side.arm(), other.arm()[0], [side.hip(), other.hip()])
 }
 
 fn confident(frame: &Frame, i: usize, threshold: f32) -> Option<Point> {
@@ -154,7 +175,7 @@ pub fn mlp_rows(
         return Vec::new();
     }
     let mut rows = Vec::new();
-    for (k, side) in [Side::Left, Side::Right].into_iter().enumerate() {
+    for (k, side) in Side::BOTH.into_iter().enumerate() {
         let ([s, e, w], other, [own_hip, other_hip]) = arm(side);
         let (Some(shoulder), Some(wrist)) = (
             confident(frame, s, threshold),
@@ -203,8 +224,8 @@ pub fn arm_bones(frame: &Frame, threshold: f32, given: Option<ArmBones>) -> ArmB
         return b;
     }
     match (
-        confident(frame, LEFT[0], threshold),
-        confident(frame, RIGHT[0], threshold),
+        confident(frame, Side::Left.arm()[0], threshold),
+        confident(frame, Side::Right.arm()[0], threshold),
     ) {
         (Some(l), Some(r)) => ArmBones::from_shoulder_width((l - r).norm()).unwrap_or(MEAN_BONES),
         _ => MEAN_BONES,
@@ -252,7 +273,7 @@ pub fn fill(
             clamped,
         });
     };
-    for (k, side) in [Side::Left, Side::Right].into_iter().enumerate() {
+    for (k, side) in Side::BOTH.into_iter().enumerate() {
         let ([s, e, w], _, _) = arm(side);
         let b = bones[k];
         let (cs, ce, cw) = (

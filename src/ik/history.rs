@@ -5,16 +5,14 @@
 
 use super::bones::{ArmBones, BoneCalibrator};
 use super::fill::{Frame, Observed};
-use super::mlp::{History, Side};
+use super::mlp::History;
 use super::Point;
+use crate::pose::topology::Side;
 
 /// The oldest confident frame the sequence model is given (seconds): the longest
 /// occlusion it was trained on (`MAX_AGE` in `tools/train_ik_mlp.py`). Older than that,
 /// the single-frame model fills instead.
 pub const MAX_AGE_S: f32 = 1.5;
-
-const LEFT: [usize; 3] = [11, 13, 15];
-const RIGHT: [usize; 3] = [12, 14, 16];
 
 #[derive(Clone, Copy, Debug)]
 struct Confident {
@@ -52,7 +50,8 @@ impl ArmHistory {
     /// [`MAX_AGE_S`], or the bones are not calibrated yet.
     ///
     /// ```
-    /// use posebridge::ik::{fill::{Frame, Observed}, history::ArmHistory, mlp::Side, Point};
+    /// use posebridge::ik::{fill::{Frame, Observed}, history::ArmHistory, Point};
+    /// use posebridge::pose::topology::Side;
     /// let frame = |elbow_visibility: f32| {
     ///     let mut f: Frame = [None; 33];
     ///     let mut put = |i: usize, p: Point, visibility| f[i] = Some(Observed { position: p, visibility });
@@ -81,10 +80,7 @@ impl ArmHistory {
         threshold: f32,
         now_s: f64,
     ) -> Option<History> {
-        let [s, e, w] = match side {
-            Side::Left => LEFT,
-            Side::Right => RIGHT,
-        };
+        let [s, e, w] = side.arm();
         let shoulder = frame[s].map(|o| o.position);
         let confident = |o: Option<Observed>| o.filter(|o| o.visibility >= threshold);
         if let (Some(cs), Some(ce), Some(cw)) = (

@@ -5,12 +5,7 @@
 use super::bones::ArmBones;
 use super::Point;
 
-/// Which arm.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Side {
-    Left,
-    Right,
-}
+use crate::pose::topology::Side;
 
 impl Side {
     /// Right arms are mirrored onto left ones (x → −x), so one network serves both.
@@ -53,7 +48,8 @@ impl ArmContext {
     /// outside [`SHOULDER_WIDTHS`].
     ///
     /// ```
-    /// use posebridge::ik::{mlp::{ArmContext, Side}, Point};
+    /// use posebridge::ik::{mlp::ArmContext, Point};
+    /// use posebridge::pose::topology::Side;
     /// let arm = |width: f32| ArmContext {
     ///     side: Side::Left,
     ///     shoulder: Point::new(width, -0.5, 0.0),
@@ -92,7 +88,8 @@ pub const POSEBRIDGE_INPUTS: usize = 17;
 /// `None` when the shoulder width is implausible ([`ArmContext::scale`]).
 ///
 /// ```
-/// use posebridge::ik::{mlp::{posebridge_features, ArmContext, Side}, Point};
+/// use posebridge::ik::{mlp::{posebridge_features, ArmContext}, Point};
+/// use posebridge::pose::topology::Side;
 /// let arm = ArmContext {
 ///     side: Side::Right,
 ///     shoulder: Point::new(-0.2, -0.5, 0.0),
@@ -172,7 +169,8 @@ pub fn sequence_features(arm: &ArmContext, history: &History) -> Option<[f32; SE
 /// for right arms, over the shoulder width); `None` where the inputs were `None`.
 ///
 /// ```
-/// use posebridge::ik::{mlp::{posebridge_elbow, ArmContext, Side}, Point};
+/// use posebridge::ik::{mlp::{posebridge_elbow, ArmContext}, Point};
+/// use posebridge::pose::topology::Side;
 /// let arm = ArmContext {
 ///     side: Side::Right,
 ///     shoulder: Point::new(-0.2, -0.5, 0.0),

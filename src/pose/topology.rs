@@ -37,6 +37,79 @@ pub const LANDMARK_NAMES: [&str; 33] = [
     "right_foot_index",
 ];
 
+/// A side of the person, an arm or a hand (BlazePose's `left` is the person's left).
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Deserialize, serde::Serialize, utoipa::ToSchema,
+)]
+#[serde(rename_all = "snake_case")]
+pub enum Side {
+    Left,
+    Right,
+}
+
+/// The hips, left then right.
+pub const HIPS: [usize; 2] = [23, 24];
+
+impl Side {
+    /// Both sides, in the order of per-side arrays (`[left, right]`).
+    pub const BOTH: [Side; 2] = [Side::Left, Side::Right];
+
+    /// This side's place in a `[left, right]` array.
+    pub const fn index(self) -> usize {
+        match self {
+            Side::Left => 0,
+            Side::Right => 1,
+        }
+    }
+
+    /// The wire name, `left` or `right`.
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            Side::Left => "left",
+            Side::Right => "right",
+        }
+    }
+
+    /// The other side.
+    pub const fn other(self) -> Side {
+        match self {
+            Side::Left => Side::Right,
+            Side::Right => Side::Left,
+        }
+    }
+
+    /// Shoulder, elbow and wrist.
+    ///
+    /// ```
+    /// use posebridge::pose::topology::{index_of, Side};
+    /// assert_eq!(Side::Right.arm(), ["right_shoulder", "right_elbow", "right_wrist"].map(|n| index_of(n).unwrap()));
+    /// ```
+    pub const fn arm(self) -> [usize; 3] {
+        match self {
+            Side::Left => [11, 13, 15],
+            Side::Right => [12, 14, 16],
+        }
+    }
+
+    /// Wrist, pinky and index: what places a hand's region from the body.
+    ///
+    /// ```
+    /// use posebridge::pose::topology::{index_of, Side};
+    /// assert_eq!(Side::Left.hand(), ["left_wrist", "left_pinky", "left_index"].map(|n| index_of(n).unwrap()));
+    /// ```
+    pub const fn hand(self) -> [usize; 3] {
+        match self {
+            Side::Left => [15, 17, 19],
+            Side::Right => [16, 18, 20],
+        }
+    }
+
+    /// This side's hip.
+    pub const fn hip(self) -> usize {
+        HIPS[self.index()]
+    }
+}
+
 /// The landmark model's rows: 33 body landmarks and 6 auxiliary ones (the first two of
 /// which seed the next frame's ROI).
 pub const MODEL_LANDMARKS: usize = 39;

@@ -10,6 +10,7 @@
 //! mirrored in x first. (MediaPipe labels assume a mirrored image: on a plain camera
 //! image its `Left` is the person's right hand.)
 
+use crate::pose::topology::Side;
 use std::collections::HashMap;
 use std::path::Path;
 
@@ -546,16 +547,16 @@ impl HandMode {
     }
 }
 
-/// The person's hand by name (`""` for the default, right): `Some(true)` for right.
+/// The person's hand by name (`""` for the default, right).
 ///
 /// ```
-/// use posebridge::robot::hand::parse_side;
-/// assert_eq!((parse_side(""), parse_side("left"), parse_side("middle")), (Some(true), Some(false), None));
+/// use posebridge::{pose::topology::Side, robot::hand::parse_side};
+/// assert_eq!((parse_side(""), parse_side("left"), parse_side("middle")), (Some(Side::Right), Some(Side::Left), None));
 /// ```
-pub fn parse_side(name: &str) -> Option<bool> {
+pub fn parse_side(name: &str) -> Option<Side> {
     match name {
-        "" | "right" => Some(true),
-        "left" => Some(false),
+        "" | "right" => Some(Side::Right),
+        "left" => Some(Side::Left),
         _ => None,
     }
 }
@@ -564,17 +565,17 @@ pub fn parse_side(name: &str) -> Option<bool> {
 pub const MIN_HAND_SCORE: f32 = 0.5;
 
 /// A governed command for `hand` from one human hand's world landmarks (metres).
-/// `left` says the human hand is a left hand (it is mirrored onto the right-handed
-/// robot). A low hand score, degenerate landmarks or anything non-finite holds every joint.
+/// `side` is the human hand's (a left hand is mirrored onto the right-handed robot). A low hand score, degenerate landmarks or anything non-finite holds every joint.
 pub fn hand_command(
     hand: &RobotHand,
     mode: HandMode,
     world: &[[f32; 3]],
     score: f32,
-    left: bool,
+    side: Side,
     governor: &mut crate::safety::governor::Governor,
     dt: Option<f64>,
 ) -> super::retarget::Command {
+    let left = side == Side::Left;
     let n = hand.model.dof();
     let names: Vec<String> = hand.model.joints.iter().map(|j| j.name.clone()).collect();
     let lm: Option<[V; 21]> = (world.len() == 21).then(|| {

@@ -28,7 +28,7 @@
 use nalgebra::{Matrix3, Rotation3, Vector3};
 
 /// Which arm.
-pub use crate::ik::mlp::Side;
+pub use crate::pose::topology::Side;
 
 type V = Vector3<f64>;
 

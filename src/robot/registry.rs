@@ -8,7 +8,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use super::model::{RobotError, RobotModel};
-use crate::ik::mlp::Side;
+use crate::pose::topology::Side;
 
 /// A human arm angle a robot joint can follow (conventions in [`crate::robot::human`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize, utoipa::ToSchema)]
@@ -43,29 +43,13 @@ fn one() -> f64 {
     1.0
 }
 
-/// Which human arm drives the robot.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize, utoipa::ToSchema)]
-#[serde(rename_all = "snake_case")]
-pub enum ArmSide {
-    Left,
-    Right,
-}
-
-impl From<ArmSide> for Side {
-    fn from(a: ArmSide) -> Self {
-        match a {
-            ArmSide::Left => Side::Left,
-            ArmSide::Right => Side::Right,
-        }
-    }
-}
-
 /// `robots/<name>.toml`.
 #[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct RobotConfig {
     pub urdf: String,
-    pub arm: ArmSide,
+    /// Which human arm drives the robot.
+    pub arm: Side,
     pub home: Vec<f64>,
     pub acceleration: Vec<f64>,
     pub mapping: Vec<JointMapping>,
@@ -122,7 +106,7 @@ pub struct JointInfo {
 pub struct RobotInfo {
     pub name: String,
     /// The human arm that drives it.
-    pub arm: ArmSide,
+    pub arm: Side,
     pub modes: Vec<&'static str>,
     pub joints: Vec<JointInfo>,
     pub mapping: Vec<JointMapping>,

@@ -8,7 +8,7 @@ use super::kinematics::{position_jacobian, solve_position, IkOptions};
 use super::registry::{HumanAngle, Robot};
 use crate::ik::bones::ArmBones;
 use crate::ik::fill::{Joint, JointSource};
-use crate::ik::mlp::Side;
+use crate::pose::topology::Side;
 use crate::safety::governor::{Governor, GovernorOptions, Intervention, JointLimits, JointState};
 use crate::safety::plausibility::{bones_plausible, speed_plausible, ArmNames};
 
@@ -175,7 +175,7 @@ impl HumanState {
 
 /// The driving arm's landmark names.
 fn arm_names(robot: &Robot) -> ArmNames {
-    match Side::from(robot.config.arm) {
+    match robot.config.arm {
         Side::Left => ("left_shoulder", "left_elbow", "left_wrist"),
         Side::Right => ("right_shoulder", "right_elbow", "right_wrist"),
     }
@@ -183,7 +183,7 @@ fn arm_names(robot: &Robot) -> ArmNames {
 
 /// The driving hand's index, pinky and thumb landmark names.
 fn hand_names(robot: &Robot) -> (&'static str, &'static str, &'static str) {
-    match Side::from(robot.config.arm) {
+    match robot.config.arm {
         Side::Left => ("left_index", "left_pinky", "left_thumb"),
         Side::Right => ("right_index", "right_pinky", "right_thumb"),
     }
@@ -206,7 +206,7 @@ fn human_state(robot: &Robot, joints: &[Joint]) -> HumanState {
         return HumanState::default();
     };
     let k = ArmKeypoints {
-        side: robot.config.arm.into(),
+        side: robot.config.arm,
         left_shoulder: v(ls),
         right_shoulder: v(rs),
         left_hip: v(lh),

@@ -12,9 +12,9 @@ use std::time::{Duration, Instant};
 use crate::engine::{Engine, EngineError};
 use crate::ik::fill::{Frame, Joint, Observed};
 use crate::ik::history::ArmHistory;
-use crate::ik::mlp::Side;
 use crate::ik::Point;
 use crate::pose::pipeline::PosePipeline;
+use crate::pose::topology::Side;
 use crate::request::{InvalidInput, KeypointIn, KeypointsRequest};
 use crate::robot::retarget::{
     command as retarget, hold_all, scaled_governor_for, Command, Flag, Inputs, RetargetMode,
@@ -48,8 +48,8 @@ pub struct SessionSettings {
 pub struct HandSettings {
     pub robot: String,
     pub mode: crate::robot::hand::HandMode,
-    /// The person's right hand (else left).
-    pub right: bool,
+    /// The person's hand that drives it.
+    pub side: Side,
 }
 
 /// A session request as a client sends it; zeros mean "the server's default".
@@ -156,7 +156,7 @@ impl SessionRequest {
                     format!("{:?}: use vector or direct", self.hand_mode),
                 )
             })?;
-            let right = crate::robot::hand::parse_side(&self.hand_side).ok_or_else(|| {
+            let side = crate::robot::hand::parse_side(&self.hand_side).ok_or_else(|| {
                 InvalidInput::new(
                     "config.hand_side",
                     format!("{:?}: use right or left", self.hand_side),
@@ -165,7 +165,7 @@ impl SessionRequest {
             Some(HandSettings {
                 robot: self.hand_robot.clone(),
                 mode,
-                right,
+                side,
             })
         };
         let min_interval = match self.max_rate_hz {
@@ -462,11 +462,7 @@ impl Session {
         };
         let robot = self.engine.robot_hand(&settings.robot)?;
         // MediaPipe labels assume a mirrored image: the person's right hand is `Left`.
-        let label = if settings.right {
-            Handedness::Left
-        } else {
-            Handedness::Right
-        };
+        let label = Handedness::of(settings.side);
         let mut tracked = false;
         // Landmarks (normalised image), world landmarks (metres), hand flag.
         let mut hand: Option<SeenHand> = None;
@@ -505,7 +501,7 @@ impl Session {
                 settings.mode,
                 &world,
                 score,
-                !settings.right,
+                settings.side,
                 &mut state.governor,
                 Some(dt),
             ),
@@ -655,10 +651,7 @@ impl Session {
             (_, true) => hold_all(robot, &mut self.governor, Some(dt), &[Flag::EStop]),
             (None, false) => hold_all(robot, &mut self.governor, Some(dt), &[]),
             (Some((joints, frame)), false) => {
-                let side = match robot.config.arm {
-                    crate::robot::registry::ArmSide::Left => 0,
-                    crate::robot::registry::ArmSide::Right => 1,
-                };
+                let side = robot.config.arm.index();
                 let reference =
                     crate::ik::fill::arm_bones(frame, threshold, self.arms[side].bones());
                 let inputs = Inputs {

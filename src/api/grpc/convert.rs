@@ -225,7 +225,7 @@ pub fn frame_analysis(a: &FrameAnalysis) -> pb::AnalyzeFrameResponse {
 pub fn hand_request(h: &pb::HandCommandRequest) -> Result<crate::engine::HandSpec<'_>, Status> {
     let mode = crate::robot::hand::HandMode::parse(&h.mode)
         .ok_or_else(|| invalid("hand.mode", format!("{:?}: use vector or direct", h.mode)))?;
-    let right = crate::robot::hand::parse_side(&h.side)
+    let side = crate::robot::hand::parse_side(&h.side)
         .ok_or_else(|| invalid("hand.side", format!("{:?}: use right or left", h.side)))?;
     if h.robot.is_empty() {
         return Err(invalid("hand.robot", "name a robot hand"));
@@ -233,7 +233,7 @@ pub fn hand_request(h: &pb::HandCommandRequest) -> Result<crate::engine::HandSpe
     Ok(crate::engine::HandSpec {
         robot: &h.robot,
         mode,
-        right,
+        side,
         previous: None,
         dt: None,
     })

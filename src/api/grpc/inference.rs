@@ -98,11 +98,7 @@ impl pb::inference_server::Inference for InferenceService {
                     let info = r.info();
                     pb::Robot {
                         name: info.name,
-                        arm: match info.arm {
-                            crate::robot::registry::ArmSide::Left => "left",
-                            crate::robot::registry::ArmSide::Right => "right",
-                        }
-                        .to_string(),
+                        arm: info.arm.as_str().to_string(),
                         modes: info.modes.iter().map(|m| m.to_string()).collect(),
                         joints: info
                             .joints

@@ -108,12 +108,7 @@ fn settings_reply(session: &Session) -> pb::SessionConfig {
             None => "",
         }
         .to_string(),
-        hand_side: match s.hand.as_ref().map(|h| h.right) {
-            Some(true) => "right",
-            Some(false) => "left",
-            None => "",
-        }
-        .to_string(),
+        hand_side: s.hand.as_ref().map_or("", |h| h.side.as_str()).to_string(),
         max_rate_hz: s
             .min_interval
             .map_or(0.0, |d| (1.0 / d.as_secs_f64()) as f32),

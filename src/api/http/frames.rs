@@ -58,7 +58,7 @@ pub struct FramesQuery {
     pub hand_mode: Option<crate::robot::hand::HandMode>,
     /// The person's hand that drives it: `right` (default) or `left`.
     #[param(inline)]
-    pub hand_side: Option<crate::robot::registry::ArmSide>,
+    pub hand_side: Option<crate::pose::topology::Side>,
 }
 
 fn parse_query(query: &str) -> Result<FramesQuery, ApiError> {
@@ -300,7 +300,9 @@ pub async fn post_frames(
                     .map(|robot| crate::engine::HandSpec {
                         robot,
                         mode: query.hand_mode.unwrap_or_default(),
-                        right: query.hand_side != Some(crate::robot::registry::ArmSide::Left),
+                        side: query
+                            .hand_side
+                            .unwrap_or(crate::pose::topology::Side::Right),
                         previous: frame.hand_previous.as_ref(),
                         dt: match (query.timestamp, &frame.previous_hand_time) {
                             (Some(now), Some(then)) => Some(now - then),

@@ -172,6 +172,19 @@ mod tests {
         );
     }
 
+    /// The pre-registered route labels are the router's routes: the documented ones and
+    /// `/metrics`.
+    #[test]
+    fn route_labels_are_the_routes() {
+        let doc = ApiDoc::openapi();
+        let mut routes: Vec<&str> = doc.paths.paths.keys().map(String::as_str).collect();
+        routes.push("/metrics");
+        routes.sort_unstable();
+        let mut labels = crate::metrics::ROUTES.to_vec();
+        labels.sort_unstable();
+        assert_eq!(routes, labels);
+    }
+
     #[test]
     fn the_keypoints_bounds_in_the_document_are_the_validated_ones() {
         let doc = serde_json::to_value(ApiDoc::openapi()).unwrap();
