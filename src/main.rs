@@ -81,63 +81,92 @@ enum Command {
     },
 }
 
-/// Settings every command shares. Each flag overrides the config file.
-#[derive(Args, Clone, Debug, Default)]
-pub struct CommonArgs {
-    /// A TOML config file; defaults apply without one.
-    #[arg(long, env = "POSEBRIDGE_CONFIG")]
-    config: Option<PathBuf>,
-    /// Directory holding the ONNX models and manifest.json.
-    #[arg(long, env = "POSEBRIDGE_MODELS_DIR")]
-    models_dir: Option<PathBuf>,
-    /// Path of libonnxruntime.so.
-    #[arg(long, env = "POSEBRIDGE_ORT_LIB")]
-    ort_lib: Option<PathBuf>,
-    /// Sessions (worker threads) per model.
-    #[arg(long, env = "POSEBRIDGE_WORKERS")]
-    workers: Option<usize>,
-    /// Intra-op threads (of the global pool, or per session).
-    #[arg(long, env = "POSEBRIDGE_INTRA_THREADS")]
-    intra_threads: Option<usize>,
-    /// One intra-op pool for the process, or one per session.
-    #[arg(long, env = "POSEBRIDGE_THREAD_POOL", value_enum)]
-    thread_pool: Option<ThreadPool>,
-    /// Whether idle intra-op threads spin.
-    #[arg(long, env = "POSEBRIDGE_SPINNING")]
-    spinning: Option<bool>,
-    /// Niceness added to inference threads (0..=19).
-    #[arg(long, env = "POSEBRIDGE_WORKER_NICE")]
-    worker_nice: Option<i32>,
-    /// Execution provider.
-    #[arg(long, env = "POSEBRIDGE_EXECUTION_PROVIDER", value_enum)]
-    execution_provider: Option<ExecutionProvider>,
-    /// Largest batch one model run takes.
-    #[arg(long, env = "POSEBRIDGE_MAX_BATCH")]
-    max_batch: Option<usize>,
-    /// How long the oldest queued item may wait for a batch to fill (0 = greedy).
-    #[arg(long, env = "POSEBRIDGE_MAX_QUEUE_DELAY_MS")]
-    max_queue_delay_ms: Option<u64>,
-    /// Items a model's queue holds before requests are refused.
-    #[arg(long, env = "POSEBRIDGE_QUEUE_CAPACITY")]
-    queue_capacity: Option<usize>,
-    /// Log format.
-    #[arg(long, env = "POSEBRIDGE_LOG_FORMAT", value_enum)]
-    log_format: Option<LogFormat>,
+/// Declares a flag struct whose every field overrides one config value, each written once:
+/// the field, its type, where it goes in [`Config`], and its clap attributes.
+macro_rules! overrides {
+    (
+        $(#[$smeta:meta])*
+        struct $name:ident { $($extra:tt)* }
+        $( $(#[$fmeta:meta])* $field:ident: $ty:ty => $($path:ident).+, )*
+    ) => {
+        $(#[$smeta])*
+        pub struct $name {
+            $($extra)*
+            $( $(#[$fmeta])* $field: Option<$ty>, )*
+        }
+
+        impl $name {
+            /// Writes every given flag into `c`.
+            fn apply(&self, c: &mut Config) {
+                $( if let Some(v) = &self.$field {
+                    c.$($path).+ = v.clone().into();
+                } )*
+            }
+        }
+    };
 }
 
-#[derive(Args)]
-struct ServeArgs {
+overrides! {
+    /// Settings every command shares. Each flag overrides the config file.
+    #[derive(Args, Clone, Debug, Default)]
+    struct CommonArgs {
+        /// A TOML config file; defaults apply without one.
+        #[arg(long, env = "POSEBRIDGE_CONFIG")]
+        config: Option<PathBuf>,
+    }
+    /// Directory holding the ONNX models and manifest.json.
+    #[arg(long, env = "POSEBRIDGE_MODELS_DIR")]
+    models_dir: PathBuf => runtime.models_dir,
+    /// Path of libonnxruntime.so.
+    #[arg(long, env = "POSEBRIDGE_ORT_LIB")]
+    ort_lib: PathBuf => runtime.ort_library,
+    /// Sessions (worker threads) per model.
+    #[arg(long, env = "POSEBRIDGE_WORKERS")]
+    workers: usize => runtime.workers,
+    /// Intra-op threads (of the global pool, or per session).
+    #[arg(long, env = "POSEBRIDGE_INTRA_THREADS")]
+    intra_threads: usize => runtime.intra_threads,
+    /// One intra-op pool for the process, or one per session.
+    #[arg(long, env = "POSEBRIDGE_THREAD_POOL", value_enum)]
+    thread_pool: ThreadPool => runtime.thread_pool,
+    /// Whether idle intra-op threads spin.
+    #[arg(long, env = "POSEBRIDGE_SPINNING")]
+    spinning: bool => runtime.spinning,
+    /// Niceness added to inference threads (0..=19).
+    #[arg(long, env = "POSEBRIDGE_WORKER_NICE")]
+    worker_nice: i32 => runtime.worker_nice,
+    /// Execution provider.
+    #[arg(long, env = "POSEBRIDGE_EXECUTION_PROVIDER", value_enum)]
+    execution_provider: ExecutionProvider => runtime.execution_provider,
+    /// Largest batch one model run takes.
+    #[arg(long, env = "POSEBRIDGE_MAX_BATCH")]
+    max_batch: usize => batching.max_batch,
+    /// How long the oldest queued item may wait for a batch to fill (0 = greedy).
+    #[arg(long, env = "POSEBRIDGE_MAX_QUEUE_DELAY_MS")]
+    max_queue_delay_ms: u64 => batching.max_queue_delay_ms,
+    /// Items a model's queue holds before requests are refused.
+    #[arg(long, env = "POSEBRIDGE_QUEUE_CAPACITY")]
+    queue_capacity: usize => batching.queue_capacity,
+    /// Log format.
+    #[arg(long, env = "POSEBRIDGE_LOG_FORMAT", value_enum)]
+    log_format: LogFormat => logging.format,
+}
+
+overrides! {
+    #[derive(Args)]
+    struct ServeArgs {
+        #[command(flatten)]
+        common: CommonArgs,
+    }
     /// REST listen address.
     #[arg(long, env = "POSEBRIDGE_HTTP_ADDR")]
-    http_addr: Option<SocketAddr>,
+    http_addr: SocketAddr => server.http_addr,
     /// Unary gRPC listen address (default 0.0.0.0:50051).
     #[arg(long, env = "POSEBRIDGE_GRPC_ADDR")]
-    grpc_addr: Option<SocketAddr>,
+    grpc_addr: SocketAddr => server.grpc_addr,
     /// Teleop stream listen address (default 0.0.0.0:50052).
     #[arg(long, env = "POSEBRIDGE_TELEOP_ADDR")]
-    teleop_addr: Option<SocketAddr>,
-    #[command(flatten)]
-    common: CommonArgs,
+    teleop_addr: SocketAddr => server.teleop_addr,
 }
 
 impl CommonArgs {
@@ -147,23 +176,7 @@ impl CommonArgs {
             Some(path) => Config::from_file(path)?,
             None => Config::default(),
         };
-        let r = &mut c.runtime;
-        if self.models_dir.is_some() {
-            r.models_dir.clone_from(&self.models_dir);
-        }
-        if self.ort_lib.is_some() {
-            r.ort_library.clone_from(&self.ort_lib);
-        }
-        set(&mut r.workers, self.workers);
-        set(&mut r.intra_threads, self.intra_threads);
-        set(&mut r.thread_pool, self.thread_pool);
-        set(&mut r.spinning, self.spinning);
-        set(&mut r.worker_nice, self.worker_nice);
-        set(&mut r.execution_provider, self.execution_provider);
-        set(&mut c.batching.max_batch, self.max_batch);
-        set(&mut c.batching.max_queue_delay_ms, self.max_queue_delay_ms);
-        set(&mut c.batching.queue_capacity, self.queue_capacity);
-        set(&mut c.logging.format, self.log_format);
+        self.apply(&mut c);
         c.validate()?;
         Ok(c)
     }
@@ -226,12 +239,6 @@ fn probe(url: &str, timeout: std::time::Duration) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn set<T>(field: &mut T, value: Option<T>) {
-    if let Some(v) = value {
-        *field = v;
-    }
-}
-
 fn init_logging(config: &Config) {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(&config.logging.filter));
@@ -271,9 +278,7 @@ async fn shutdown_signal() {
 
 async fn serve(args: ServeArgs) -> anyhow::Result<()> {
     let mut config = args.common.config()?;
-    set(&mut config.server.http_addr, args.http_addr);
-    set(&mut config.server.grpc_addr, args.grpc_addr);
-    set(&mut config.server.teleop_addr, args.teleop_addr);
+    args.apply(&mut config);
     init_logging(&config);
     tracing::info!(config = %serde_json::to_string(&config.redacted())?, "starting posebridge {}", env!("CARGO_PKG_VERSION"));
     let (engine, metrics) = load_engine(&config)?;

@@ -316,38 +316,4 @@ mod tests {
             assert!(text.contains(needle), "missing {needle}");
         }
     }
-
-    /// The event labels are the session events' kinds, every one (the teleop layer sits
-    /// above this one, so the list is checked here rather than imported).
-    #[test]
-    fn teleop_event_labels_are_the_session_event_kinds() {
-        use crate::teleop::session::SessionEvent as E;
-        let every = [
-            E::TrackingLost,
-            E::TrackingFound,
-            E::Watchdog,
-            E::EStop {
-                reason: String::new(),
-            },
-            E::Resumed,
-            E::Shutdown,
-            E::InputRejected {
-                message: String::new(),
-            },
-        ];
-        // A new variant fails to compile here until it is listed.
-        for e in &every {
-            match e {
-                E::TrackingLost
-                | E::TrackingFound
-                | E::Watchdog
-                | E::EStop { .. }
-                | E::Resumed
-                | E::Shutdown
-                | E::InputRejected { .. } => {}
-            }
-        }
-        let kinds: Vec<&str> = every.iter().map(E::kind).collect();
-        assert_eq!(kinds, TELEOP_EVENTS);
-    }
 }

@@ -9,7 +9,7 @@
 //! - [`mlp`]: the inputs and outputs of the elbow networks: the thesis replica, the
 //!   single-frame model and the sequence model; [`history`]: what a stream remembers of
 //!   each arm for the sequence model.
-//! - [`fill`]: one frame's fill ([`crate::request`] validates `/v1/keypoints`), [`eval`]: the
+//! - [`fill`]: one frame's fill (the top-level `request` module validates `/v1/keypoints`), [`eval`]: the
 //!   hold-out evaluation behind docs/ik.md.
 //!
 //! Coordinates are BlazePose world coordinates: metres, origin between the hips, x to the

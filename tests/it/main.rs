@@ -15,3 +15,4 @@ mod http_keypoints;
 mod http_pose;
 mod http_robots;
 mod ik_eval;
+mod labels;
