@@ -1,9 +1,9 @@
 //! What a request asks of a robot, and its validation in one place (shared by
 //! `/v1/keypoints`, `/v1/frames` and the gRPC unary calls).
 
-use super::{check_coordinates, InvalidInput};
+use super::{check_coordinates, landmark_index, InvalidInput};
 use crate::ik::fill::{Joint, JointSource};
-use crate::pose::topology::{index_of, LANDMARK_NAMES};
+use crate::pose::topology::LANDMARK_NAMES;
 use crate::robot::retarget::{PreviousCommand, RetargetMode};
 
 /// A robot command request, borrowed from whichever transport carried it.
@@ -62,12 +62,7 @@ impl CommandSpec<'_> {
         let mut joints = Vec::with_capacity(keypoints.len());
         for (i, k) in keypoints.iter().enumerate() {
             let at = |f: &str| format!("previous.keypoints[{i}].{f}");
-            let index = index_of(&k.name).ok_or_else(|| {
-                InvalidInput::new(
-                    at("name"),
-                    format!("unknown BlazePose landmark {:?}", k.name),
-                )
-            })?;
+            let index = landmark_index(&at, &k.name)?;
             check_coordinates(&at, [k.x, k.y, k.z])?;
             joints.push(Joint {
                 name: LANDMARK_NAMES[index],

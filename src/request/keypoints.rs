@@ -3,7 +3,7 @@
 
 use serde::Deserialize;
 
-use super::{check_coordinates, CommandSpec, InvalidInput};
+use super::{check_coordinates, landmark_index, CommandSpec, InvalidInput};
 use crate::ik::bones::ArmBones;
 use crate::ik::fill::{Frame, Observed};
 use crate::ik::Point;
@@ -130,12 +130,7 @@ impl KeypointsRequest {
         let mut frame: Frame = [None; BODY_LANDMARKS];
         for (i, k) in self.keypoints.iter().enumerate() {
             let at = |f: &str| format!("keypoints[{i}].{f}");
-            let index = index_of(&k.name).ok_or_else(|| {
-                InvalidInput::new(
-                    at("name"),
-                    format!("unknown BlazePose landmark {:?}", k.name),
-                )
-            })?;
+            let index = landmark_index(&at, &k.name)?;
             if frame[index].is_some() {
                 return Err(InvalidInput::new(
                     at("name"),
@@ -153,7 +148,7 @@ impl KeypointsRequest {
             });
         }
         for name in REQUIRED {
-            if frame[index_of(name).expect("known name")].is_none() {
+            if index_of(name).and_then(|i| frame[i]).is_none() {
                 return Err(InvalidInput::new(
                     "keypoints",
                     format!("{name} is required"),

@@ -42,6 +42,21 @@ pub fn check_coordinates(at: &dyn Fn(&str) -> String, xyz: [f32; 3]) -> Result<(
     Ok(())
 }
 
+/// The index of a BlazePose landmark by name; `at` names the field (`keypoints[3].` +
+/// `name`).
+///
+/// ```
+/// use posebridge::request::landmark_index;
+/// let at = |f: &str| format!("k.{f}");
+/// assert_eq!(landmark_index(&at, "left_elbow"), Ok(13));
+/// assert_eq!(landmark_index(&at, "elbow").unwrap_err().field, "k.name");
+/// ```
+pub fn landmark_index(at: &dyn Fn(&str) -> String, name: &str) -> Result<usize, InvalidInput> {
+    crate::pose::topology::index_of(name).ok_or_else(|| {
+        InvalidInput::new(at("name"), format!("unknown BlazePose landmark {name:?}"))
+    })
+}
+
 impl InvalidInput {
     /// The one constructor: the field at fault (a JSON path such as `keypoints[3].x`) and
     /// the rule it broke.
