@@ -18,10 +18,9 @@ build: setup
 run: build
 	$(BIN) serve
 
-## Formatting, lints and the whole test suite (unit, doc and integration tests on the real models).
-test: setup grpc-venv deploy-venv schemathesis-venv
-	$(CARGO) fmt --all -- --check
-	$(CARGO) clippy --workspace --all-targets --locked -- -D warnings
+## Lints, the whole test suite (unit, doc and integration tests on the real models), schemathesis
+## against the live server (tools/schemathesis.sh) and the deploy checks.
+test: setup grpc-venv deploy-venv schemathesis-venv lint
 	$(CARGO) test --workspace --locked
 	tools/schemathesis.sh
 	deploy/verify.sh
@@ -64,6 +63,7 @@ tools/.venv-grpc/.done: tools/requirements-grpc.txt
 	tools/.venv-grpc/bin/pip install -q -r tools/requirements-grpc.txt
 	touch $@
 
+## Formatting (rustfmt.toml) and clippy (clippy.toml), warnings as errors.
 lint:
 	$(CARGO) fmt --all -- --check
 	$(CARGO) clippy --workspace --all-targets --locked -- -D warnings
