@@ -6,7 +6,7 @@ use std::time::{Duration, Instant};
 
 use serde::Serialize;
 
-use super::hands::{Hand, HandSpec};
+use super::hands::{hand, Hand, HandSpec};
 use super::keypoints::{world_keypoints, WorldKeypoint};
 use super::{Admission, Engine, EngineError};
 use crate::ik::fill::{Frame, Joint, Observed};
@@ -238,9 +238,13 @@ impl Engine {
         let ik_time = ik_started.elapsed();
         let hands_started = Instant::now();
         let hands = if options.hands || options.hand.is_some() || self.config.hands.enabled {
-            let mut hands = self.find_hands(&image, people.first(), deadline).await?;
+            let (found, source) = self.locate_hands(&image, people.first(), deadline).await?;
+            let mut hands: Vec<Hand> = found
+                .iter()
+                .map(|h| hand(h, source, image.width, image.height))
+                .collect();
             if let Some(h) = &options.hand {
-                self.command_hand(h, &mut hands)?;
+                self.command_hand(h, &found, &mut hands)?;
             }
             Some(hands)
         } else {

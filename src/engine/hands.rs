@@ -79,28 +79,26 @@ impl Engine {
             })
     }
 
-    /// Commands the robot hand from the person's chosen hand (MediaPipe labels assume a
-    /// mirrored image, so the person's right hand is labelled `Left`); with no such hand
-    /// the robot hand holds, reported on no hand.
+    /// Commands the robot hand from the person's chosen hand among `found` (MediaPipe
+    /// labels assume a mirrored image, so the person's right hand is labelled `Left`),
+    /// reporting it on the same hand of `hands` (index-aligned with `found`); with no such
+    /// hand the robot hand holds, reported on no hand.
     pub(super) fn command_hand(
         &self,
         spec: &HandSpec,
+        found: &[HandLandmarks],
         hands: &mut [Hand],
     ) -> Result<(), EngineError> {
         let robot = self.robot_hand(spec.robot)?;
         let label = Handedness::of(spec.side);
         let mut governor = robot.governor(spec.previous);
-        if let Some(hand) = hands.iter_mut().find(|h| h.handedness == label) {
-            let world: Vec<[f32; 3]> = hand
-                .world_keypoints
-                .iter()
-                .map(|k| [k.x, k.y, k.z])
-                .collect();
+        let chosen = found.iter().zip(hands.iter_mut());
+        if let Some((seen, hand)) = chosen.into_iter().find(|(h, _)| h.handedness == label) {
             let command = hand_command(
                 robot,
                 spec.mode,
-                &world,
-                hand.score,
+                &seen.world,
+                seen.score,
                 spec.side,
                 &mut governor,
                 spec.dt,
@@ -143,14 +141,14 @@ impl Engine {
         self.hands_in(image, refined, deadline).await
     }
 
-    /// Hands in a frame: from the first person's wrists when there is one (the palm
-    /// detector skipped), else (or when that finds none) from the palm detector.
-    pub async fn find_hands(
+    /// Hands in a frame, normalised: from the first person's wrists when there is one
+    /// (the palm detector skipped), else (or when that finds none) from the palm detector.
+    pub async fn locate_hands(
         &self,
         image: &Arc<RgbImage>,
         person: Option<&PoseLandmarks>,
         deadline: Instant,
-    ) -> Result<Vec<Hand>, EngineError> {
+    ) -> Result<(Vec<HandLandmarks>, HandSource), EngineError> {
         // Wrist, pinky, index per side; MediaPipe Holistic needs the wrist's visibility > 0.1.
         let rois: Vec<NormRect> = person
             .map(|p| {
@@ -165,39 +163,38 @@ impl Engine {
                     .collect()
             })
             .unwrap_or_default();
-        let mut found = Vec::new();
         if !rois.is_empty() {
-            found = self.hands_from_body(image.clone(), rois, deadline).await?;
+            let found = self.hands_from_body(image.clone(), rois, deadline).await?;
+            if !found.is_empty() {
+                return Ok((found, HandSource::Pose));
+            }
         }
-        let source = if found.is_empty() {
-            found = self.hands.estimate(image.clone(), deadline).await?.0;
-            HandSource::PalmDetector
-        } else {
-            HandSource::Pose
-        };
-        let (w, h) = (image.width as f32, image.height as f32);
-        Ok(found
-            .into_iter()
-            .map(|hand| Hand {
-                handedness: hand.handedness,
-                handedness_score: hand.handedness_score,
-                score: hand.score,
-                source,
-                roi: hand.roi,
-                keypoints: hand
-                    .landmarks
-                    .iter()
-                    .zip(crate::hands::topology::NAMES)
-                    .map(|(p, name)| HandKeypoint {
-                        name,
-                        x: p[0] * w,
-                        y: p[1] * h,
-                        z: p[2] * w,
-                    })
-                    .collect(),
-                world_keypoints: world_keypoints(&hand.world, &crate::hands::topology::NAMES),
-                command: None,
+        let found = self.hands.estimate(image.clone(), deadline).await?.0;
+        Ok((found, HandSource::PalmDetector))
+    }
+}
+
+/// A hand as reported: landmarks scaled from normalised coordinates to pixels, and named.
+pub(super) fn hand(hand: &HandLandmarks, source: HandSource, width: u32, height: u32) -> Hand {
+    let (w, h) = (width as f32, height as f32);
+    Hand {
+        handedness: hand.handedness,
+        handedness_score: hand.handedness_score,
+        score: hand.score,
+        source,
+        roi: hand.roi,
+        keypoints: hand
+            .landmarks
+            .iter()
+            .zip(crate::hands::topology::NAMES)
+            .map(|(p, name)| HandKeypoint {
+                name,
+                x: p[0] * w,
+                y: p[1] * h,
+                z: p[2] * w,
             })
-            .collect())
+            .collect(),
+        world_keypoints: world_keypoints(&hand.world, &crate::hands::topology::NAMES),
+        command: None,
     }
 }

@@ -479,18 +479,11 @@ impl Session {
             }
         }
         if hand.is_none() {
-            let found = self.engine.find_hands(image, person, deadline).await?;
-            let (w, ht) = (image.width as f32, image.height as f32);
-            hand = found.into_iter().find(|h| h.handedness == label).map(|h| {
-                (
-                    h.keypoints
-                        .iter()
-                        .map(|k| [k.x / w, k.y / ht, k.z / w])
-                        .collect(),
-                    h.world_keypoints.iter().map(|k| [k.x, k.y, k.z]).collect(),
-                    h.score,
-                )
-            });
+            let (found, _) = self.engine.locate_hands(image, person, deadline).await?;
+            hand = found
+                .into_iter()
+                .find(|h| h.handedness == label)
+                .map(|h| (h.landmarks, h.world, h.score));
         }
         state.roi = hand
             .as_ref()
