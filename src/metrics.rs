@@ -67,6 +67,21 @@ pub const GRPC_METHODS: &[&str] = &[
     "StopAll",
     "Teleop.Stream",
 ];
+/// Teleop session events, pre-initialised (checked against `SessionEvent` in
+/// tests/it/labels.rs).
+pub const TELEOP_EVENTS: &[&str] = &[
+    "tracking_lost",
+    "tracking_found",
+    "watchdog",
+    "estop",
+    "resumed",
+    "shutdown",
+    "input_rejected",
+    "taken_over",
+    "tracking_error",
+    "idle_timeout",
+    "engaged",
+];
 
 fn histogram(name: &str, help: &str, labels: &[&str], buckets: &[f64]) -> HistogramVec {
     HistogramVec::new(
@@ -262,11 +277,11 @@ impl Metrics {
         for kind in ["frame", "keypoints"] {
             m.teleop_dropped.with_label_values(&[kind]);
         }
-        for kind in crate::teleop::types::SessionEvent::KINDS {
+        for kind in TELEOP_EVENTS {
             m.teleop_events.with_label_values(&[kind]);
         }
-        for source in ["ik_geometric", "ik_mlp", "held"] {
-            m.ik_fills.with_label_values(&[source]);
+        for source in crate::ik::fill::JointSource::FILLED {
+            m.ik_fills.with_label_values(&[source.as_str()]);
         }
         for stage in STAGES {
             m.stage_duration.with_label_values(&[stage]);

@@ -10,11 +10,11 @@ use crate::engine::{Engine, EngineError};
 use crate::ik::bones::ArmBones;
 use crate::ik::fill::{Frame, Joint, Observed};
 use crate::ik::history::ArmHistory;
-use crate::ik::mlp::Side;
-use crate::ik::request::KeypointsRequest;
 use crate::ik::Point;
 use crate::pose::landmarks::PoseLandmarks;
 use crate::pose::pipeline::PosePipeline;
+use crate::pose::topology::Side;
+use crate::request::KeypointsRequest;
 use crate::robot::registry::Robot;
 use crate::vision::image::RgbImage;
 use crate::vision::rect::NormRect;
@@ -212,7 +212,7 @@ impl Perceiver {
                     .map(|side| t.arms[side as usize].observe(&frame, side, threshold, t_s));
                 let bones = [t.arms[0].bones(), t.arms[1].bones()];
                 let joints = engine.fill_frame(&frame, bones, &history, deadline).await?;
-                let side = Side::from(self.robot.config.arm) as usize;
+                let side = self.robot.config.arm.index();
                 let reference = crate::ik::fill::arm_bones(&frame, threshold, t.arms[side].bones());
                 Some(Arm { joints, reference })
             }
@@ -231,10 +231,9 @@ impl Perceiver {
         t.previous_joints = arm.as_ref().map(|a| a.joints.clone());
         latency.ik = ms(t0.elapsed());
         let hand = match (&self.settings.hand, seen) {
-            (Some(h), Some((image, person))) => Some(
-                self.hand(h.right, &image, person.as_ref(), deadline)
-                    .await?,
-            ),
+            (Some(h), Some((image, person))) => {
+                Some(self.hand(h.side, &image, person.as_ref(), deadline).await?)
+            }
             _ => None,
         };
         Ok(Percept {
@@ -253,19 +252,15 @@ impl Perceiver {
     /// from the body's wrist or the palm detector.
     async fn hand(
         &mut self,
-        right: bool,
+        side: Side,
         image: &Arc<RgbImage>,
         person: Option<&PoseLandmarks>,
         deadline: Instant,
     ) -> Result<Option<Hand>, EngineError> {
         use crate::hands::detector::landmarks_to_roi;
         use crate::hands::landmarks::Handedness;
-        // MediaPipe labels assume a mirrored image: the person's right hand is `Left`.
-        let label = if right {
-            Handedness::Left
-        } else {
-            Handedness::Right
-        };
+        // MediaPipe labels assume a mirrored image (Handedness::of maps the person's side).
+        let label = Handedness::of(side);
         let mut hand: Option<(Vec<[f32; 3]>, Hand)> = None;
         let roi = self
             .tracking
@@ -290,16 +285,12 @@ impl Perceiver {
             }
         }
         if hand.is_none() {
-            let found = self.engine.find_hands(image, person, deadline).await?;
-            let (w, ht) = (image.width as f32, image.height as f32);
+            let (found, _) = self.engine.locate_hands(image, person, deadline).await?;
             hand = found.into_iter().find(|h| h.handedness == label).map(|h| {
                 (
-                    h.keypoints
-                        .iter()
-                        .map(|k| [k.x / w, k.y / ht, k.z / w])
-                        .collect(),
+                    h.landmarks,
                     Hand {
-                        world: h.world_keypoints.iter().map(|k| [k.x, k.y, k.z]).collect(),
+                        world: h.world,
                         score: h.score,
                         tracked: false,
                     },

@@ -8,7 +8,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use crate::engine::{Engine, EngineError};
-use crate::ik::request::InvalidInput;
+use crate::request::InvalidInput;
 use crate::robot::hand::RobotHand;
 use crate::robot::registry::Robot;
 use crate::robot::retarget::{command as retarget, hold_all, Command, Flag, Inputs};
@@ -111,8 +111,7 @@ impl Controller {
     /// One step of the robot hand, if the session has one.
     fn hand_step(&mut self, dt: f64, hold: Option<HoldKind>) -> Option<(Command, bool)> {
         let (robot, governor) = self.hand.as_mut()?;
-        let right = self.settings.hand.as_ref().is_some_and(|h| h.right);
-        let mode = self.settings.hand.as_ref()?.mode;
+        let (side, mode) = self.settings.hand.as_ref().map(|h| (h.side, h.mode))?;
         let (flags, extra) = hold_flags(hold);
         let (mut command, tracked) = match (&self.hand_target, hold) {
             (Some(h), None) => (
@@ -121,7 +120,7 @@ impl Controller {
                     mode,
                     &h.world,
                     h.score,
-                    !right,
+                    side,
                     governor,
                     Some(dt),
                 ),

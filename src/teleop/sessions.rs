@@ -17,7 +17,7 @@ use super::session::{Controller, Kept};
 use super::settings::{SessionRequest, SessionSettings, MAX_REASON};
 use super::state::validate;
 use crate::engine::{Engine, EngineError};
-use crate::ik::request::InvalidInput;
+use crate::request::InvalidInput;
 use crate::safety::governor::JointState;
 
 /// Control messages a session's reader may have waiting; beyond it the reader waits (and

@@ -3,7 +3,7 @@
 
 use std::time::Duration;
 
-use crate::ik::request::InvalidInput;
+use crate::request::InvalidInput;
 use crate::robot::retarget::RetargetMode;
 
 use super::filter::OneEuroParams;
@@ -43,8 +43,8 @@ pub struct SessionSettings {
 pub struct HandSettings {
     pub robot: String,
     pub mode: crate::robot::hand::HandMode,
-    /// The person's right hand (else left).
-    pub right: bool,
+    /// The person's hand that drives it.
+    pub side: crate::pose::topology::Side,
 }
 
 /// A session request as a client sends it; zeros mean "the server's default".
@@ -74,13 +74,6 @@ pub struct SessionRequest {
     pub max_rate_hz: f32,
 }
 
-fn invalid(field: &str, message: impl Into<String>) -> InvalidInput {
-    InvalidInput {
-        field: field.to_string(),
-        message: message.into(),
-    }
-}
-
 impl SessionRequest {
     /// Fills defaults and checks every value against the server's bounds.
     ///
@@ -107,10 +100,13 @@ impl SessionRequest {
         bounds: &crate::config::TeleopConfig,
     ) -> Result<SessionSettings, InvalidInput> {
         if self.robot.is_empty() {
-            return Err(invalid("config.robot", "name a robot (ListRobots)"));
+            return Err(InvalidInput::new(
+                "config.robot",
+                "name a robot (ListRobots)",
+            ));
         }
         if self.client_id.len() > MAX_CLIENT_ID {
-            return Err(invalid(
+            return Err(InvalidInput::new(
                 "config.client_id",
                 format!("{} bytes; at most {MAX_CLIENT_ID}", self.client_id.len()),
             ));
@@ -125,7 +121,7 @@ impl SessionRequest {
                 .bytes()
                 .all(|b| b.is_ascii_alphanumeric() || b"_.-".contains(&b));
         if !id_ok {
-            return Err(invalid(
+            return Err(InvalidInput::new(
                 "config.robot_id",
                 format!("at most {MAX_ROBOT_ID} bytes of [A-Za-z0-9_.-]"),
             ));
@@ -136,7 +132,7 @@ impl SessionRequest {
         };
         let hold_ok = (bounds.min_hold_timeout_ms..=bounds.max_hold_timeout_ms).contains(&hold);
         if !hold_ok {
-            return Err(invalid(
+            return Err(InvalidInput::new(
                 "config.hold_timeout_ms",
                 format!(
                     "{hold} ms is outside the server's [{}, {}] ms",
@@ -150,7 +146,7 @@ impl SessionRequest {
         };
         let speed_ok = speed_scale > 0.0 && speed_scale <= 1.0;
         if !speed_ok {
-            return Err(invalid("config.speed_scale", "must be in (0, 1]"));
+            return Err(InvalidInput::new("config.speed_scale", "must be in (0, 1]"));
         }
         let filter = if self.disable_filter {
             None
@@ -168,7 +164,7 @@ impl SessionRequest {
                 && (0.0..=1000.0).contains(&p.beta)
                 && (0.001..=100.0).contains(&p.d_cutoff);
             if !ok {
-                return Err(invalid(
+                return Err(InvalidInput::new(
                     "config.filter",
                     "min_cutoff and d_cutoff in [0.001, 100] Hz, beta in [0, 1000]",
                 ));
@@ -179,13 +175,13 @@ impl SessionRequest {
             None
         } else {
             let mode = crate::robot::hand::HandMode::parse(&self.hand_mode).ok_or_else(|| {
-                invalid(
+                InvalidInput::new(
                     "config.hand_mode",
                     format!("{:?}: use vector or direct", self.hand_mode),
                 )
             })?;
-            let right = crate::robot::hand::parse_side(&self.hand_side).ok_or_else(|| {
-                invalid(
+            let side = crate::robot::hand::parse_side(&self.hand_side).ok_or_else(|| {
+                InvalidInput::new(
                     "config.hand_side",
                     format!("{:?}: use right or left", self.hand_side),
                 )
@@ -193,14 +189,14 @@ impl SessionRequest {
             Some(HandSettings {
                 robot: self.hand_robot.clone(),
                 mode,
-                right,
+                side,
             })
         };
         let min_interval = match self.max_rate_hz {
             0.0 => None,
             hz if (1.0..=240.0).contains(&hz) => Some(Duration::from_secs_f64(1.0 / hz as f64)),
             hz => {
-                return Err(invalid(
+                return Err(InvalidInput::new(
                     "config.max_rate_hz",
                     format!("{hz} Hz is outside [1, 240] (0 for unlimited)"),
                 ))

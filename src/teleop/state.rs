@@ -4,7 +4,7 @@
 
 use std::collections::VecDeque;
 
-use crate::ik::request::InvalidInput;
+use crate::request::InvalidInput;
 use crate::robot::registry::Robot;
 use crate::safety::governor::JointState;
 

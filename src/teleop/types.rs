@@ -1,7 +1,7 @@
 //! What flows through a teleop session: the client's inputs, the events it is told
 //! about, and the governed steps it is sent. Shared by the run loop and the session.
 
-use crate::ik::request::KeypointIn;
+use crate::request::KeypointIn;
 use crate::robot::retarget::Command;
 
 /// One input from the client.
@@ -87,21 +87,6 @@ pub enum SessionEvent {
 }
 
 impl SessionEvent {
-    /// Every kind's label, for metrics (kept in step with [`SessionEvent::kind`] by a test).
-    pub const KINDS: [&'static str; 11] = [
-        "tracking_lost",
-        "tracking_found",
-        "watchdog",
-        "estop",
-        "resumed",
-        "shutdown",
-        "input_rejected",
-        "taken_over",
-        "tracking_error",
-        "idle_timeout",
-        "engaged",
-    ];
-
     /// The metrics label.
     pub fn kind(&self) -> &'static str {
         match self {
@@ -162,28 +147,4 @@ pub struct Step {
     pub tracked: bool,
     pub latency: StepLatency,
     pub events: Vec<SessionEvent>,
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn the_metric_labels_are_every_kind() {
-        let all = [
-            SessionEvent::TrackingLost,
-            SessionEvent::TrackingFound,
-            SessionEvent::Watchdog,
-            SessionEvent::EStop { reason: "".into() },
-            SessionEvent::Resumed,
-            SessionEvent::Shutdown,
-            SessionEvent::InputRejected { message: "".into() },
-            SessionEvent::TakenOver { by: "".into() },
-            SessionEvent::TrackingError { detail: "".into() },
-            SessionEvent::IdleTimeout,
-            SessionEvent::Engaged,
-        ];
-        let kinds: Vec<_> = all.iter().map(SessionEvent::kind).collect();
-        assert_eq!(kinds, SessionEvent::KINDS);
-    }
 }
