@@ -326,63 +326,9 @@ async fn pose(image: PathBuf, common: CommonArgs) -> anyhow::Result<()> {
 }
 
 fn bench_robot(frames: usize, common: &CommonArgs) -> anyhow::Result<()> {
-    use posebridge::ik::fill::{Joint, JointSource, MEAN_BONES};
-    use posebridge::robot::registry::RobotRegistry;
-    use posebridge::robot::retarget::{command, governor_for, Inputs, RetargetMode};
     let config = common.config()?;
-    let registry = RobotRegistry::load(&config.robots_dir())?;
-    let joint = |name: &'static str, x: f32, y: f32, z: f32| Joint {
-        name,
-        x,
-        y,
-        z,
-        visibility: 0.95,
-        source: JointSource::Detected,
-        confidence: None,
-        clamped: false,
-    };
-    println!("| robot | mode | µs per frame (retarget + governor) |");
-    println!("|---|---|---|");
-    for robot in registry.robots.values() {
-        for mode in [RetargetMode::Joint, RetargetMode::Cartesian] {
-            // The governor carries the last command, as a stream's session does.
-            let mut governor = governor_for(robot, None);
-            let mut last: Vec<Joint> = Vec::new();
-            let started = std::time::Instant::now();
-            let mut done = 0;
-            for i in 0..frames {
-                // A wrist moving in a circle: a new target every frame.
-                let a = i as f32 * 0.05;
-                let (wx, wy) = (-0.25 + 0.1 * a.cos(), -0.35 + 0.1 * a.sin());
-                let joints = vec![
-                    joint("left_shoulder", 0.2, -0.5, 0.0),
-                    joint("right_shoulder", -0.2, -0.5, 0.0),
-                    joint("left_hip", 0.1, 0.0, 0.0),
-                    joint("right_hip", -0.1, 0.0, 0.0),
-                    joint("right_elbow", -0.22, -0.3, -0.2),
-                    joint("right_wrist", wx, wy, -0.45),
-                    joint("right_index", wx - 0.01, wy - 0.02, -0.54),
-                    joint("right_pinky", wx - 0.01, wy + 0.02, -0.53),
-                    joint("right_thumb", wx - 0.03, wy - 0.03, -0.5),
-                ];
-                let inputs = Inputs {
-                    joints: &joints,
-                    previous_joints: (!last.is_empty()).then_some(last.as_slice()),
-                    dt: Some(0.033),
-                    reference: &MEAN_BONES,
-                };
-                if command(robot, mode, &mut governor, &inputs).is_none() {
-                    break;
-                }
-                last = joints;
-                done += 1;
-            }
-            if done > 0 {
-                let us = started.elapsed().as_secs_f64() * 1e6 / done as f64;
-                println!("| {} | {mode:?} | {us:.1} |", robot.name);
-            }
-        }
-    }
+    let registry = posebridge::robot::registry::RobotRegistry::load(&config.robots_dir())?;
+    print!("{}", posebridge::robot::bench::report(&registry, frames));
     Ok(())
 }
 

@@ -1,5 +1,6 @@
 //! Robots: URDF chains, kinematics, human arm angles, and retargeting human motion onto
 //! a robot's joints.
+pub mod bench;
 pub mod hand;
 pub mod hand_eval;
 pub mod human;
