@@ -24,7 +24,7 @@ use crate::pose::pipeline::{
 use crate::pose::topology::LANDMARK_NAMES;
 use crate::robot::registry::{ArmSide, Robot, RobotRegistry};
 use crate::robot::request::CommandSpec;
-use crate::robot::retarget::{command as retarget, governor_for, Command, Inputs};
+use crate::robot::retarget::{command as retarget, resume, Command, Inputs};
 use crate::runtime::manifest::{Manifest, ModelEntry};
 use crate::runtime::session::{Model, SessionOptions};
 use crate::runtime::{library, RuntimeError};
@@ -660,7 +660,7 @@ impl Engine {
             ArmSide::Right => 1,
         };
         let reference = arm_bones(frame, self.config.ik.threshold, bones[side]);
-        let mut governor = governor_for(robot, spec.previous);
+        let mut governor = resume(robot, spec.previous).map_err(previous_error)?;
         let inputs = Inputs {
             joints,
             previous_joints,
@@ -794,7 +794,7 @@ impl Engine {
         }
         // Nobody in view: the robot holds, decelerating from its previous command.
         if let (None, Some(r), Some(s)) = (&command, robot, spec) {
-            let mut governor = governor_for(r, s.previous);
+            let mut governor = resume(r, s.previous).map_err(previous_error)?;
             let held = crate::robot::retarget::hold_all(r, &mut governor, s.dt(), &[]);
             self.count_interventions(&held);
             command = Some(held);
@@ -846,6 +846,14 @@ impl Engine {
     }
 }
 
+/// A stateless request's unusable previous command: 422 naming the field.
+fn previous_error(e: crate::robot::retarget::PreviousError) -> EngineError {
+    EngineError::InvalidInput(InvalidInput {
+        field: e.field(),
+        message: e.to_string(),
+    })
+}
+
 impl Engine {
     /// Commands the robot hand from the person's chosen hand (MediaPipe labels assume a
     /// mirrored image, so the person's right hand is labelled `Left`); with no such hand
@@ -858,7 +866,12 @@ impl Engine {
         } else {
             Handedness::Right
         };
-        let mut governor = robot.governor(spec.previous);
+        let mut governor = robot.resume(spec.previous).map_err(|e| {
+            EngineError::InvalidInput(InvalidInput {
+                field: format!("hand_previous.{}", e.field()),
+                message: e.to_string(),
+            })
+        })?;
         if let Some(hand) = hands.iter_mut().find(|h| h.handedness == label) {
             let world: Vec<[f32; 3]> = hand
                 .world_keypoints

@@ -6,7 +6,7 @@ use nalgebra::{Rotation3, Vector3};
 
 use super::human::{synthesize_hand, ArmAngles, Side, WristAngles};
 use super::registry::{HumanAngle, Robot, RobotRegistry};
-use super::retarget::{command, governor_for, hold_all, Command, Flag, Inputs, RetargetMode};
+use super::retarget::{command, governor, hold_all, home, Command, Flag, Inputs, RetargetMode};
 use crate::ik::fill::{Joint, JointSource, MEAN_BONES};
 
 fn joint(name: &'static str, p: Vector3<f64>) -> Joint {
@@ -98,7 +98,7 @@ struct Frame {
 
 /// The commands a robot receives for `frames`, with their execution times.
 fn run(robot: &Robot, mode: RetargetMode, frames: &[Frame]) -> Vec<(f64, Command)> {
-    let mut governor = governor_for(robot, None);
+    let mut governor = governor(robot, &home(robot), 1.0);
     let mut out = Vec::with_capacity(frames.len());
     let mut last_t = 0.0;
     let mut last_joints: Option<Vec<Joint>> = None;
@@ -142,7 +142,8 @@ fn limits(robot: &Robot) -> Vec<(f64, f64, f64, f64, f64)> {
         .joints
         .iter()
         .zip(&robot.config.acceleration)
-        .map(|(j, &a)| (j.lower, j.upper, j.velocity, a, 10.0 * a))
+        .zip(&robot.jerk)
+        .map(|((j, &a), &jerk)| (j.lower, j.upper, j.velocity, a, jerk))
         .collect()
 }
 
@@ -431,7 +432,7 @@ pub fn scenarios(robot: &Robot) -> Vec<Scenario> {
 /// Microseconds per frame of retarget + governor for `robot` in `mode`, over `frames`
 /// frames of a wrist moving in a circle (`None` without that mode).
 pub fn time_per_frame(robot: &Robot, mode: RetargetMode, frames: usize) -> Option<f64> {
-    let mut governor = governor_for(robot, None);
+    let mut governor = governor(robot, &home(robot), 1.0);
     let mut last: Vec<Joint> = Vec::new();
     let started = std::time::Instant::now();
     for i in 0..frames {

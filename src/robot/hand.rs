@@ -487,11 +487,10 @@ impl RobotHand {
         })
     }
 
-    /// The governor for this hand, from `previous` positions or home at rest.
-    pub fn governor(
-        &self,
-        previous: Option<&crate::safety::governor::JointState>,
-    ) -> crate::safety::governor::Governor {
+    /// The governor for this hand, starting at home at rest (the one constructor,
+    /// [`crate::safety::governor::Governor::new`]; jerk 10 × acceleration, stops at the
+    /// acceleration limit).
+    pub fn governor(&self) -> crate::safety::governor::Governor {
         use crate::safety::governor::{Governor, GovernorOptions, JointLimits, JointState};
         let limits = self
             .model
@@ -503,17 +502,30 @@ impl RobotHand {
                 upper: j.upper,
                 velocity: j.velocity,
                 acceleration: a,
+                jerk: 10.0 * a,
+                stop_deceleration: a,
             })
             .collect();
-        let n = self.model.dof();
-        let start = previous
-            .filter(|p| p.positions.len() == n && p.velocities.len() == n)
-            .cloned()
-            .unwrap_or_else(|| JointState {
-                positions: self.config.home.clone(),
-                velocities: vec![0.0; n],
-            });
-        Governor::resume(limits, GovernorOptions::default(), &start)
+        Governor::new(
+            limits,
+            GovernorOptions::default(),
+            &JointState::at_rest(self.config.home.clone()),
+        )
+    }
+
+    /// The governor resuming from a stateless request's `previous` hand command (home at
+    /// rest without one); a previous state of the wrong length, non-finite or outside the
+    /// limits is an error, never repaired.
+    pub fn resume(
+        &self,
+        previous: Option<&crate::safety::governor::JointState>,
+    ) -> Result<crate::safety::governor::Governor, crate::safety::governor::StateError> {
+        let mut g = self.governor();
+        if let Some(p) = previous {
+            crate::safety::governor::check_state(g.limits(), p)?;
+            g.anchor(p);
+        }
+        Ok(g)
     }
 }
 

@@ -68,10 +68,46 @@ pub struct RobotConfig {
     pub arm: ArmSide,
     pub home: Vec<f64>,
     pub acceleration: Vec<f64>,
+    /// rad/s³ per joint; default 10 × `acceleration` (full acceleration in 0.1 s).
+    #[serde(default)]
+    pub jerk: Option<Vec<f64>>,
+    /// rad/s² per joint for e-stop and watchdog stops; one value for every joint, or one
+    /// per joint; default `acceleration`.
+    #[serde(default)]
+    pub stop_deceleration: Option<PerJoint>,
+    /// rad: commanded-vs-measured divergence at which a session holds (`tracking_error`).
+    #[serde(default = "default_tracking_error")]
+    pub max_tracking_error: f64,
     pub mapping: Vec<JointMapping>,
     /// Cartesian mode, when the robot offers it.
     #[serde(default)]
     pub cartesian: Option<CartesianConfig>,
+    /// Zones the tool and the elbow must stay out of (base frame).
+    #[serde(default)]
+    pub keep_out: Vec<KeepOut>,
+}
+
+fn default_tracking_error() -> f64 {
+    0.2
+}
+
+/// One value for every joint, or one per joint.
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(untagged)]
+pub enum PerJoint {
+    All(f64),
+    Each(Vec<f64>),
+}
+
+/// A region the robot's tool and elbow keep out of, in the base frame (m).
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize, utoipa::ToSchema)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum KeepOut {
+    /// The half-space `normal · x < offset` is forbidden (a table: normal up, offset its
+    /// height). `normal` need not be unit length.
+    Plane { normal: [f64; 3], offset: f64 },
+    /// An axis-aligned box between two corners.
+    Box { min: [f64; 3], max: [f64; 3] },
 }
 
 /// Cartesian mode: the tip target is `origin + scale · rotation · (wrist − shoulder)`, the
@@ -100,6 +136,10 @@ pub struct Robot {
     pub name: String,
     pub model: RobotModel,
     pub config: RobotConfig,
+    /// Per joint, rad/s³ (`config.jerk` or its default).
+    pub jerk: Vec<f64>,
+    /// Per joint, rad/s² (`config.stop_deceleration` or its default).
+    pub stop_deceleration: Vec<f64>,
     /// Per joint, its mapping (index into `config.mapping`), if any.
     pub mapped: Vec<Option<usize>>,
     /// The chain Cartesian mode solves for (its first joints; see `tip_joint`).
@@ -163,6 +203,58 @@ impl Robot {
                 ));
             }
         }
+        let jerk = config
+            .jerk
+            .clone()
+            .unwrap_or_else(|| config.acceleration.iter().map(|a| 10.0 * a).collect());
+        let stop_deceleration = match &config.stop_deceleration {
+            None => config.acceleration.clone(),
+            Some(PerJoint::All(v)) => vec![*v; n],
+            Some(PerJoint::Each(v)) => v.clone(),
+        };
+        for (what, values) in [("jerk", &jerk), ("stop_deceleration", &stop_deceleration)] {
+            if values.len() != n || values.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
+                return Err(invalid(
+                    name,
+                    format!("{what} needs {n} positive values (or one, for stop_deceleration)"),
+                ));
+            }
+        }
+        if !(config.max_tracking_error.is_finite() && config.max_tracking_error > 0.0) {
+            return Err(invalid(
+                name,
+                "max_tracking_error must be positive".to_string(),
+            ));
+        }
+        for (k, zone) in config.keep_out.iter().enumerate() {
+            let ok = match zone {
+                KeepOut::Plane { normal, offset } => {
+                    offset.is_finite()
+                        && normal.iter().all(|v| v.is_finite())
+                        && normal.iter().map(|v| v * v).sum::<f64>() > 1e-12
+                }
+                KeepOut::Box { min, max } => min
+                    .iter()
+                    .zip(max)
+                    .all(|(a, b)| a.is_finite() && b.is_finite() && a < b),
+            };
+            if !ok {
+                return Err(invalid(
+                    name,
+                    format!("keep_out[{k}] needs a finite non-zero normal, or min < max"),
+                ));
+            }
+        }
+        if let Some(j) = model
+            .joints
+            .iter()
+            .find(|j| !(j.velocity.is_finite() && j.velocity > 0.0))
+        {
+            return Err(invalid(
+                &j.name,
+                "the URDF's velocity limit must be positive".to_string(),
+            ));
+        }
         if let Some(c) = &config.cartesian {
             let r = nalgebra::Matrix3::from_fn(|i, j| c.rotation[i][j]);
             let orthonormal = (r * r.transpose() - nalgebra::Matrix3::identity()).norm() < 1e-6
@@ -219,6 +311,8 @@ impl Robot {
             name: name.to_string(),
             model,
             config,
+            jerk,
+            stop_deceleration,
             mapped,
             ik_model,
         })

@@ -9,7 +9,10 @@ use super::registry::{HumanAngle, Robot};
 use crate::ik::bones::ArmBones;
 use crate::ik::fill::{Joint, JointSource};
 use crate::ik::mlp::Side;
-use crate::safety::governor::{Governor, GovernorOptions, Intervention, JointLimits, JointState};
+use crate::safety::governor::{
+    check_state, Governor, GovernorOptions, Intervention, JointLimits, JointState, StateError,
+    StopKind,
+};
 use crate::safety::plausibility::{bones_plausible, speed_plausible, ArmNames};
 
 /// Below this driving confidence a robot joint holds. A detected keypoint drives with its
@@ -48,11 +51,20 @@ pub enum Flag {
     Watchdog,
     /// A stream's emergency stop is latched.
     EStop,
+    /// Joint mode: a human angle is ill-defined at this pose (abduction near ±90°, elbow
+    /// near straight); the joints it drives are frozen.
+    Singularity,
+    /// The tool or the elbow is at a keep-out zone's boundary: held there.
+    KeepOut,
+    /// The commanded state diverged from the measured one beyond `max_tracking_error`.
+    TrackingError,
+    /// Converging on the operator after a start or resume.
+    Engaging,
 }
 
 impl Flag {
     /// Every flag, for metrics labels.
-    pub const ALL: [Flag; 8] = [
+    pub const ALL: [Flag; 12] = [
         Flag::Held,
         Flag::Implausible,
         Flag::ImplausibleSpeed,
@@ -61,6 +73,10 @@ impl Flag {
         Flag::SingularityStop,
         Flag::Watchdog,
         Flag::EStop,
+        Flag::Singularity,
+        Flag::KeepOut,
+        Flag::TrackingError,
+        Flag::Engaging,
     ];
 
     /// The label used in responses and metrics.
@@ -74,6 +90,10 @@ impl Flag {
             Flag::SingularityStop => "singularity_stop",
             Flag::Watchdog => "watchdog",
             Flag::EStop => "estop",
+            Flag::Singularity => "singularity",
+            Flag::KeepOut => "keep_out",
+            Flag::TrackingError => "tracking_error",
+            Flag::Engaging => "engaging",
         }
     }
 }
@@ -252,54 +272,83 @@ fn human_state(robot: &Robot, joints: &[Joint]) -> HumanState {
     }
 }
 
-/// A governor for `robot` resuming from `previous` (or from home at rest).
-pub fn governor_for(robot: &Robot, previous: Option<&PreviousCommand>) -> Governor {
-    scaled_governor_for(robot, previous, 1.0)
-}
-
-/// [`governor_for`] with every velocity and acceleration limit scaled by `speed_scale`
-/// (a stream's choice, in (0, 1]; anything else counts as 1).
-pub fn scaled_governor_for(
-    robot: &Robot,
-    previous: Option<&PreviousCommand>,
-    speed_scale: f64,
-) -> Governor {
+/// Every joint's limits for `robot`, velocity and acceleration scaled by `speed_scale`
+/// (a stream's choice, in (0, 1]; anything else counts as 1). Jerk scales with it too, and
+/// the stop deceleration does not: a stop brakes as the robot can.
+pub fn limits(robot: &Robot, speed_scale: f64) -> Vec<JointLimits> {
     let scale = if speed_scale > 0.0 && speed_scale <= 1.0 {
         speed_scale
     } else {
         1.0
     };
-    let model = &robot.model;
-    let n = model.dof();
-    let limits: Vec<JointLimits> = model
+    robot
+        .model
         .joints
         .iter()
-        .zip(&robot.config.acceleration)
-        .map(|(j, &a)| JointLimits {
+        .enumerate()
+        .map(|(i, j)| JointLimits {
             lower: j.lower,
             upper: j.upper,
             velocity: j.velocity * scale,
-            acceleration: a * scale,
+            acceleration: robot.config.acceleration[i] * scale,
+            jerk: robot.jerk[i] * scale,
+            stop_deceleration: robot.stop_deceleration[i],
         })
-        .collect();
+        .collect()
+}
+
+/// The robot's home pose, at rest.
+pub fn home(robot: &Robot) -> JointState {
+    JointState::at_rest(robot.config.home.clone())
+}
+
+/// The one way to build a robot's governor: its limits scaled by `speed_scale` (see
+/// [`limits`]), starting at `start` (the measured state, or [`home`] for simulation).
+/// Callers validate a client-given `start` with [`check_state`] first.
+pub fn governor(robot: &Robot, start: &JointState, speed_scale: f64) -> Governor {
+    Governor::new(
+        limits(robot, speed_scale),
+        GovernorOptions::default(),
+        start,
+    )
+}
+
+/// A stateless request's previous command that cannot be resumed from.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("previous.{0}")]
+pub struct PreviousError(#[from] pub StateError);
+
+impl PreviousError {
+    /// The JSON path of the offending value (`previous.positions[2]`).
+    pub fn field(&self) -> String {
+        format!("previous.{}", self.0.field())
+    }
+}
+
+/// The governor for a stateless request: resuming from `previous` (velocities default to
+/// rest), or from home at rest without one. A previous command of the wrong length,
+/// non-finite, or outside the joint or velocity limits is an error, never repaired.
+pub fn resume(
+    robot: &Robot,
+    previous: Option<&PreviousCommand>,
+) -> Result<Governor, PreviousError> {
     let start = match previous {
-        Some(p) if p.positions.len() == n => JointState {
+        None => home(robot),
+        Some(p) => JointState {
             positions: p.positions.clone(),
             velocities: p
                 .velocities
                 .clone()
-                .filter(|v| v.len() == n)
-                .unwrap_or_else(|| vec![0.0; n]),
-        },
-        _ => JointState {
-            positions: robot.config.home.clone(),
-            velocities: vec![0.0; n],
+                .unwrap_or_else(|| vec![0.0; p.positions.len()]),
         },
     };
-    Governor::resume(limits, GovernorOptions::default(), &start)
+    let limits = limits(robot, 1.0);
+    check_state(&limits, &start)?;
+    Ok(Governor::new(limits, GovernorOptions::default(), &start))
 }
 
-/// Holds every joint (each decelerates to rest), with `flags`.
+/// Holds every joint (each decelerates to rest), with `flags`. With [`Flag::EStop`] or
+/// [`Flag::Watchdog`] among them it is a stop: braking at the stop deceleration.
 pub fn hold_all(
     robot: &Robot,
     governor: &mut Governor,
@@ -307,14 +356,28 @@ pub fn hold_all(
     flags: &[Flag],
 ) -> Command {
     let n = robot.model.dof();
-    govern(
-        robot,
-        governor,
-        &vec![f64::NAN; n],
-        &vec![false; n],
-        dt,
-        flags,
-    )
+    let stop = if flags.contains(&Flag::EStop) {
+        Some(StopKind::EStop)
+    } else if flags.contains(&Flag::Watchdog) {
+        Some(StopKind::Watchdog)
+    } else {
+        None
+    };
+    match stop {
+        Some(kind) => {
+            let out = governor.stop(kind, dt.unwrap_or(0.0));
+            let names = robot.model.joints.iter().map(|j| j.name.clone()).collect();
+            assemble(&robot.name, names, out, flags)
+        }
+        None => govern(
+            robot,
+            governor,
+            &vec![f64::NAN; n],
+            &vec![false; n],
+            dt,
+            flags,
+        ),
+    }
 }
 
 /// Governs `targets` and assembles the command.
@@ -566,7 +629,7 @@ mod tests {
         let robot = reg.get("so101").unwrap();
         let c = robot.config.cartesian.as_ref().unwrap();
         let ik = robot.ik_model.as_ref().unwrap();
-        let mut governor = governor_for(robot, None);
+        let mut governor = governor(robot, &home(robot), 1.0);
         let wrist = Vector3::new(-0.25, -0.35, -0.4);
         let joints = person(wrist, 0.07);
         let mut last = None;
@@ -600,7 +663,7 @@ mod tests {
     fn a_keypoint_teleport_holds_the_robot_and_is_flagged() {
         let reg = registry();
         let robot = reg.get("so101").unwrap();
-        let mut governor = governor_for(robot, None);
+        let mut governor = governor(robot, &home(robot), 1.0);
         let before = person(Vector3::new(-0.25, -0.35, -0.4), 0.05);
         // The whole arm 0.6 m to the side in one frame: no person does that in 33 ms.
         let after: Vec<Joint> = person(Vector3::new(-0.25, -0.35, -0.4), 0.05)

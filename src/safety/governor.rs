@@ -1,12 +1,23 @@
 //! The safety governor: the last stage before a joint command leaves the service.
 //!
-//! Whatever it is asked for (NaN, jumps, stalls, a person lost and found), every command it
-//! returns keeps each joint within its position limits (less a margin), its velocity limit
-//! and its acceleration limit, relative to the previous command. A joint that is held
-//! (non-finite or low-confidence target) decelerates to rest at its acceleration limit and
-//! then stays exactly where it is; stopping at once would itself break that limit.
+//! Whatever it is asked for (NaN, jumps, stalls, oscillations, a person lost and found),
+//! the stream it returns keeps every joint within its position limits, its velocity,
+//! acceleration and jerk limits, measured the way the robot receives it: positions p_k at
+//! execution times t_k, with v_k = Δp/Δt_k, a_k = Δv/Δt_k and j_k = Δa/Δt_k. `dt` is the
+//! interval between this command's execution time and the previous one's, never capped:
+//! the governor integrates over the interval the robot will actually see.
+//!
+//! Each step picks the joint's acceleration inside the jerk box (a ± j·Δt, within ±a_max)
+//! so that braking at the limits from the new state still stops inside the position limits
+//! and below the velocity limit ([`crate::safety::envelope`]), whatever the next interval.
+//! Within that, a target is approached time-optimally (the acceleration whose braking rest
+//! point is the target); a held joint brakes to rest and then stays exactly there. After a
+//! long gap the step is also kept to what `leap_horizon` of full speed would cover, so a
+//! robot that holds rather than interpolates between commands does not leap.
 
 use serde::Serialize;
+
+use super::envelope::{excursion, peak_velocity, rest_position, root_of, sup_where};
 
 /// The limits of one joint.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -17,35 +28,49 @@ pub struct JointLimits {
     pub velocity: f64,
     /// |acceleration| bound (rad/s² or m/s²).
     pub acceleration: f64,
+    /// |jerk| bound (rad/s³ or m/s³).
+    pub jerk: f64,
+    /// |acceleration| bound while stopping for an e-stop or the watchdog.
+    pub stop_deceleration: f64,
 }
 
 /// Governor settings.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct GovernorOptions {
-    /// Kept clear of each position limit (MoveIt Servo's `joint_limit_margin`, 0.1 rad).
+    /// Kept clear of each position limit by targets (MoveIt Servo's `joint_limit_margin`,
+    /// 0.1 rad); braking envelopes use the limits themselves.
     pub margin: f64,
-    /// A step longer than this is treated as this long: after a stall the command does
-    /// not leap by what the stall would have allowed.
-    pub max_dt: f64,
+    /// Seconds: one command moves a joint at most as far as this long at full speed, so a
+    /// long gap between commands never becomes one leap.
+    pub leap_horizon: f64,
 }
 
 impl Default for GovernorOptions {
     fn default() -> Self {
         Self {
             margin: 0.1,
-            max_dt: 0.1,
+            leap_horizon: 0.1,
         }
     }
+}
+
+/// Why the robot is being stopped: both brake at each joint's `stop_deceleration`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum StopKind {
+    EStop,
+    Watchdog,
 }
 
 /// Why a joint's command differs from what was asked.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, utoipa::ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Intervention {
-    /// The target was outside the position limits (less the margin).
+    /// The target was outside the position limits (less the margin), or braking for a
+    /// limit shaped the step.
     PositionLimit,
     VelocityLimit,
     AccelerationLimit,
+    JerkLimit,
     /// The target was NaN or infinite.
     NonFinite,
     /// The target came from keypoints below the confidence threshold.
@@ -54,10 +79,11 @@ pub enum Intervention {
 
 impl Intervention {
     /// Every kind, for metrics labels.
-    pub const ALL: [Intervention; 5] = [
+    pub const ALL: [Intervention; 6] = [
         Intervention::PositionLimit,
         Intervention::VelocityLimit,
         Intervention::AccelerationLimit,
+        Intervention::JerkLimit,
         Intervention::NonFinite,
         Intervention::LowConfidence,
     ];
@@ -68,17 +94,116 @@ impl Intervention {
             Intervention::PositionLimit => "position_limit",
             Intervention::VelocityLimit => "velocity_limit",
             Intervention::AccelerationLimit => "acceleration_limit",
+            Intervention::JerkLimit => "jerk_limit",
             Intervention::NonFinite => "non_finite",
             Intervention::LowConfidence => "low_confidence",
         }
     }
 }
 
-/// The commanded state of every joint.
+/// The state of every joint: commanded, or measured on the robot.
 #[derive(Clone, Debug, PartialEq)]
 pub struct JointState {
     pub positions: Vec<f64>,
     pub velocities: Vec<f64>,
+}
+
+impl JointState {
+    /// `positions` at rest.
+    pub fn at_rest(positions: Vec<f64>) -> Self {
+        let n = positions.len();
+        Self {
+            positions,
+            velocities: vec![0.0; n],
+        }
+    }
+}
+
+/// A joint state a governor cannot start from, naming the offending entry.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum StateError {
+    #[error("{field} has {got} values; the robot has {expected} joints")]
+    Length {
+        field: &'static str,
+        expected: usize,
+        got: usize,
+    },
+    #[error("{field}[{index}] is not finite")]
+    NonFinite { field: &'static str, index: usize },
+    #[error("{field}[{index}] = {value} is outside [{lower}, {upper}]")]
+    OutsideLimits {
+        field: &'static str,
+        index: usize,
+        value: f64,
+        lower: f64,
+        upper: f64,
+    },
+}
+
+impl StateError {
+    /// The offending entry as a path below the state (`positions[2]`, `velocities`).
+    pub fn field(&self) -> String {
+        match self {
+            StateError::Length { field, .. } => field.to_string(),
+            StateError::NonFinite { field, index } => format!("{field}[{index}]"),
+            StateError::OutsideLimits { field, index, .. } => format!("{field}[{index}]"),
+        }
+    }
+}
+
+/// Checks that `state` can be started from: one position and velocity per joint, finite,
+/// positions within the limits, |velocity| within the velocity limit. Nothing is repaired.
+///
+/// ```
+/// use posebridge::safety::governor::*;
+/// let l = vec![JointLimits { lower: -1.0, upper: 1.0, velocity: 2.0, acceleration: 4.0, jerk: 40.0, stop_deceleration: 8.0 }];
+/// assert!(check_state(&l, &JointState::at_rest(vec![1.0])).is_ok()); // on the limit
+/// let e = check_state(&l, &JointState::at_rest(vec![1.01])).unwrap_err();
+/// assert_eq!(e.field(), "positions[0]");
+/// let e = check_state(&l, &JointState { positions: vec![0.0], velocities: vec![] }).unwrap_err();
+/// assert_eq!(e.field(), "velocities");
+/// let e = check_state(&l, &JointState { positions: vec![0.0], velocities: vec![-2.5] }).unwrap_err();
+/// assert_eq!(e.field(), "velocities[0]");
+/// ```
+pub fn check_state(limits: &[JointLimits], state: &JointState) -> Result<(), StateError> {
+    for (field, values) in [
+        ("positions", &state.positions),
+        ("velocities", &state.velocities),
+    ] {
+        if values.len() != limits.len() {
+            return Err(StateError::Length {
+                field,
+                expected: limits.len(),
+                got: values.len(),
+            });
+        }
+        if let Some(index) = values.iter().position(|v| !v.is_finite()) {
+            return Err(StateError::NonFinite { field, index });
+        }
+    }
+    for (index, (l, &value)) in limits.iter().zip(&state.positions).enumerate() {
+        if !(l.lower..=l.upper).contains(&value) {
+            return Err(StateError::OutsideLimits {
+                field: "positions",
+                index,
+                value,
+                lower: l.lower,
+                upper: l.upper,
+            });
+        }
+    }
+    for (index, (l, &value)) in limits.iter().zip(&state.velocities).enumerate() {
+        if value.abs() > l.velocity {
+            return Err(StateError::OutsideLimits {
+                field: "velocities",
+                index,
+                value,
+                lower: -l.velocity,
+                upper: l.velocity,
+            });
+        }
+    }
+    Ok(())
 }
 
 /// A governed command.
@@ -97,68 +222,61 @@ pub struct Governor {
     limits: Vec<JointLimits>,
     options: GovernorOptions,
     state: JointState,
+    /// Per joint, the last step's acceleration (Δv/Δt), for the jerk limit.
+    accelerations: Vec<f64>,
 }
 
-/// The largest speed at which a joint can move for one more step of `dt` and still stop
-/// within `distance`, braking at `accel` (discrete time: v·dt + v²/2a ≤ d). Once a speed
-/// obeys this bound, braking at `accel` keeps obeying it, so limits are never hit hard.
-///
-/// ```
-/// use posebridge::safety::governor::stopping_speed;
-/// assert_eq!(stopping_speed(0.0, 2.0, 0.01), 0.0);
-/// assert!((stopping_speed(1.0, 2.0, 0.0) - 2.0).abs() < 1e-12); // continuous: v² = 2ad
-/// let v = stopping_speed(1.0, 2.0, 0.1);
-/// assert!((v * 0.1 + v * v / 4.0 - 1.0).abs() < 1e-12); // exactly on the bound
-/// assert_eq!(stopping_speed(-0.5, 2.0, 0.01), 0.0); // already past: no speed toward it
-/// ```
-pub fn stopping_speed(distance: f64, accel: f64, dt: f64) -> f64 {
-    let step = accel * dt;
-    ((step * step + 2.0 * accel * distance.max(0.0)).sqrt() - step).max(0.0)
+/// `x` within `[lo, hi]` (`lo` wins if they cross; never panics, unlike `f64::clamp`).
+fn within(x: f64, lo: f64, hi: f64) -> f64 {
+    x.min(hi).max(lo)
+}
+
+/// What one joint is asked to do this step.
+#[derive(Clone, Copy, Debug)]
+enum Aim {
+    Target(f64),
+    Hold,
 }
 
 impl Governor {
-    /// A governor for a robot at `start` (at rest; clamped into the limits).
-    pub fn new(limits: Vec<JointLimits>, options: GovernorOptions, start: &[f64]) -> Self {
-        let positions = limits
-            .iter()
-            .zip(start.iter().chain(std::iter::repeat(&0.0)))
-            .map(|(l, &q)| {
-                if q.is_finite() {
-                    q.clamp(l.lower, l.upper)
-                } else {
-                    (l.lower + l.upper) / 2.0
-                }
-            })
-            .collect();
+    /// A governor for a robot at `start` (measured or last commanded) with zero
+    /// acceleration. Callers check `start` with [`check_state`] first; anything else is
+    /// made safe here (missing or non-finite → mid-range at rest, clamped into limits)
+    /// rather than trusted.
+    pub fn new(limits: Vec<JointLimits>, options: GovernorOptions, start: &JointState) -> Self {
         let n = limits.len();
-        Self {
+        let mut g = Self {
             limits,
             options,
             state: JointState {
-                positions,
+                positions: vec![0.0; n],
                 velocities: vec![0.0; n],
             },
-        }
+            accelerations: vec![0.0; n],
+        };
+        g.anchor(start);
+        g
     }
 
-    /// A governor resuming from a commanded state (e.g. a stateless request's previous
-    /// command). Non-finite values become rest at the nearest valid position; velocities
-    /// are clamped to their limits.
-    pub fn resume(limits: Vec<JointLimits>, options: GovernorOptions, state: &JointState) -> Self {
-        let mut g = Self::new(limits, options, &state.positions);
-        for (v, (l, &given)) in g
-            .state
-            .velocities
-            .iter_mut()
-            .zip(g.limits.iter().zip(&state.velocities))
-        {
-            *v = if given.is_finite() {
-                given.clamp(-l.velocity, l.velocity)
+    /// Jumps the commanded state to `measured` (reconnect, resume, engage: start from
+    /// where the robot is) and forgets the acceleration history, so the next command is
+    /// within one step of `measured`. Callers validate `measured` with [`check_state`].
+    pub fn anchor(&mut self, measured: &JointState) {
+        for (i, l) in self.limits.iter().enumerate() {
+            let q = measured.positions.get(i).copied().unwrap_or(f64::NAN);
+            let v = measured.velocities.get(i).copied().unwrap_or(0.0);
+            self.state.positions[i] = if q.is_finite() {
+                within(q, l.lower, l.upper)
+            } else {
+                (l.lower + l.upper) / 2.0
+            };
+            self.state.velocities[i] = if v.is_finite() {
+                within(v, -l.velocity, l.velocity)
             } else {
                 0.0
             };
+            self.accelerations[i] = 0.0;
         }
-        g
     }
 
     /// The last commanded state.
@@ -166,80 +284,92 @@ impl Governor {
         &self.state
     }
 
-    /// Governs one step of `dt` seconds towards `targets`; `confident[i]` false holds joint i.
-    /// A missing or non-finite `dt` moves nothing.
+    /// The last step's accelerations (Δv/Δt per joint).
+    pub fn accelerations(&self) -> &[f64] {
+        &self.accelerations
+    }
+
+    /// The limits it keeps.
+    pub fn limits(&self) -> &[JointLimits] {
+        &self.limits
+    }
+
+    /// Governs one step towards `targets`, executing `dt` seconds after the previous
+    /// command; `confident[i]` false (or a non-finite target) holds joint i. A non-finite
+    /// or non-positive `dt` moves nothing.
     pub fn step(&mut self, targets: &[f64], confident: &[bool], dt: f64) -> Governed {
         let n = self.limits.len();
         let mut interventions = vec![Vec::new(); n];
-        let mut held = vec![false; n];
-        let dt_ok = dt.is_finite() && dt > 0.0;
-        let dt = if dt_ok {
-            dt.min(self.options.max_dt)
-        } else {
-            0.0
-        };
-        for i in 0..n {
-            let l = self.limits[i];
-            let (q, v) = (self.state.positions[i], self.state.velocities[i]);
-            let target = targets.get(i).copied().unwrap_or(f64::NAN);
-            let ok = confident.get(i).copied().unwrap_or(false);
-            let desired = if !target.is_finite() {
-                interventions[i].push(Intervention::NonFinite);
-                None
-            } else if !ok {
-                interventions[i].push(Intervention::LowConfidence);
-                None
-            } else {
-                Some(target)
-            };
-            let Some(goal) = desired else {
-                held[i] = true;
-                if dt > 0.0 {
-                    // Decelerate at the limit to rest, then stay exactly there.
-                    let next_v = v.signum() * (v.abs() - l.acceleration * dt).max(0.0);
-                    let next_q = (q + next_v * dt).clamp(l.lower, l.upper);
-                    self.state.velocities[i] = (next_q - q) / dt;
-                    self.state.positions[i] = next_q;
+        let aims: Vec<Aim> = (0..n)
+            .map(|i| {
+                let target = targets.get(i).copied().unwrap_or(f64::NAN);
+                if !target.is_finite() {
+                    interventions[i].push(Intervention::NonFinite);
+                    Aim::Hold
+                } else if !confident.get(i).copied().unwrap_or(false) {
+                    interventions[i].push(Intervention::LowConfidence);
+                    Aim::Hold
+                } else {
+                    Aim::Target(target)
                 }
+            })
+            .collect();
+        self.advance(&aims, dt, false, interventions)
+    }
+
+    /// Governs one step of stopping every joint at its `stop_deceleration` (`kind` says
+    /// why; both brake alike), `dt` seconds after the previous command.
+    pub fn stop(&mut self, kind: StopKind, dt: f64) -> Governed {
+        let _ = kind;
+        let n = self.limits.len();
+        self.advance(&vec![Aim::Hold; n], dt, true, vec![Vec::new(); n])
+    }
+
+    fn advance(
+        &mut self,
+        aims: &[Aim],
+        dt: f64,
+        stopping: bool,
+        mut interventions: Vec<Vec<Intervention>>,
+    ) -> Governed {
+        let dt_ok = dt.is_finite() && dt > 0.0;
+        let mut held = vec![false; aims.len()];
+        for (i, aim) in aims.iter().enumerate() {
+            let l = self.limits[i];
+            let aim = match *aim {
+                Aim::Hold => {
+                    held[i] = true;
+                    Aim::Hold
+                }
+                Aim::Target(t) => {
+                    let (lo, hi) = (l.lower + self.options.margin, l.upper - self.options.margin);
+                    let (lo, hi) = if lo <= hi {
+                        (lo, hi)
+                    } else {
+                        let mid = (l.lower + l.upper) / 2.0;
+                        (mid, mid)
+                    };
+                    if t < lo || t > hi {
+                        interventions[i].push(Intervention::PositionLimit);
+                    }
+                    Aim::Target(within(t, lo, hi))
+                }
+            };
+            if !dt_ok {
                 continue;
-            };
-            let (lo, hi) = (l.lower + self.options.margin, l.upper - self.options.margin);
-            let (lo, hi) = if lo <= hi {
-                (lo, hi)
-            } else {
-                ((l.lower + l.upper) / 2.0, (l.lower + l.upper) / 2.0)
-            };
-            let goal = if goal < lo || goal > hi {
-                interventions[i].push(Intervention::PositionLimit);
-                goal.clamp(lo, hi)
-            } else {
-                goal
-            };
-            if dt == 0.0 {
-                continue;
             }
-            // Velocity that reaches the goal without overshoot, then the limits.
-            let to_goal = goal - q;
-            let approach = stopping_speed(to_goal.abs(), l.acceleration, dt);
-            let mut next_v = (to_goal / dt).clamp(-approach, approach);
-            if next_v.abs() > l.velocity {
-                interventions[i].push(Intervention::VelocityLimit);
-                next_v = next_v.clamp(-l.velocity, l.velocity);
-            }
-            let dv = l.acceleration * dt;
-            if (next_v - v).abs() > dv {
-                interventions[i].push(Intervention::AccelerationLimit);
-                next_v = next_v.clamp(v - dv, v + dv);
-            }
-            // Never run into a hard limit faster than we can stop before it.
-            next_v = next_v.clamp(
-                -stopping_speed(q - l.lower, l.acceleration, dt),
-                stopping_speed(l.upper - q, l.acceleration, dt),
+            let (p, v, a) = (
+                self.state.positions[i],
+                self.state.velocities[i],
+                self.accelerations[i],
             );
-            let next_v = next_v.clamp((v - dv).max(-l.velocity), (v + dv).min(l.velocity));
-            let next_q = (q + next_v * dt).clamp(l.lower, l.upper);
-            self.state.velocities[i] = (next_q - q) / dt;
-            self.state.positions[i] = next_q;
+            let (x, why) = joint_step(&l, &self.options, (p, v, a), aim, dt, stopping);
+            interventions[i].extend(why);
+            let next_p = within(p + (v + x * dt) * dt, l.lower, l.upper);
+            let next_v = (next_p - p) / dt;
+            self.accelerations[i] = (next_v - v) / dt;
+            self.state.velocities[i] = next_v;
+            self.state.positions[i] = next_p;
         }
         Governed {
             state: self.state.clone(),
@@ -247,6 +377,97 @@ impl Governor {
             held,
         }
     }
+}
+
+/// One joint's acceleration for this step, and what limited it.
+fn joint_step(
+    l: &JointLimits,
+    options: &GovernorOptions,
+    (p, v, a): (f64, f64, f64),
+    aim: Aim,
+    dt: f64,
+    stopping: bool,
+) -> (f64, Vec<Intervention>) {
+    let accel = if stopping {
+        l.stop_deceleration
+    } else {
+        l.acceleration
+    };
+    let jerk = l.jerk;
+    // The jerk box, within ±accel; an acceleration beyond accel (after a harder stop)
+    // returns towards it as fast as the jerk allows.
+    let (jlo, jhi) = (a - jerk * dt, a + jerk * dt);
+    let (lo, hi) = if jlo.max(-accel) <= jhi.min(accel) {
+        (jlo.max(-accel), jhi.min(accel))
+    } else if a > 0.0 {
+        (jlo, jlo)
+    } else {
+        (jhi, jhi)
+    };
+    let next = |x: f64| {
+        let v2 = v + x * dt;
+        (p + v2 * dt, v2)
+    };
+    // Braking from the new state must keep the limits (monotone in x: a bisection finds
+    // the boundary). Without any safe choice, brake as hard as the box allows.
+    let up_ok = |x: f64| {
+        let (p2, v2) = next(x);
+        p2 + excursion(v2, x, accel, jerk) <= l.upper && peak_velocity(v2, x, jerk) <= l.velocity
+    };
+    let down_ok = |y: f64| {
+        let (p2, v2) = next(-y);
+        p2 - excursion(-v2, y, accel, jerk) >= l.lower && peak_velocity(-v2, y, jerk) <= l.velocity
+    };
+    let s_hi = sup_where(lo, hi, up_ok).unwrap_or(lo);
+    let s_lo = sup_where(-hi, -lo, down_ok).map(|y| -y).unwrap_or(hi);
+    let (s_lo, s_hi) = if s_lo <= s_hi {
+        (s_lo, s_hi)
+    } else {
+        let m = 0.5 * (s_lo + s_hi);
+        (m, m)
+    };
+    let at_rest = v == 0.0 && a == 0.0;
+    let mut x = match aim {
+        Aim::Target(g) if at_rest && g == p => 0.0,
+        Aim::Hold if at_rest => 0.0,
+        Aim::Target(g) => root_of(s_lo, s_hi, g, |x| {
+            let (p2, v2) = next(x);
+            rest_position(p2, v2, x, accel, jerk)
+        }),
+        Aim::Hold => root_of(s_lo, s_hi, 0.0, |x| {
+            let v2 = v + x * dt;
+            v2 + x * x.abs() / (2.0 * jerk)
+        }),
+    };
+    let mut why = Vec::new();
+    // A long gap: no more than `leap_horizon` of full speed in one command.
+    let cap = l.velocity * (options.leap_horizon / dt).min(1.0);
+    let capped = within(x, (-cap - v) / dt, (cap - v) / dt);
+    if capped != x {
+        why.push(Intervention::VelocityLimit);
+    }
+    x = within(within(capped, s_lo, s_hi), lo, hi);
+    let eps = 1e-9 * (jerk * dt).max(1e-12);
+    let at_box = (x - hi).abs() <= eps || (x - lo).abs() <= eps;
+    if at_box && !matches!(aim, Aim::Hold) {
+        let on_accel = (x.abs() - accel).abs() <= eps;
+        why.push(if on_accel {
+            Intervention::AccelerationLimit
+        } else {
+            Intervention::JerkLimit
+        });
+    } else if ((x - s_hi).abs() <= eps && s_hi < hi) || ((x - s_lo).abs() <= eps && s_lo > lo) {
+        let v2 = v + x * dt;
+        if matches!(aim, Aim::Target(_)) {
+            why.push(if v2.abs() >= 0.999 * l.velocity {
+                Intervention::VelocityLimit
+            } else {
+                Intervention::PositionLimit
+            });
+        }
+    }
+    why.dedup();
+    (x, why)
 }
 
 #[cfg(test)]
@@ -259,55 +480,110 @@ mod tests {
                 lower: -1.0,
                 upper: 1.0,
                 velocity: 2.0,
-                acceleration: 10.0
+                acceleration: 10.0,
+                jerk: 100.0,
+                stop_deceleration: 20.0,
             };
             2
         ]
     }
 
+    fn rest(q: [f64; 2]) -> JointState {
+        JointState::at_rest(q.to_vec())
+    }
+
     #[test]
-    fn a_far_target_is_approached_within_limits_and_reached() {
-        let mut g = Governor::new(limits(), GovernorOptions::default(), &[0.0, 0.0]);
+    fn a_far_target_is_approached_within_limits_and_reached_without_overshoot() {
+        let mut g = Governor::new(limits(), GovernorOptions::default(), &rest([0.0, 0.0]));
         let mut last = g.step(&[0.5, -5.0], &[true, true], 0.01);
         assert!(last.interventions[1].contains(&Intervention::PositionLimit));
+        let mut peak: f64 = 0.0;
         for _ in 0..300 {
             last = g.step(&[0.5, -5.0], &[true, true], 0.01);
+            peak = peak.max(last.state.positions[0]);
         }
-        assert!((last.state.positions[0] - 0.5).abs() < 1e-9);
+        assert!(peak <= 0.5 + 1e-9, "no overshoot: {peak}");
+        assert!((last.state.positions[0] - 0.5).abs() < 1e-6, "{last:?}");
         assert!(
-            (last.state.positions[1] + 0.9).abs() < 1e-9,
+            (last.state.positions[1] + 0.9).abs() < 1e-6,
             "stops at the margin"
         );
-        assert!(last.state.velocities.iter().all(|v| v.abs() < 1e-9));
+        assert!(last.state.velocities.iter().all(|v| v.abs() < 1e-4));
     }
 
     #[test]
     fn nan_and_low_confidence_hold_and_a_stall_does_not_leap() {
-        let mut g = Governor::new(limits(), GovernorOptions::default(), &[0.0, 0.0]);
+        let mut g = Governor::new(limits(), GovernorOptions::default(), &rest([0.0, 0.0]));
         for _ in 0..20 {
             g.step(&[0.8, 0.8], &[true, true], 0.01);
         }
-        let moving = g.state().velocities[0];
-        assert!(moving > 0.5);
-        let mut prev = g.state().clone();
-        for k in 0..100 {
+        assert!(g.state().velocities[0] > 0.5);
+        for _ in 0..100 {
             let out = g.step(&[f64::NAN, 0.8], &[true, false], 0.01);
             assert!(out.held[0] && out.held[1]);
-            assert!(
-                out.state.velocities[0].abs() <= prev.velocities[0].abs() + 1e-12,
-                "decelerating, step {k}"
-            );
-            prev = out.state.clone();
         }
         let rest = g.state().clone();
-        assert!(rest.velocities.iter().all(|v| v.abs() < 1e-12), "at rest");
+        assert!(
+            rest.velocities.iter().all(|v| *v == 0.0),
+            "at rest: {rest:?}"
+        );
         // Held and at rest: does not move, whatever dt.
         let out = g.step(&[f64::INFINITY, 0.0], &[true, false], 5.0);
         assert_eq!(out.state.positions, rest.positions);
-        // After a 5 s stall a valid target moves at most one capped step.
+        // After a 5 s silence a valid target moves at most leap_horizon of full speed.
         let out = g.step(&[-0.8, -0.8], &[true, true], 5.0);
         for i in 0..2 {
-            assert!((out.state.velocities[i]).abs() <= 10.0 * 0.1 + 1e-9);
+            let moved = (out.state.positions[i] - rest.positions[i]).abs();
+            assert!(moved <= 2.0 * 0.1 + 1e-9, "moved {moved}");
+            assert!(
+                (out.state.velocities[i] * 5.0 - (out.state.positions[i] - rest.positions[i]))
+                    .abs()
+                    < 1e-12,
+                "the velocity is what the robot sees over the 5 s"
+            );
         }
+    }
+
+    #[test]
+    fn anchoring_starts_from_the_measured_state() {
+        let mut g = Governor::new(limits(), GovernorOptions::default(), &rest([0.0, 0.0]));
+        for _ in 0..30 {
+            g.step(&[0.8, -0.8], &[true, true], 0.01);
+        }
+        let measured = JointState {
+            positions: vec![-0.5, 0.3],
+            velocities: vec![0.0, 0.1],
+        };
+        g.anchor(&measured);
+        let out = g.step(&[0.8, -0.8], &[true, true], 0.01);
+        for i in 0..2 {
+            let d = out.state.positions[i] - measured.positions[i];
+            // One step from the measured velocity with at most j·Δt² of acceleration.
+            assert!((d - measured.velocities[i] * 0.01).abs() <= 100.0 * 1e-4 * 1e-2 + 1e-12);
+        }
+    }
+
+    #[test]
+    fn a_stop_brakes_at_the_stop_deceleration() {
+        let run = |stop: bool| {
+            let mut g = Governor::new(limits(), GovernorOptions::default(), &rest([-0.9, 0.0]));
+            for _ in 0..40 {
+                g.step(&[0.9, 0.0], &[true, true], 0.01);
+            }
+            let mut steps = 0;
+            while g.state().velocities[0] != 0.0 && steps < 1000 {
+                let out = if stop {
+                    g.stop(StopKind::EStop, 0.01)
+                } else {
+                    g.step(&[f64::NAN, 0.0], &[true, true], 0.01)
+                };
+                assert!(g.accelerations()[0].abs() <= if stop { 20.0 } else { 10.0 } + 1e-9);
+                assert!(out.held[0]);
+                steps += 1;
+            }
+            steps
+        };
+        let (stop, hold) = (run(true), run(false));
+        assert!(stop < hold, "e-stop {stop} steps, hold {hold}");
     }
 }

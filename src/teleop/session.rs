@@ -17,7 +17,7 @@ use crate::ik::request::{InvalidInput, KeypointIn, KeypointsRequest};
 use crate::ik::Point;
 use crate::pose::pipeline::PosePipeline;
 use crate::robot::retarget::{
-    command as retarget, hold_all, scaled_governor_for, Command, Flag, Inputs, RetargetMode,
+    command as retarget, governor, hold_all, home, Command, Flag, Inputs, RetargetMode,
 };
 use crate::safety::governor::Governor;
 use crate::vision::image::RgbImage;
@@ -333,7 +333,7 @@ impl Session {
     /// A session for `settings.robot` (NOT_FOUND when unknown), the robot at home, at rest.
     pub fn new(engine: Arc<Engine>, settings: SessionSettings) -> Result<Self, EngineError> {
         let robot = engine.robot(&settings.robot)?;
-        let governor = scaled_governor_for(robot, None, settings.speed_scale);
+        let governor = governor(robot, &home(robot), settings.speed_scale);
         if settings.mode == RetargetMode::Cartesian && robot.config.cartesian.is_none() {
             return Err(EngineError::InvalidInput(invalid(
                 "config.mode",
@@ -342,7 +342,7 @@ impl Session {
         }
         let hand = match &settings.hand {
             Some(h) => Some(HandState {
-                governor: engine.robot_hand(&h.robot)?.governor(None),
+                governor: engine.robot_hand(&h.robot)?.governor(),
                 roi: None,
             }),
             None => None,
