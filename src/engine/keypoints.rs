@@ -12,7 +12,7 @@ use crate::ik::fill::{arm_bones, fill, mlp_rows, Frame, Joint, JointSource, MlpI
 use crate::ik::mlp::History;
 use crate::request::{CommandSpec, InvalidInput, KeypointsRequest};
 use crate::robot::registry::Robot;
-use crate::robot::retarget::{command as retarget, governor_for, Command, Inputs};
+use crate::robot::retarget::{command as retarget, resume, Command, Inputs};
 
 /// A world keypoint in metres, origin between the hips, y down (BlazePose world axes).
 #[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
@@ -102,7 +102,7 @@ impl Engine {
             self.config.ik.threshold,
             bones[robot.config.arm.index()],
         );
-        let mut governor = governor_for(robot, spec.previous);
+        let mut governor = resume(robot, spec.previous).map_err(previous_error)?;
         let inputs = Inputs {
             joints,
             previous_joints,
@@ -177,4 +177,9 @@ pub(super) fn world_keypoints(points: &[[f32; 3]], names: &[&'static str]) -> Ve
             z: v[2],
         })
         .collect()
+}
+
+/// A stateless request's unusable previous command: 422 naming the field.
+pub(super) fn previous_error(e: crate::robot::retarget::PreviousError) -> EngineError {
+    EngineError::InvalidInput(InvalidInput::new(e.field(), e.to_string()))
 }

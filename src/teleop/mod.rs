@@ -13,6 +13,5 @@ pub mod schedule;
 pub mod session;
 pub mod sessions;
 pub mod settings;
-pub mod shim;
 pub mod state;
 pub mod types;

@@ -434,7 +434,14 @@ proptest::proptest! {
         inputs in proptest::collection::vec((2u64..=200, 0u64..1000, 0u8..20), 5..60),
     ) {
         use crate::safety::governor::{GovernorOptions, JointLimits};
-        let limits = JointLimits { lower: -3.0, upper: 3.0, velocity: 2.0, acceleration: 5.0 };
+        let limits = JointLimits {
+            lower: -3.0,
+            upper: 3.0,
+            velocity: 2.0,
+            acceleration: 5.0,
+            jerk: 100.0,
+            stop_deceleration: 8.0,
+        };
         let rt = tokio::runtime::Builder::new_current_thread()
             .enable_time()
             .start_paused(true)
@@ -450,7 +457,7 @@ proptest::proptest! {
                     governor: crate::safety::governor::Governor::new(
                         vec![limits],
                         GovernorOptions::default(),
-                        &[0.0],
+                        &crate::safety::governor::JointState::at_rest(vec![0.0]),
                     ),
                     target: 0.0,
                 },

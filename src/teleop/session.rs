@@ -11,14 +11,13 @@ use crate::engine::{Engine, EngineError};
 use crate::request::InvalidInput;
 use crate::robot::hand::RobotHand;
 use crate::robot::registry::Robot;
-use crate::robot::retarget::{command as retarget, hold_all, Command, Flag, Inputs};
+use crate::robot::retarget::{command as retarget, governor, hold_all, Command, Flag, Inputs};
 use crate::safety::governor::{Governor, Intervention, JointState};
 
 use super::perceive::{Arm, Hand, Perceiver, Percept, Tracking};
 use super::run::{BoxFuture, Driver};
 use super::schedule::Slot;
 use super::settings::SessionSettings;
-use super::shim;
 use super::state::{validate, Commanded};
 use super::types::{HoldKind, MeasuredState, SessionEvent, SessionInput, Step, StepLatency};
 
@@ -51,12 +50,14 @@ pub struct Controller {
     max_state_age_us: u64,
 }
 
-fn hold_flags(kind: Option<HoldKind>) -> (&'static [Flag], Option<&'static str>) {
+/// The flags of a hold: e-stop and watchdog brake at the stop deceleration; a tracking
+/// error is a latched stop too (released like an e-stop), so it carries both.
+fn hold_flags(kind: Option<HoldKind>) -> &'static [Flag] {
     match kind {
-        Some(HoldKind::EStop) => (&[Flag::EStop], None),
-        Some(HoldKind::TrackingError) => (&[], Some(shim::TRACKING_ERROR)),
-        Some(HoldKind::Watchdog) => (&[Flag::Watchdog], None),
-        Some(HoldKind::Shutdown) | None => (&[], None),
+        Some(HoldKind::EStop) => &[Flag::EStop],
+        Some(HoldKind::TrackingError) => &[Flag::EStop, Flag::TrackingError],
+        Some(HoldKind::Watchdog) => &[Flag::Watchdog],
+        Some(HoldKind::Shutdown) | None => &[],
     }
 }
 
@@ -82,12 +83,12 @@ impl Controller {
         let hand = match &settings.hand {
             Some(h) => {
                 let hand = engine.robot_hand(&h.robot)?.clone();
-                let governor = hand.governor(None);
+                let governor = hand.governor();
                 Some((hand, governor))
             }
             None => None,
         };
-        let governor = shim::anchored(&robot, start, settings.speed_scale);
+        let governor = governor(&robot, start, settings.speed_scale);
         let mut commanded = Commanded::default();
         commanded.anchor(super::run::now_us(), &start.positions);
         Ok(Self {
@@ -112,8 +113,8 @@ impl Controller {
     fn hand_step(&mut self, dt: f64, hold: Option<HoldKind>) -> Option<(Command, bool)> {
         let (robot, governor) = self.hand.as_mut()?;
         let (side, mode) = self.settings.hand.as_ref().map(|h| (h.side, h.mode))?;
-        let (flags, extra) = hold_flags(hold);
-        let (mut command, tracked) = match (&self.hand_target, hold) {
+        let flags = hold_flags(hold);
+        let (command, tracked) = match (&self.hand_target, hold) {
             (Some(h), None) => (
                 crate::robot::hand::hand_command(
                     robot,
@@ -128,7 +129,17 @@ impl Controller {
             ),
             _ => {
                 let n = robot.model.dof();
-                let out = governor.step(&vec![f64::NAN; n], &vec![false; n], dt);
+                let out = match hold {
+                    Some(HoldKind::EStop | HoldKind::TrackingError) => {
+                        governor.stop(crate::safety::governor::StopKind::EStop, dt)
+                    }
+                    Some(HoldKind::Watchdog) => {
+                        governor.stop(crate::safety::governor::StopKind::Watchdog, dt)
+                    }
+                    Some(HoldKind::Shutdown) | None => {
+                        governor.step(&vec![f64::NAN; n], &vec![false; n], dt)
+                    }
+                };
                 let names = robot.model.joints.iter().map(|j| j.name.clone()).collect();
                 (
                     crate::robot::retarget::assemble(&robot.name, names, out, flags),
@@ -136,9 +147,6 @@ impl Controller {
                 )
             }
         };
-        if let Some(e) = extra {
-            command.status.push(e.to_string());
-        }
         self.engine.count_interventions(&command);
         Some((command, tracked))
     }
@@ -186,8 +194,7 @@ impl Driver for Controller {
             }
         }
         let dt = Some(slot.dt);
-        let (hold_flag, extra) = hold_flags(hold);
-        flags.extend_from_slice(hold_flag);
+        flags.extend_from_slice(hold_flags(hold));
         let robot = &self.robot;
         let mut command = match (&self.target, hold) {
             (Some(arm), None) => {
@@ -202,9 +209,6 @@ impl Driver for Controller {
             }
             _ => hold_all(robot, &mut self.governor, dt, &flags),
         };
-        if let Some(e) = extra {
-            command.status.push(e.to_string());
-        }
         if self.engaging {
             let following = hold.is_none() && self.target.is_some();
             let limited = command.limited_by.iter().flatten().any(|i| {
@@ -218,7 +222,7 @@ impl Driver for Controller {
                 events.push(SessionEvent::Engaged);
             } else {
                 command.status.retain(|s| s != "ok");
-                command.status.push(shim::ENGAGING.to_string());
+                command.status.push(Flag::Engaging.as_str().to_string());
             }
         }
         self.engine.count_interventions(&command);
@@ -245,7 +249,7 @@ impl Driver for Controller {
         } else {
             state.time_us
         };
-        let limit = shim::max_tracking_error(&self.robot);
+        let limit = self.robot.config.max_tracking_error;
         let diverged = self.commanded.diverged(at, &s.positions, limit);
         self.measured = Some(Measured {
             state: s,
@@ -267,7 +271,7 @@ impl Driver for Controller {
         let limit = self.max_state_age_us;
         match (&self.measured, age) {
             (Some(m), Some(age)) if age <= limit => {
-                self.governor = shim::anchored(&self.robot, &m.state, self.settings.speed_scale);
+                self.governor.anchor(&m.state);
                 self.commanded.anchor(now_us, &m.state.positions);
                 self.engaging = true;
                 Ok(())

@@ -6,58 +6,30 @@ use std::collections::VecDeque;
 
 use crate::request::InvalidInput;
 use crate::robot::registry::Robot;
-use crate::safety::governor::JointState;
+use crate::robot::retarget::limits;
+use crate::safety::governor::{check_state, JointState};
 
 use super::types::MeasuredState;
 
-fn invalid(field: String, message: String) -> InvalidInput {
-    InvalidInput { field, message }
-}
-
 /// `s` as a joint state of `robot`: one finite position within each joint's limits and one
-/// finite velocity within its velocity limit per joint. `field` prefixes the field named
-/// in a refusal (`config.robot_state`, `state`).
+/// finite velocity within its velocity limit per joint (the governor's own check). `field`
+/// prefixes the field named in a refusal (`config.robot_state`, `state`).
 pub fn validate(robot: &Robot, s: &MeasuredState, field: &str) -> Result<JointState, InvalidInput> {
-    let joints = &robot.model.joints;
-    let n = joints.len();
-    for (name, values) in [("positions", &s.positions), ("velocities", &s.velocities)] {
-        if values.len() != n {
-            return Err(invalid(
-                format!("{field}.{name}"),
-                format!(
-                    "{} values for robot {}'s {n} joints ({})",
-                    values.len(),
-                    robot.name,
-                    robot.model.joint_names().join(", ")
-                ),
-            ));
-        }
-    }
-    for (i, j) in joints.iter().enumerate() {
-        let (q, v) = (s.positions[i], s.velocities[i]);
-        if !(q.is_finite() && (j.lower..=j.upper).contains(&q)) {
-            return Err(invalid(
-                format!("{field}.positions[{i}]"),
-                format!(
-                    "{q} is not within {}'s limits [{}, {}]",
-                    j.name, j.lower, j.upper
-                ),
-            ));
-        }
-        if !(v.is_finite() && v.abs() <= j.velocity) {
-            return Err(invalid(
-                format!("{field}.velocities[{i}]"),
-                format!(
-                    "{v} is not within {}'s velocity limit ±{}",
-                    j.name, j.velocity
-                ),
-            ));
-        }
-    }
-    Ok(JointState {
+    let state = JointState {
         positions: s.positions.clone(),
         velocities: s.velocities.clone(),
-    })
+    };
+    check_state(&limits(robot, 1.0), &state).map_err(|e| {
+        InvalidInput::new(
+            format!("{field}.{}", e.field()),
+            format!(
+                "{e} (robot {}: {})",
+                robot.name,
+                robot.model.joint_names().join(", ")
+            ),
+        )
+    })?;
+    Ok(state)
 }
 
 /// The commands of the last few seconds by execution time, to compare a measured state
