@@ -214,7 +214,9 @@ impl Driver for Controller {
             let limited = command.limited_by.iter().flatten().any(|i| {
                 matches!(
                     i,
-                    Intervention::VelocityLimit | Intervention::AccelerationLimit
+                    Intervention::VelocityLimit
+                        | Intervention::AccelerationLimit
+                        | Intervention::JerkLimit
                 )
             });
             if following && !limited {

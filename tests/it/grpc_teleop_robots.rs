@@ -6,7 +6,7 @@
 //! input timing.
 
 use crate::common;
-use crate::grpc_teleop::{
+use crate::teleop_support::{
     at_home, config, config_as, has, keypoints, open, patient, robot, started, Stream,
 };
 

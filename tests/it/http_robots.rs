@@ -111,7 +111,8 @@ async fn commands_move_within_limits_from_the_previous_one() {
             .as_array()
             .unwrap()
             .iter()
-            .any(|s| s == "acceleration_limit"),
+            // From rest the jerk limit binds first (the governor ramps acceleration up).
+            .any(|s| s == "acceleration_limit" || s == "jerk_limit"),
         "{cmd}"
     );
 }

@@ -17,3 +17,4 @@ mod http_pose;
 mod http_robots;
 mod ik_eval;
 mod labels;
+mod teleop_support;
