@@ -427,7 +427,7 @@ proptest::proptest! {
     #![proptest_config(proptest::prelude::ProptestConfig::with_cases(24))]
 
     /// From the sent stream alone (positions and execution times): within the position,
-    /// velocity and acceleration limits whatever the input timing (2–200 ms gaps),
+    /// velocity, acceleration and jerk limits whatever the input timing (2–200 ms gaps),
     /// teleporting targets, e-stops and their release.
     #[test]
     fn the_sent_stream_keeps_the_limits_under_irregular_input(
@@ -495,7 +495,7 @@ proptest::proptest! {
             sent
         });
         proptest::prop_assert!(sent.len() > 10);
-        let mut v_prev = 0.0;
+        let (mut v_prev, mut a_prev) = (0.0, 0.0);
         for w in sent.windows(2) {
             let dt = (w[1].0 - w[0].0) as f64 * 1e-6;
             proptest::prop_assert!(dt > 0.0);
@@ -503,9 +503,11 @@ proptest::proptest! {
             proptest::prop_assert!(q.is_finite() && (limits.lower..=limits.upper).contains(&q));
             let v = (w[1].1 - w[0].1) / dt;
             proptest::prop_assert!(v.abs() <= limits.velocity + 1e-9, "v {v}");
-            proptest::prop_assert!((v - v_prev).abs() / dt <= limits.acceleration + 1e-6,
-                "a {}", (v - v_prev) / dt);
-            v_prev = v;
+            let a = (v - v_prev) / dt;
+            proptest::prop_assert!(a.abs() <= limits.acceleration + 1e-6, "a {a}");
+            proptest::prop_assert!(((a - a_prev) / dt).abs() <= limits.jerk * (1.0 + 1e-6) + 1e-6,
+                "j {}", (a - a_prev) / dt);
+            (v_prev, a_prev) = (v, a);
         }
     }
 }

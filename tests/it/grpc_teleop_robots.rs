@@ -391,12 +391,14 @@ async fn idle_sessions_end_long_fields_are_refused_and_a_non_reader_is_let_go() 
     drop(deaf);
 }
 
-/// Positions, velocities and accelerations from the sent stream (positions and their
-/// execution times), against the robot's limits.
-fn check_limits(name: &str, commands: &[pb::JointCommand]) -> (f64, f64, f64) {
+/// Positions, velocities, accelerations and jerks from the sent stream (positions and
+/// their execution times), against the robot's limits: worst ratios (position: 1 if any
+/// is outside).
+fn check_limits(name: &str, commands: &[pb::JointCommand]) -> (f64, f64, f64, f64) {
     let r = robot(name);
-    let (mut worst_v, mut worst_a, mut worst_p) = (0.0f64, 0.0f64, 0.0f64);
+    let (mut worst_v, mut worst_a, mut worst_p, mut worst_j) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
     let mut previous_v: Option<Vec<f64>> = None;
+    let mut previous_a: Option<Vec<f64>> = None;
     for w in commands.windows(2) {
         let dt = (w[1].execute_at_us as f64 - w[0].execute_at_us as f64) * 1e-6;
         assert!(dt > 0.0, "execution times strictly increase");
@@ -416,13 +418,20 @@ fn check_limits(name: &str, commands: &[pb::JointCommand]) -> (f64, f64, f64) {
             assert!(q.is_finite());
             worst_p = worst_p.max(if q < j.lower || q > j.upper { 1.0 } else { 0.0 });
             worst_v = worst_v.max(v[i].abs() / j.velocity);
-            if let Some(pv) = &previous_v {
-                worst_a = worst_a.max((v[i] - pv[i]).abs() / dt / r.config.acceleration[i]);
+        }
+        if let Some(pv) = &previous_v {
+            let a: Vec<f64> = v.iter().zip(pv).map(|(v, pv)| (v - pv) / dt).collect();
+            for i in 0..a.len() {
+                worst_a = worst_a.max(a[i].abs() / r.config.acceleration[i]);
+                if let Some(pa) = &previous_a {
+                    worst_j = worst_j.max(((a[i] - pa[i]) / dt).abs() / r.jerk[i]);
+                }
             }
+            previous_a = Some(a);
         }
         previous_v = Some(v);
     }
-    (worst_p, worst_v, worst_a)
+    (worst_p, worst_v, worst_a, worst_j)
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -463,11 +472,11 @@ async fn the_sent_stream_keeps_the_limits_under_irregular_input_timing() {
     let commands = reader.await.unwrap();
     assert!(commands.len() > 300, "{} commands in 4 s", commands.len());
     assert!(commands.iter().filter(|c| c.capture_time_us != 0).count() > 10);
-    let (p, v, a) = check_limits("ur5e", &commands);
+    let (p, v, a, j) = check_limits("ur5e", &commands);
+    eprintln!("sent stream worst ratios: velocity {v:.3}, acceleration {a:.3}, jerk {j:.3}");
     assert_eq!(p, 0.0, "within the position limits");
     assert!(
-        v <= 1.0 + 1e-9 && a <= 1.0 + 1e-6,
-        "worst ratios to the limits: velocity {v:.3}, acceleration {a:.3}"
+        v <= 1.0 + 1e-9 && a <= 1.0 + 1e-6 && j <= 1.0 + 1e-6,
+        "worst ratios to the limits: velocity {v:.3}, acceleration {a:.3}, jerk {j:.3}"
     );
-    eprintln!("sent stream worst ratios: velocity {v:.3}, acceleration {a:.3}");
 }
