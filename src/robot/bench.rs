@@ -184,6 +184,10 @@ fn range(stream: &[(f64, Command)], joint: usize) -> f64 {
     hi - lo
 }
 
+fn figure(what: &str, joint: &str, value: f64) -> (String, Option<f64>) {
+    (format!("{joint} {what} {value:.2} rad"), Some(value))
+}
+
 fn index(robot: &Robot, name: &str) -> usize {
     robot
         .model
@@ -213,6 +217,8 @@ pub struct Scenario {
     pub name: String,
     pub ratios: Ratios,
     pub figure: String,
+    /// The figure's number (a joint range, rad), when it has one.
+    pub value: Option<f64>,
 }
 
 fn frames_at(times: impl Iterator<Item = f64>, pose: impl Fn(f64) -> Vec<Joint>) -> Vec<Frame> {
@@ -229,11 +235,12 @@ fn frames_at(times: impl Iterator<Item = f64>, pose: impl Fn(f64) -> Vec<Joint>)
 pub fn scenarios(robot: &Robot) -> Vec<Scenario> {
     let home = robot.config.home.clone();
     let mut out = Vec::new();
-    let mut push = |name: &str, stream: &[(f64, Command)], figure: String| {
+    let mut push = |name: &str, stream: &[(f64, Command)], figure: (String, Option<f64>)| {
         out.push(Scenario {
             name: name.to_string(),
             ratios: ratios(robot, &home, stream),
-            figure,
+            figure: figure.0,
+            value: figure.1,
         })
     };
     let sweep = |t: f64| person(&arm(0.9 + 0.6 * (t * 2.0).sin(), 0.3, 0.2, 1.0), &NEUTRAL);
@@ -249,7 +256,7 @@ pub fn scenarios(robot: &Robot) -> Vec<Scenario> {
         RetargetMode::Joint,
         &frames_at(times.into_iter(), sweep),
     );
-    push("gaps 5 / 200 ms, sweeping arm", &s, String::new());
+    push("gaps 5 / 200 ms, sweeping arm", &s, (String::new(), None));
     // Random gaps 2–200 ms with a teleport of the target every 0.5 s.
     let mut rng = Rng(7);
     let mut times = Vec::new();
@@ -274,7 +281,11 @@ pub fn scenarios(robot: &Robot) -> Vec<Scenario> {
         RetargetMode::Joint,
         &frames_at(times.into_iter(), teleport),
     );
-    push("gaps 2–200 ms, teleports every 0.5 s", &s, String::new());
+    push(
+        "gaps 2–200 ms, teleports every 0.5 s",
+        &s,
+        (String::new(), None),
+    );
     // A 30 Hz oscillation: the target alternates every frame.
     let osc = |t: f64| {
         let k = (t * 30.0).round() as i64;
@@ -288,91 +299,94 @@ pub fn scenarios(robot: &Robot) -> Vec<Scenario> {
         RetargetMode::Joint,
         &frames_at((1..=300).map(|k| k as f64 / 30.0), osc),
     );
-    push("30 Hz oscillation", &s, String::new());
-    // Internal rotation crossing ±π (elbow bent 90°, upper arm forward-up).
-    let wrap = |t: f64| person(&arm(1.2, 0.2, 2.9 + 0.5 * (t / 3.0), 1.57), &NEUTRAL);
+    push("30 Hz oscillation", &s, (String::new(), None));
+    // Internal rotation crossing ±π (elbow bent 90°, upper arm forward-up): 2 s to settle
+    // at 2.9 rad, then 3 s turning to 3.4 rad (−2.88 after atan2's branch cut).
+    let wrap = |t: f64| {
+        let rho = 2.9 + 0.5 * ((t - 2.0) / 3.0).clamp(0.0, 1.0);
+        person(&arm(1.2, 0.2, rho, 1.57), &NEUTRAL)
+    };
     let s = run(
         robot,
         RetargetMode::Joint,
-        &frames_at((1..=90).map(|k| k as f64 / 30.0), wrap),
+        &frames_at((1..=150).map(|k| k as f64 / 30.0), wrap),
     );
     let w1 = index(robot, "wrist_1_joint");
     push(
         "internal rotation crossing ±π",
         &s,
-        format!(
-            "{} range {:.2} rad",
-            robot.model.joints[w1].name,
-            range(&s, w1)
+        figure(
+            "range while turning",
+            &robot.model.joints[w1].name,
+            range(&s[60..], w1),
         ),
     );
-    // T-pose (abduction 89°) with 1 cm keypoint noise, 10 s at 30 Hz.
-    let mut rng = Rng(3);
-    let tpose = person(&arm(0.0, 89f64.to_radians(), 0.0, 0.3), &NEUTRAL);
-    let frames: Vec<Frame> = (1..=300)
-        .map(|k| Frame {
-            t: k as f64 / 30.0,
-            joints: Some(noisy(&tpose, 0.01, &mut rng)),
-            flags: Vec::new(),
-        })
-        .collect();
-    let s = run(robot, RetargetMode::Joint, &frames);
     let lift = 1;
-    push(
-        "T-pose (abduction 89°), 1 cm noise",
-        &s,
-        format!(
-            "{} range {:.2} rad",
-            robot.model.joints[lift].name,
-            range(&s, lift)
-        ),
-    );
-    // An ordinary pose with the same noise, for comparison.
-    let ordinary = person(&arm(0.8, 0.3, 0.2, 1.2), &NEUTRAL);
-    let frames: Vec<Frame> = (1..=300)
-        .map(|k| Frame {
-            t: k as f64 / 30.0,
-            joints: Some(noisy(&ordinary, 0.01, &mut rng)),
-            flags: Vec::new(),
-        })
-        .collect();
-    let s = run(robot, RetargetMode::Joint, &frames);
-    push(
-        "ordinary pose, 1 cm noise",
-        &s,
-        format!(
-            "{} range {:.2} rad",
-            robot.model.joints[lift].name,
-            range(&s, lift)
-        ),
-    );
-    // A straight elbow with the same noise: the forearm's roll is undefined.
-    let straight = person(&arm(1.0, 0.3, 0.0, 0.02), &NEUTRAL);
-    let frames: Vec<Frame> = (1..=300)
-        .map(|k| Frame {
-            t: k as f64 / 30.0,
-            joints: Some(noisy(&straight, 0.01, &mut rng)),
-            flags: Vec::new(),
-        })
-        .collect();
-    let s = run(robot, RetargetMode::Joint, &frames);
     // The joint that follows the forearm's roll (wrist pronation).
-    let last = robot
+    let roll = robot
         .mapped
         .iter()
         .position(|m| {
             m.is_some_and(|k| robot.config.mapping[k].angle == HumanAngle::WristPronation)
         })
         .unwrap_or(0);
-    push(
-        "straight elbow, 1 cm noise",
-        &s,
-        format!(
-            "{} range {:.2} rad",
-            robot.model.joints[last].name,
-            range(&s, last)
+    let mut rng = Rng(3);
+    for (name, from, to, joint) in [
+        (
+            "T-pose (abduction 89°), 1 cm noise",
+            arm(0.3, 1.0, 0.0, 0.3),
+            arm(0.0, 89f64.to_radians(), 0.0, 0.3),
+            lift,
         ),
-    );
+        (
+            "ordinary pose, 1 cm noise",
+            arm(0.8, 0.3, 0.2, 1.2),
+            arm(0.8, 0.3, 0.2, 1.2),
+            lift,
+        ),
+        (
+            "straight elbow, 1 cm noise",
+            arm(1.0, 0.3, 0.0, 0.8),
+            arm(1.0, 0.3, 0.0, 0.02),
+            roll,
+        ),
+    ] {
+        // 2 s settling at `from`, 1 s moving to `to`, then 10 s there with noise.
+        let frames: Vec<Frame> = (1..=390)
+            .map(|k| {
+                let f = ((k as f64 - 60.0) / 30.0).clamp(0.0, 1.0);
+                let mix = |x: f64, y: f64| x + (y - x) * f;
+                let pose = person(
+                    &arm(
+                        mix(from.flexion, to.flexion),
+                        mix(from.abduction, to.abduction),
+                        mix(from.internal_rotation, to.internal_rotation),
+                        mix(from.elbow_flexion, to.elbow_flexion),
+                    ),
+                    &NEUTRAL,
+                );
+                Frame {
+                    t: k as f64 / 30.0,
+                    joints: Some(if k > 90 {
+                        noisy(&pose, 0.01, &mut rng)
+                    } else {
+                        pose
+                    }),
+                    flags: Vec::new(),
+                }
+            })
+            .collect();
+        let s = run(robot, RetargetMode::Joint, &frames);
+        push(
+            name,
+            &s,
+            figure(
+                "range over the noisy 10 s",
+                &robot.model.joints[joint].name,
+                range(&s[90..], joint),
+            ),
+        );
+    }
     // E-stop while sweeping fast: the braking the robot sees.
     let mut frames = frames_at((1..=45).map(|k| k as f64 / 30.0), |t| {
         person(&arm(0.2 + 1.6 * (t / 1.5), 0.3, 0.2, 1.0), &NEUTRAL)
@@ -383,50 +397,84 @@ pub fn scenarios(robot: &Robot) -> Vec<Scenario> {
         flags: vec![Flag::EStop],
     }));
     let s = run(robot, RetargetMode::Joint, &frames);
-    push("e-stop while moving", &s, String::new());
+    push("e-stop while moving", &s, (String::new(), None));
     if robot.config.cartesian.is_some() {
-        // The wrist circling 5 cm around the shoulder's vertical axis, 30 cm below it,
-        // 4 s a lap, five laps at 30 Hz.
-        let circle = |t: f64| {
-            let th = std::f64::consts::TAU * t / 4.0;
-            let mut j = person(&arm(0.8, 0.3, 0.2, 1.2), &NEUTRAL);
-            let s = Vector3::new(j[1].x as f64, j[1].y as f64, j[1].z as f64);
-            let w = s + Vector3::new(0.05 * th.cos(), 0.3, 0.05 * th.sin());
-            // The elbow where bones of 0.3 and 0.25 m meet, bent forward (−z).
-            let d = (w - s).norm();
-            let u = (w - s) / d;
-            let along = (0.09 - 0.0625 + d * d) / (2.0 * d);
-            let n = (Vector3::new(0.0, 0.0, -1.0) - u * (-u.z)).normalize();
-            let e = s + u * along + n * (0.09 - along * along).max(0.0).sqrt();
-            let hand = (w - e).normalize() * 0.09;
-            j[4] = joint("right_elbow", e);
-            j[5] = joint("right_wrist", w);
-            j[6] = joint("right_index", w + hand + Vector3::new(0.0, -0.02, 0.0));
-            j[7] = joint("right_pinky", w + hand + Vector3::new(0.0, 0.02, 0.0));
-            j[8] = joint("right_thumb", w + hand + Vector3::new(0.0, -0.07, 0.0));
-            j
+        let lap = |t: f64| std::f64::consts::TAU * t / 4.0;
+        // Towards the shoulder's vertical axis, then circling it 5 cm out, 4 s a lap.
+        let axis = |t: f64| {
+            let start = Vector3::new(0.0, 0.3, -0.3);
+            let centre = Vector3::new(0.0, 0.3, 0.0);
+            let f = ((t - 2.0) / 2.0).clamp(0.0, 1.0);
+            let th = lap((t - 4.0).max(0.0));
+            let r = 0.05 * f;
+            reaching(start + (centre - start) * f + Vector3::new(r * th.cos(), 0.0, r * th.sin()))
         };
         let s = run(
             robot,
             RetargetMode::Cartesian,
-            &frames_at((1..=600).map(|k| k as f64 / 30.0), circle),
+            &frames_at((1..=600).map(|k| k as f64 / 30.0), axis),
+        );
+        let stopped = s[120..]
+            .iter()
+            .filter(|(_, c)| c.status.iter().any(|f| f.starts_with("singularity")))
+            .count();
+        let pan = range(&s[120..], 0);
+        push(
+            "cartesian: wrist circling 5 cm around the shoulder axis",
+            &s,
+            (
+                format!(
+                    "{} range while circling {pan:.2} rad; {stopped}/480 frames flagged singular",
+                    robot.model.joints[0].name
+                ),
+                Some(pan),
+            ),
+        );
+        // A closed path in the open: an 8 cm circle in front, five laps.
+        let open = |t: f64| {
+            let th = lap(t);
+            reaching(Vector3::new(
+                0.05 + 0.08 * th.cos(),
+                0.3,
+                -0.3 + 0.08 * th.sin(),
+            ))
+        };
+        let s = run(
+            robot,
+            RetargetMode::Cartesian,
+            &frames_at((1..=600).map(|k| k as f64 / 30.0), open),
         );
         // Repeatability: the command at the same circle point, lap 2 vs lap 5.
         let drift = (0..robot.model.dof())
             .map(|i| (s[239].1.positions[i] - s[599].1.positions[i]).abs())
             .fold(0.0, f64::max);
         push(
-            "cartesian: wrist circling 5 cm around the shoulder axis",
+            "cartesian: 8 cm circle in front, five laps",
             &s,
-            format!(
-                "{} range {:.2} rad, lap 2→5 drift {:.3} rad",
-                robot.model.joints[0].name,
-                range(&s, 0),
-                drift
-            ),
+            (format!("lap 2→5 drift {drift:.4} rad"), Some(drift)),
         );
     }
     out
+}
+
+/// A person whose right wrist is at `rel` from the shoulder (torso frame), the elbow
+/// where bones of 0.3 and 0.25 m meet (bent forward), the hand continuing the forearm.
+fn reaching(rel: Vector3<f64>) -> Vec<Joint> {
+    let mut j = person(&arm(0.8, 0.3, 0.2, 1.2), &NEUTRAL);
+    let s = Vector3::new(j[1].x as f64, j[1].y as f64, j[1].z as f64);
+    let w = s + rel;
+    let d = rel.norm().max(1e-6);
+    let u = rel / d;
+    let along = (0.09 - 0.0625 + d * d) / (2.0 * d);
+    let n = (Vector3::new(0.0, 0.0, -1.0) - u * (-u.z)).normalize();
+    let e = s + u * along + n * (0.09 - along * along).max(0.0).sqrt();
+    let hand = (w - e).normalize() * 0.09;
+    j[4] = joint("right_elbow", e);
+    j[5] = joint("right_wrist", w);
+    j[6] = joint("right_index", w + hand + Vector3::new(0.0, -0.02, 0.0));
+    j[7] = joint("right_pinky", w + hand + Vector3::new(0.0, 0.02, 0.0));
+    j[8] = joint("right_thumb", w + hand + Vector3::new(0.0, -0.07, 0.0));
+    j
 }
 
 /// Microseconds per frame of retarget + governor for `robot` in `mode`, over `frames`

@@ -54,12 +54,57 @@ pub struct ArmAngles {
     pub elbow_flexion: f64,
 }
 
+/// Below this definedness an angle's joints freeze ([`ArmAngles::flexion_definedness`]):
+/// sin 10°, i.e. abduction past 80° or an elbow within 10° of straight.
+pub const SINGULAR_ENTER: f64 = 0.17;
+/// Above this definedness frozen joints follow again (sin 15°): the gap is the hysteresis
+/// that keeps noise at the threshold from toggling them.
+pub const SINGULAR_EXIT: f64 = 0.26;
+
+impl ArmAngles {
+    /// How well flexion is defined, in [0, 1]: the length of the vector its atan2 reads,
+    /// cos α (0 with the arm straight out to the side, where any flexion fits).
+    ///
+    /// ```
+    /// use posebridge::robot::human::ArmAngles;
+    /// let a = |abduction: f64| ArmAngles { flexion: 0.0, abduction, internal_rotation: 0.0, elbow_flexion: 1.0 };
+    /// assert_eq!(a(0.0).flexion_definedness(), 1.0);
+    /// assert!(a(89f64.to_radians()).flexion_definedness() < 0.02);
+    /// ```
+    pub fn flexion_definedness(&self) -> f64 {
+        self.abduction.cos().abs()
+    }
+
+    /// How well internal rotation (and so every wrist angle, measured in the forearm's
+    /// frame) is defined: it needs flexion, and a bent elbow (sin θ; 0 when straight or
+    /// fully folded).
+    ///
+    /// ```
+    /// use posebridge::robot::human::ArmAngles;
+    /// let a = |elbow_flexion: f64| ArmAngles { flexion: 0.5, abduction: 0.2, internal_rotation: 0.0, elbow_flexion };
+    /// assert!(a(0.02).rotation_definedness() < 0.03);
+    /// assert!(a(1.5).rotation_definedness() > 0.9);
+    /// ```
+    pub fn rotation_definedness(&self) -> f64 {
+        self.flexion_definedness()
+            .min(self.elbow_flexion.sin().abs())
+    }
+}
+
 /// The wrist's angles (radians), conventions in the module docs.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct WristAngles {
     pub flexion: f64,
     pub deviation: f64,
     pub pronation: f64,
+}
+
+impl WristAngles {
+    /// How well pronation is defined beyond the forearm's frame: cos β (the palm's normal
+    /// is read about the forearm, which a hand bent 90° lines up with).
+    pub fn pronation_definedness(&self) -> f64 {
+        self.flexion.cos().abs()
+    }
 }
 
 /// The hand's index and pinky knuckles, world coordinates.

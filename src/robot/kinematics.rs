@@ -149,6 +149,234 @@ pub fn solve_position(
     })
 }
 
+/// The 6×n geometric Jacobian of the tip: rows 0–2 the linear velocity (m/rad), rows 3–5
+/// the angular velocity (rad/rad), both in the base frame.
+pub fn jacobian(model: &RobotModel, q: &[f64]) -> Result<DMatrix<f64>, RobotError> {
+    let (joint_frames, tip) = frames(model, q)?;
+    let p = tip.translation.vector;
+    let mut j = DMatrix::zeros(6, q.len());
+    for (i, (frame, joint)) in joint_frames.iter().zip(&model.joints).enumerate() {
+        let axis = frame.rotation * joint.axis.into_inner();
+        let (linear, angular) = match joint.kind {
+            JointKind::Revolute => (axis.cross(&(p - frame.translation.vector)), axis),
+            JointKind::Prismatic => (axis, Vector3::zeros()),
+        };
+        j.fixed_view_mut::<3, 1>(0, i).copy_from(&linear);
+        j.fixed_view_mut::<3, 1>(3, i).copy_from(&angular);
+    }
+    Ok(j)
+}
+
+/// A matrix's condition number (largest over smallest singular value; ∞ when singular).
+///
+/// ```
+/// use posebridge::robot::kinematics::condition_number;
+/// let m = nalgebra::DMatrix::from_row_slice(2, 2, &[2.0, 0.0, 0.0, 0.5]);
+/// assert!((condition_number(&m) - 4.0).abs() < 1e-12);
+/// assert!(condition_number(&nalgebra::DMatrix::zeros(2, 2)).is_infinite());
+/// ```
+pub fn condition_number(m: &DMatrix<f64>) -> f64 {
+    let sv = m.clone().singular_values();
+    let (hi, lo) = (sv.max(), sv.min());
+    if lo > 0.0 && hi.is_finite() {
+        hi / lo
+    } else {
+        f64::INFINITY
+    }
+}
+
+/// How much of the tool's orientation a pose target asks for.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Orientation {
+    /// All three rotations (arms with six or more joints).
+    Full,
+    /// Only where this tool axis (in the tip frame) points: two rotations.
+    Axis(Vector3<f64>),
+    /// Position only (what is left free goes to the posture).
+    Free,
+}
+
+/// The orientation error (a rotation vector, base frame) and its Jacobian rows.
+fn orientation_task(
+    orientation: Orientation,
+    target: &UnitQuaternion<f64>,
+    tip: &UnitQuaternion<f64>,
+    jo: DMatrix<f64>,
+) -> (Vector3<f64>, DMatrix<f64>) {
+    match orientation {
+        Orientation::Full => ((target * tip.inverse()).scaled_axis(), jo),
+        Orientation::Axis(axis) => {
+            let (now, want) = (tip * axis, target * axis);
+            let e = now.cross(&want);
+            // Only turning about an axis across `now` moves it: project the rows.
+            let across = Matrix3::identity() - now * now.transpose();
+            let p = DMatrix::from_column_slice(3, 3, across.as_slice());
+            (e, p * jo)
+        }
+        Orientation::Free => (Vector3::zeros(), DMatrix::zeros(3, jo.ncols())),
+    }
+}
+
+/// The Jacobian of the task [`solve_pose`] solves (position rows, then orientation rows
+/// scaled by `reach` in metres so that both weigh alike on any size of arm), for the
+/// condition number near singularities.
+pub fn task_jacobian(
+    model: &RobotModel,
+    q: &[f64],
+    orientation: Orientation,
+    reach: f64,
+) -> Result<DMatrix<f64>, RobotError> {
+    let j = jacobian(model, q)?;
+    let tip = forward(model, q)?.rotation;
+    let (_, jo) = orientation_task(orientation, &tip, &tip, j.rows(3, 3).into_owned());
+    if orientation == Orientation::Free {
+        return Ok(j.rows(0, 3).into_owned());
+    }
+    let mut out = j;
+    out.rows_mut(3, 3).copy_from(&(jo * reach));
+    Ok(out)
+}
+
+/// Options of the pose solver beyond [`IkOptions`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PoseOptions {
+    pub ik: IkOptions,
+    pub orientation: Orientation,
+    /// Stop when the orientation is this close too (rad).
+    pub orientation_tolerance: f64,
+    /// Per iteration, the share of the way to the posture taken in what the position and
+    /// orientation leave free (the null space), so closed paths come back to the same
+    /// joints.
+    pub posture_gain: f64,
+}
+
+impl Default for PoseOptions {
+    fn default() -> Self {
+        Self {
+            ik: IkOptions {
+                max_iterations: 60,
+                ..IkOptions::default()
+            },
+            orientation: Orientation::Full,
+            orientation_tolerance: 1e-3,
+            posture_gain: 0.05,
+        }
+    }
+}
+
+/// The projector onto what the 6×n Jacobian leaves free: I − Σ vₖvₖᵀ over the right
+/// singular vectors whose singular value is within 1000× of the largest (weaker directions
+/// count as free: the posture takes them, and the position and orientation hardly move).
+fn null_space(j: &DMatrix<f64>, eye: &DMatrix<f64>) -> DMatrix<f64> {
+    let svd = j.clone().svd(false, true);
+    let mut null = eye.clone();
+    if let Some(v_t) = &svd.v_t {
+        let top = svd.singular_values.max();
+        for (k, &sigma) in svd.singular_values.iter().enumerate() {
+            if sigma * 1000.0 > top {
+                let v = v_t.row(k).transpose();
+                null -= &v * v.transpose();
+            }
+        }
+    }
+    null
+}
+
+/// The damped pseudo-inverse Jᵀ(JJᵀ + λ²I)⁻¹ (`None` if that is not invertible).
+fn damped_pinv(j: &DMatrix<f64>, lambda2: f64) -> Option<DMatrix<f64>> {
+    let r = j.nrows();
+    let jjt = j * j.transpose() + DMatrix::identity(r, r) * lambda2;
+    jjt.try_inverse().map(|inv| j.transpose() * inv)
+}
+
+/// Solves for joint values putting the tip at `target`'s position and, as far as the
+/// position leaves freedom, its orientation; what both leave free moves towards
+/// `posture`. Warm-starts from `seed`, keeps every joint within its limits. `reached`
+/// refers to the position (a 5-joint arm cannot take every orientation).
+///
+/// Each iteration is task-priority DLS: Δq = J_p⁺e_p + (J_o N_p)⁺(e_o − J_o J_p⁺e_p) + N·k(q* − q),
+/// with N_p = I − J_p⁺J_p and N the null space of both tasks.
+pub fn solve_pose(
+    model: &RobotModel,
+    target: &Isometry3<f64>,
+    seed: &[f64],
+    posture: &[f64],
+    options: &PoseOptions,
+) -> Result<IkSolution, RobotError> {
+    let n = model.dof();
+    if seed.len() != n || posture.len() != n {
+        return Err(RobotError::Dimension {
+            expected: n,
+            got: if seed.len() != n {
+                seed.len()
+            } else {
+                posture.len()
+            },
+        });
+    }
+    let clamp = |q: &mut [f64]| {
+        for (v, j) in q.iter_mut().zip(&model.joints) {
+            *v = v.clamp(j.lower, j.upper);
+        }
+    };
+    let mut q = seed.to_vec();
+    clamp(&mut q);
+    let o = &options.ik;
+    let lambda2 = o.damping * o.damping;
+    let eye = DMatrix::<f64>::identity(n, n);
+    let mut residual = f64::INFINITY;
+    for iteration in 0..=o.max_iterations {
+        let tip = forward(model, &q)?;
+        let e_p: Vector3<f64> = target.translation.vector - tip.translation.vector;
+        let j = jacobian(model, &q)?;
+        let (e_o, jo) = orientation_task(
+            options.orientation,
+            &target.rotation,
+            &tip.rotation,
+            j.rows(3, 3).into_owned(),
+        );
+        residual = e_p.norm();
+        let done = residual <= o.tolerance && e_o.norm() <= options.orientation_tolerance;
+        if done || iteration == o.max_iterations {
+            return Ok(IkSolution {
+                q,
+                residual,
+                reached: residual <= o.tolerance,
+                iterations: iteration,
+            });
+        }
+        let jp = j.rows(0, 3).into_owned();
+        let Some(jp_pinv) = damped_pinv(&jp, lambda2) else {
+            break;
+        };
+        let n_p = &eye - &jp_pinv * &jp;
+        let dq1 = &jp_pinv * DVector::from_column_slice(e_p.as_slice());
+        let jo_n = &jo * &n_p;
+        let Some(jo_pinv) = damped_pinv(&jo_n, lambda2) else {
+            break;
+        };
+        let e_o2 = DVector::from_column_slice(e_o.as_slice()) - &jo * &dq1;
+        let dq2 = &jo_pinv * e_o2;
+        let mut task = j.clone();
+        task.rows_mut(3, 3).copy_from(&jo);
+        let null = null_space(&task, &eye);
+        let to_posture = DVector::from_iterator(n, posture.iter().zip(&q).map(|(p, v)| p - v));
+        let dq3 = null * to_posture * options.posture_gain;
+        let dq = dq1 + dq2 + dq3;
+        let scale = (o.max_step / dq.amax().max(1e-12)).min(1.0);
+        for (v, d) in q.iter_mut().zip(dq.iter()) {
+            *v += d * scale;
+        }
+        clamp(&mut q);
+    }
+    Ok(IkSolution {
+        q,
+        residual,
+        reached: false,
+        iterations: o.max_iterations,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -267,5 +495,43 @@ mod tests {
             sol.residual
         );
         assert!(solve_position(&m, &target, &[0.0; 5], &IkOptions::default()).is_err());
+    }
+
+    #[test]
+    fn the_full_jacobian_matches_finite_differences_in_position_and_orientation() {
+        let m = ur5e();
+        let q = pseudo_random(1, 5).remove(0);
+        let j = jacobian(&m, &q).unwrap();
+        for i in 0..6 {
+            let (mut lo, mut hi) = (q.clone(), q.clone());
+            lo[i] -= 1e-6;
+            hi[i] += 1e-6;
+            let (a, b) = (forward(&m, &lo).unwrap(), forward(&m, &hi).unwrap());
+            let d = (b.translation.vector - a.translation.vector) / 2e-6;
+            let w = (b.rotation * a.rotation.inverse()).scaled_axis() / 2e-6;
+            assert!((d - j.fixed_view::<3, 1>(0, i)).norm() < 1e-6, "linear {i}");
+            assert!(
+                (w - j.fixed_view::<3, 1>(3, i)).norm() < 1e-6,
+                "angular {i}"
+            );
+        }
+    }
+
+    #[test]
+    fn poses_are_reached_in_position_and_orientation() {
+        let m = ur5e();
+        let mut reached = 0;
+        for q_true in pseudo_random(30, 21) {
+            let target = forward(&m, &q_true).unwrap();
+            let seed: Vec<f64> = q_true.iter().map(|v| v + 0.1).collect();
+            let o = PoseOptions::default();
+            let sol = solve_pose(&m, &target, &seed, &seed, &o).unwrap();
+            let got = forward(&m, &sol.q).unwrap();
+            let angle = (got.rotation * target.rotation.inverse()).angle();
+            if sol.reached && angle < 2e-3 {
+                reached += 1;
+            }
+        }
+        assert!(reached >= 27, "{reached}/30 warm-started poses reached");
     }
 }

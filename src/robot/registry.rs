@@ -26,6 +26,20 @@ pub enum HumanAngle {
     GripAperture,
 }
 
+impl HumanAngle {
+    /// Whether the angle is read with atan2, so that `angle + 2π` is the same pose (the
+    /// mapped target then has equivalents `2π · scale` apart).
+    pub fn is_periodic(self) -> bool {
+        matches!(
+            self,
+            HumanAngle::Flexion
+                | HumanAngle::InternalRotation
+                | HumanAngle::WristFlexion
+                | HumanAngle::WristPronation
+        )
+    }
+}
+
 /// One mapped joint: `target = offset + sign · scale · angle`.
 #[derive(Clone, Debug, PartialEq, Deserialize, Serialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]

@@ -1,19 +1,16 @@
 //! Human joints → a governed robot command, in joint-mapping or Cartesian mode.
 
-use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
-use super::human::{arm_angles, torso_frame, wrist_angles, ArmAngles, ArmKeypoints, HandKeypoints};
-use super::kinematics::{position_jacobian, solve_position, IkOptions};
-use super::registry::{HumanAngle, Robot};
+use super::mapping::{arm_names, human_state, mapped_targets, HumanState};
+use super::registry::Robot;
 use crate::ik::bones::ArmBones;
-use crate::ik::fill::{Joint, JointSource};
-use crate::ik::mlp::Side;
+use crate::ik::fill::Joint;
 use crate::safety::governor::{
-    check_state, Governor, GovernorOptions, Intervention, JointLimits, JointState, StateError,
-    StopKind,
+    check_state, Governed, Governor, GovernorOptions, Intervention, JointLimits, JointState,
+    StateError, StopKind,
 };
-use crate::safety::plausibility::{bones_plausible, speed_plausible, ArmNames};
+use crate::safety::plausibility::{bones_plausible, speed_plausible};
 
 /// Below this driving confidence a robot joint holds. A detected keypoint drives with its
 /// visibility, an IK-filled one with its fill confidence, a held one not at all.
@@ -150,128 +147,6 @@ pub struct Inputs<'a> {
     pub reference: &'a ArmBones,
 }
 
-fn find<'a>(joints: &'a [Joint], name: &str) -> Option<&'a Joint> {
-    joints.iter().find(|j| j.name == name)
-}
-
-fn driving_confidence(j: Option<&Joint>) -> f64 {
-    match j {
-        None => 0.0,
-        Some(j) => match j.source {
-            JointSource::Detected => j.visibility as f64,
-            JointSource::IkGeometric | JointSource::IkMlp => j.confidence.unwrap_or(0.0) as f64,
-            JointSource::Held => 0.0,
-        },
-    }
-}
-
-fn v(j: &Joint) -> Vector3<f64> {
-    Vector3::new(j.x as f64, j.y as f64, j.z as f64)
-}
-
-/// Every human angle the robot can follow, each with the confidence of its keypoints.
-#[derive(Clone, Copy, Debug, Default)]
-struct HumanState {
-    arm: Option<(ArmAngles, f64, f64)>,
-    wrist: Option<(super::human::WristAngles, f64)>,
-    grip: Option<(f64, f64)>,
-}
-
-impl HumanState {
-    fn angle(&self, a: HumanAngle) -> Option<(f64, f64)> {
-        let arm = self.arm;
-        match a {
-            HumanAngle::Flexion => arm.map(|(a, u, _)| (a.flexion, u)),
-            HumanAngle::Abduction => arm.map(|(a, u, _)| (a.abduction, u)),
-            HumanAngle::InternalRotation => arm.map(|(a, _, f)| (a.internal_rotation, f)),
-            HumanAngle::ElbowFlexion => arm.map(|(a, _, f)| (a.elbow_flexion, f)),
-            HumanAngle::WristFlexion => self.wrist.map(|(w, c)| (w.flexion, c)),
-            HumanAngle::WristDeviation => self.wrist.map(|(w, c)| (w.deviation, c)),
-            HumanAngle::WristPronation => self.wrist.map(|(w, c)| (w.pronation, c)),
-            HumanAngle::GripAperture => self.grip,
-        }
-    }
-}
-
-/// The driving arm's landmark names.
-fn arm_names(robot: &Robot) -> ArmNames {
-    match Side::from(robot.config.arm) {
-        Side::Left => ("left_shoulder", "left_elbow", "left_wrist"),
-        Side::Right => ("right_shoulder", "right_elbow", "right_wrist"),
-    }
-}
-
-/// The driving hand's index, pinky and thumb landmark names.
-fn hand_names(robot: &Robot) -> (&'static str, &'static str, &'static str) {
-    match Side::from(robot.config.arm) {
-        Side::Left => ("left_index", "left_pinky", "left_thumb"),
-        Side::Right => ("right_index", "right_pinky", "right_thumb"),
-    }
-}
-
-/// The angles the robot follows, and the confidence of the joints behind each: upper arm
-/// (shoulder, elbow), forearm (and wrist), hand (and index, pinky), grip (thumb, index).
-fn human_state(robot: &Robot, joints: &[Joint]) -> HumanState {
-    let get = |n| find(joints, n);
-    let (s, e, w) = arm_names(robot);
-    let (Some(ls), Some(rs), Some(lh), Some(rh), Some(sj), Some(ej), Some(wj)) = (
-        get("left_shoulder"),
-        get("right_shoulder"),
-        get("left_hip"),
-        get("right_hip"),
-        get(s),
-        get(e),
-        get(w),
-    ) else {
-        return HumanState::default();
-    };
-    let k = ArmKeypoints {
-        side: robot.config.arm.into(),
-        left_shoulder: v(ls),
-        right_shoulder: v(rs),
-        left_hip: v(lh),
-        right_hip: v(rh),
-        shoulder: v(sj),
-        elbow: v(ej),
-        wrist: v(wj),
-    };
-    let Some(angles) = arm_angles(&k) else {
-        return HumanState::default();
-    };
-    let upper = driving_confidence(Some(sj)).min(driving_confidence(Some(ej)));
-    let fore = upper.min(driving_confidence(Some(wj)));
-    let (i, p, t) = hand_names(robot);
-    let wrist = match (get(i), get(p)) {
-        (Some(ij), Some(pj)) => wrist_angles(
-            &k,
-            &angles,
-            &HandKeypoints {
-                index: v(ij),
-                pinky: v(pj),
-            },
-        )
-        .map(|w| {
-            let c = fore
-                .min(driving_confidence(Some(ij)))
-                .min(driving_confidence(Some(pj)));
-            (w, c)
-        }),
-        _ => None,
-    };
-    let grip = match (get(t), get(i)) {
-        (Some(tj), Some(ij)) => Some((
-            (v(tj) - v(ij)).norm(),
-            driving_confidence(Some(tj)).min(driving_confidence(Some(ij))),
-        )),
-        _ => None,
-    };
-    HumanState {
-        arm: Some((angles, upper, fore)),
-        wrist,
-        grip,
-    }
-}
-
 /// Every joint's limits for `robot`, velocity and acceleration scaled by `speed_scale`
 /// (a stream's choice, in (0, 1]; anything else counts as 1). Jerk scales with it too, and
 /// the stop deceleration does not: a stop brakes as the robot can.
@@ -381,7 +256,7 @@ pub fn hold_all(
 }
 
 /// Governs `targets` and assembles the command.
-fn govern(
+pub(crate) fn govern(
     robot: &Robot,
     governor: &mut Governor,
     targets: &[f64],
@@ -395,12 +270,7 @@ fn govern(
 }
 
 /// A command from a governed step: its status is `ok`, or every intervention and flag.
-pub fn assemble(
-    robot: &str,
-    joint_names: Vec<String>,
-    out: crate::safety::governor::Governed,
-    flags: &[Flag],
-) -> Command {
+pub fn assemble(robot: &str, joint_names: Vec<String>, out: Governed, flags: &[Flag]) -> Command {
     let mut status: Vec<String> = Intervention::ALL
         .iter()
         .filter(|k| out.interventions.iter().any(|v| v.contains(k)))
@@ -458,26 +328,8 @@ pub fn command(
     let human = human_state(robot, inputs.joints);
     Some(match mode {
         RetargetMode::Joint => joint_command(robot, governor, &human, inputs.dt),
-        RetargetMode::Cartesian => cartesian_command(robot, governor, inputs, &human),
+        RetargetMode::Cartesian => super::cartesian::command(robot, governor, inputs, &human),
     })
-}
-
-/// Each mapped joint's target and whether it is confident; unmapped joints keep `home`.
-fn mapped_targets(robot: &Robot, human: &HumanState) -> (Vec<f64>, Vec<bool>) {
-    let mut targets = robot.config.home.clone();
-    let mut confident = vec![true; targets.len()];
-    for (i, mapped) in robot.mapped.iter().enumerate() {
-        let Some(k) = *mapped else { continue };
-        let m = &robot.config.mapping[k];
-        match human.angle(m.angle) {
-            Some((angle, conf)) => {
-                targets[i] = m.offset + m.sign * m.scale * angle;
-                confident[i] = conf >= MIN_DRIVING_CONFIDENCE;
-            }
-            None => targets[i] = f64::NAN,
-        }
-    }
-    (targets, confident)
 }
 
 fn joint_command(
@@ -486,83 +338,40 @@ fn joint_command(
     human: &HumanState,
     dt: Option<f64>,
 ) -> Command {
-    let (targets, confident) = mapped_targets(robot, human);
-    govern(robot, governor, &targets, &confident, dt, &[])
+    let (targets, confident, frozen) = mapped_targets(robot, human, governor);
+    let mut out = governor.step(&targets, &confident, dt.unwrap_or(0.0));
+    let flags = frozen_flags(&mut out, &frozen);
+    let names = robot.model.joints.iter().map(|j| j.name.clone()).collect();
+    assemble(&robot.name, names, out, &flags)
 }
 
-/// Cartesian mode: DLS IK (warm-started from the last command) puts the IK chain's tip at
-/// the scaled wrist, slowed as the Jacobian's condition number rises from 17 and stopped at
-/// 30. Joints past the IK chain (a gripper) follow their mappings.
-fn cartesian_command(
-    robot: &Robot,
-    governor: &mut Governor,
-    inputs: &Inputs,
-    human: &HumanState,
-) -> Command {
-    let (Some(c), Some(ik_model)) = (&robot.config.cartesian, &robot.ik_model) else {
-        return hold_all(robot, governor, inputs.dt, &[]);
-    };
-    let joints = inputs.joints;
-    let current = governor.state().positions.clone();
-    let k = ik_model.dof();
-    let (s_name, _, w_name) = arm_names(robot);
-    let get = |name| find(joints, name);
-    let torso = match (
-        get("left_shoulder"),
-        get("right_shoulder"),
-        get("left_hip"),
-        get("right_hip"),
-    ) {
-        (Some(a), Some(b), Some(c), Some(d)) => torso_frame(&v(a), &v(b), &v(c), &v(d)),
-        _ => None,
-    };
-    let (Some(frame), Some(s), Some(w)) = (torso, get(s_name), get(w_name)) else {
-        return hold_all(robot, governor, inputs.dt, &[]);
-    };
-    let confident =
-        driving_confidence(Some(s)).min(driving_confidence(Some(w))) >= MIN_DRIVING_CONFIDENCE;
-    let rel = frame.transpose() * (v(w) - v(s));
-    let rotation = nalgebra::Matrix3::from_fn(|i, j| c.rotation[i][j]);
-    let target = nalgebra::Point3::from(Vector3::from(c.origin) + rotation * rel * c.scale);
-    let Ok(solution) = solve_position(ik_model, &target, &current[..k], &IkOptions::default())
-    else {
-        return hold_all(robot, governor, inputs.dt, &[]);
-    };
-    let mut flags = Vec::new();
-    if !solution.reached {
-        flags.push(Flag::Unreachable);
+/// Joints frozen at a singularity are held for that reason, not for low confidence:
+/// their flag replaces the intervention.
+pub(crate) fn frozen_flags(out: &mut Governed, frozen: &[bool]) -> Vec<Flag> {
+    for (kinds, _) in out
+        .interventions
+        .iter_mut()
+        .zip(frozen)
+        .filter(|(_, f)| **f)
+    {
+        kinds.retain(|k| *k != Intervention::LowConfidence);
     }
-    let condition = position_jacobian(ik_model, &solution.q)
-        .ok()
-        .map(|j| {
-            let sv = j.singular_values();
-            sv.max() / sv.min().max(1e-12)
-        })
-        .unwrap_or(f64::INFINITY);
-    let scale =
-        ((STOP_CONDITION - condition) / (STOP_CONDITION - SLOWDOWN_CONDITION)).clamp(0.0, 1.0);
-    if scale < 1.0 {
-        flags.push(if scale == 0.0 {
-            Flag::SingularityStop
-        } else {
-            Flag::SingularitySlowdown
-        });
+    if frozen.iter().any(|f| *f) {
+        vec![Flag::Singularity]
+    } else {
+        Vec::new()
     }
-    let hold = !confident || scale == 0.0;
-    let (mut targets, mut ok) = mapped_targets(robot, human);
-    for i in 0..k {
-        targets[i] = current[i] + (solution.q[i] - current[i]) * scale;
-        ok[i] = !hold;
-    }
-    govern(robot, governor, &targets, &ok, inputs.dt, &flags)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::ik::fill::JointSource;
     use crate::ik::fill::MEAN_BONES;
     use crate::robot::kinematics::forward;
+    use crate::robot::mapping::human_state;
     use crate::robot::registry::RobotRegistry;
+    use nalgebra::Vector3;
 
     fn registry() -> RobotRegistry {
         RobotRegistry::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("robots"))
@@ -699,7 +508,8 @@ mod tests {
         assert!(human.wrist.is_some() && human.grip.is_some());
         // Without the hand's keypoints the wrist joints have no target and hold.
         joints.retain(|j| !j.name.ends_with("_index"));
-        let (targets, _) = mapped_targets(robot, &human_state(robot, &joints));
+        let mut g = governor(robot, &home(robot), 1.0);
+        let (targets, _, _) = mapped_targets(robot, &human_state(robot, &joints), &mut g);
         assert!(targets[3].is_nan() && targets[4].is_nan() && targets[5].is_nan());
         assert!(targets[..3].iter().all(|t| t.is_finite()));
     }

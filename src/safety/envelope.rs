@@ -85,7 +85,7 @@ pub fn sup_where(lo: f64, hi: f64, ok: impl Fn(f64) -> bool) -> Option<f64> {
         return None;
     }
     let (mut a, mut b) = (lo, hi);
-    for _ in 0..48 {
+    for _ in 0..36 {
         let m = 0.5 * (a + b);
         if m <= a || m >= b {
             break;

@@ -224,6 +224,9 @@ pub struct Governor {
     state: JointState,
     /// Per joint, the last step's acceleration (Δv/Δt), for the jerk limit.
     accelerations: Vec<f64>,
+    /// Per joint, a latch the retargeting sets (a singular human angle froze it), kept
+    /// with the commanded state so that its hysteresis survives between steps.
+    frozen: Vec<bool>,
 }
 
 /// `x` within `[lo, hi]` (`lo` wins if they cross; never panics, unlike `f64::clamp`).
@@ -253,6 +256,7 @@ impl Governor {
                 velocities: vec![0.0; n],
             },
             accelerations: vec![0.0; n],
+            frozen: vec![false; n],
         };
         g.anchor(start);
         g
@@ -276,6 +280,19 @@ impl Governor {
                 0.0
             };
             self.accelerations[i] = 0.0;
+            self.frozen[i] = false;
+        }
+    }
+
+    /// Per joint, whether the retargeting froze it (see [`Governor::set_frozen`]).
+    pub fn frozen(&self) -> &[bool] {
+        &self.frozen
+    }
+
+    /// Latches (or releases) joint `i` as frozen; out-of-range indices are ignored.
+    pub fn set_frozen(&mut self, i: usize, frozen: bool) {
+        if let Some(f) = self.frozen.get_mut(i) {
+            *f = frozen;
         }
     }
 

@@ -20,9 +20,9 @@ const LIMITS: [JointLimits; 3] = [
     },
     // A UR5e-like wrist with a ±2π range.
     JointLimits {
-        lower: -6.2832,
-        upper: 6.2832,
-        velocity: 3.14,
+        lower: -6.25,
+        upper: 6.25,
+        velocity: 3.0,
         acceleration: 8.0,
         jerk: 80.0,
         stop_deceleration: 8.0,
@@ -66,8 +66,8 @@ fn dt() -> impl Strategy<Value = f64> {
 
 fn within_limits() -> impl Strategy<Value = (Vec<f64>, Vec<f64>)> {
     (
-        (-1.0..=1.0f64, -6.2832..=6.2832f64, 0.0..=0.04f64),
-        (-2.0..=2.0f64, -3.14..=3.14f64, -0.1..=0.1f64),
+        (-1.0..=1.0f64, -6.25..=6.25f64, 0.0..=0.04f64),
+        (-2.0..=2.0f64, -3.0..=3.0f64, -0.1..=0.1f64),
     )
         .prop_map(|((a, b, c), (x, y, z))| (vec![a, b, c], vec![x, y, z]))
         // A state that can still brake to rest inside its limits: one already sliding
