@@ -126,7 +126,8 @@ fn run(robot: &Robot, mode: RetargetMode, frames: &[Frame]) -> Vec<(f64, Command
 
 /// The worst ratio of the sent stream to each limit (position past its limit counts as
 /// ratio > 1), by backward differences over the execution-time intervals:
-/// v_k = Δp/Δt_k, a_k = Δv/Δt_k, j_k = Δa/Δt_k.
+/// v_k = Δp/Δt_k, a_k = Δv/Δt_k, j_k = Δa/Δt_k. On e-stop and watchdog commands the
+/// acceleration is taken against the stop deceleration.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct Ratios {
     pub position: f64,
@@ -158,6 +159,13 @@ fn ratios(robot: &Robot, start: &[f64], stream: &[(f64, Command)]) -> Ratios {
         t = *tk;
         for i in 0..n {
             let (lo, hi, vl, al, jl) = lim[i];
+            // A stop may brake at the robot's stop deceleration.
+            let stopping = c.status.iter().any(|s| s == "estop" || s == "watchdog");
+            let al = if stopping {
+                al.max(robot.stop_deceleration[i])
+            } else {
+                al
+            };
             let q = c.positions[i];
             let half = (hi - lo) / 2.0;
             let mid = (hi + lo) / 2.0;
@@ -397,13 +405,25 @@ pub fn scenarios(robot: &Robot) -> Vec<Scenario> {
         flags: vec![Flag::EStop],
     }));
     let s = run(robot, RetargetMode::Joint, &frames);
-    push("e-stop while moving", &s, (String::new(), None));
+    // From the first stop command to rest.
+    let stopped = s[45..]
+        .iter()
+        .position(|(_, c)| c.velocities.iter().all(|v| *v == 0.0))
+        .map(|k| (k + 1) as f64 / 30.0);
+    push(
+        "e-stop while moving",
+        &s,
+        match stopped {
+            Some(t) => (format!("at rest {t:.2} s after the e-stop"), Some(t)),
+            None => ("not at rest 2.5 s after the e-stop".to_string(), None),
+        },
+    );
     if robot.config.cartesian.is_some() {
         let lap = |t: f64| std::f64::consts::TAU * t / 4.0;
         // Towards the shoulder's vertical axis, then circling it 5 cm out, 4 s a lap.
         let axis = |t: f64| {
-            let start = Vector3::new(0.0, 0.3, -0.3);
-            let centre = Vector3::new(0.0, 0.3, 0.0);
+            let start = Vector3::new(0.0, 0.1, -0.3);
+            let centre = Vector3::new(0.0, 0.1, 0.0);
             let f = ((t - 2.0) / 2.0).clamp(0.0, 1.0);
             let th = lap((t - 4.0).max(0.0));
             let r = 0.05 * f;
@@ -458,7 +478,8 @@ pub fn scenarios(robot: &Robot) -> Vec<Scenario> {
 }
 
 /// A person whose right wrist is at `rel` from the shoulder (torso frame), the elbow
-/// where bones of 0.3 and 0.25 m meet (bent forward), the hand continuing the forearm.
+/// where bones of 0.3 and 0.25 m meet (bent forward), the hand held level and pointing
+/// forward (the neutral hand: the tool keeps its home orientation).
 fn reaching(rel: Vector3<f64>) -> Vec<Joint> {
     let mut j = person(&arm(0.8, 0.3, 0.2, 1.2), &NEUTRAL);
     let s = Vector3::new(j[1].x as f64, j[1].y as f64, j[1].z as f64);
@@ -468,7 +489,7 @@ fn reaching(rel: Vector3<f64>) -> Vec<Joint> {
     let along = (0.09 - 0.0625 + d * d) / (2.0 * d);
     let n = (Vector3::new(0.0, 0.0, -1.0) - u * (-u.z)).normalize();
     let e = s + u * along + n * (0.09 - along * along).max(0.0).sqrt();
-    let hand = (w - e).normalize() * 0.09;
+    let hand = Vector3::new(0.0, 0.0, -0.09);
     j[4] = joint("right_elbow", e);
     j[5] = joint("right_wrist", w);
     j[6] = joint("right_index", w + hand + Vector3::new(0.0, -0.02, 0.0));

@@ -9,7 +9,7 @@ use super::human::{
 };
 use super::registry::{HumanAngle, Robot};
 use crate::ik::fill::{Joint, JointSource};
-use crate::ik::mlp::Side;
+use crate::pose::topology::Side;
 use crate::safety::governor::Governor;
 use crate::safety::plausibility::ArmNames;
 
@@ -67,7 +67,7 @@ impl HumanState {
 
 /// The driving arm's landmark names.
 pub(crate) fn arm_names(robot: &Robot) -> ArmNames {
-    match Side::from(robot.config.arm) {
+    match robot.config.arm {
         Side::Left => ("left_shoulder", "left_elbow", "left_wrist"),
         Side::Right => ("right_shoulder", "right_elbow", "right_wrist"),
     }
@@ -75,7 +75,7 @@ pub(crate) fn arm_names(robot: &Robot) -> ArmNames {
 
 /// The driving hand's index, pinky and thumb landmark names.
 pub(crate) fn hand_names(robot: &Robot) -> (&'static str, &'static str, &'static str) {
-    match Side::from(robot.config.arm) {
+    match robot.config.arm {
         Side::Left => ("left_index", "left_pinky", "left_thumb"),
         Side::Right => ("right_index", "right_pinky", "right_thumb"),
     }
@@ -98,7 +98,7 @@ pub(crate) fn human_state(robot: &Robot, joints: &[Joint]) -> HumanState {
         return HumanState::default();
     };
     let k = ArmKeypoints {
-        side: robot.config.arm.into(),
+        side: robot.config.arm,
         left_shoulder: v(ls),
         right_shoulder: v(rs),
         left_hip: v(lh),

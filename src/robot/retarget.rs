@@ -264,9 +264,14 @@ pub(crate) fn govern(
     dt: Option<f64>,
     flags: &[Flag],
 ) -> Command {
-    let out = governor.step(targets, confident, dt.unwrap_or(0.0));
+    let (out, zone) =
+        super::keep_out::governed_step(robot, governor, targets, confident, dt.unwrap_or(0.0));
+    let mut flags = flags.to_vec();
+    if zone {
+        flags.push(Flag::KeepOut);
+    }
     let names = robot.model.joints.iter().map(|j| j.name.clone()).collect();
-    assemble(&robot.name, names, out, flags)
+    assemble(&robot.name, names, out, &flags)
 }
 
 /// A command from a governed step: its status is `ok`, or every intervention and flag.
@@ -339,8 +344,12 @@ fn joint_command(
     dt: Option<f64>,
 ) -> Command {
     let (targets, confident, frozen) = mapped_targets(robot, human, governor);
-    let mut out = governor.step(&targets, &confident, dt.unwrap_or(0.0));
-    let flags = frozen_flags(&mut out, &frozen);
+    let (mut out, zone) =
+        super::keep_out::governed_step(robot, governor, &targets, &confident, dt.unwrap_or(0.0));
+    let mut flags = frozen_flags(&mut out, &frozen);
+    if zone {
+        flags.push(Flag::KeepOut);
+    }
     let names = robot.model.joints.iter().map(|j| j.name.clone()).collect();
     assemble(&robot.name, names, out, &flags)
 }

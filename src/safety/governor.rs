@@ -443,10 +443,15 @@ fn joint_step(
         let m = 0.5 * (s_lo + s_hi);
         (m, m)
     };
-    let at_rest = v == 0.0 && a == 0.0;
+    // Within rounding of rest (the bisection's last bits): stop exactly, so that a held
+    // joint at rest stays bit-for-bit where it is (the jerk this takes is ~1e-12/Δt²).
+    let near_rest = v.abs() <= 1e-12 && a.abs() <= 1e-9;
+    let settled = match aim {
+        Aim::Target(g) => near_rest && (g - p).abs() <= 1e-12,
+        Aim::Hold => near_rest,
+    };
     let mut x = match aim {
-        Aim::Target(g) if at_rest && g == p => 0.0,
-        Aim::Hold if at_rest => 0.0,
+        _ if settled => within(-v / dt, lo, hi),
         Aim::Target(g) => root_of(s_lo, s_hi, g, |x| {
             let (p2, v2) = next(x);
             rest_position(p2, v2, x, accel, jerk)

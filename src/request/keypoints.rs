@@ -3,13 +3,12 @@
 
 use serde::Deserialize;
 
-use super::bones::ArmBones;
-use super::fill::{Frame, Observed};
-use super::Point;
+use super::{check_coordinates, landmark_index, CommandSpec, InvalidInput};
+use crate::ik::bones::ArmBones;
+use crate::ik::fill::{Frame, Observed};
+use crate::ik::Point;
 use crate::pose::topology::{index_of, BODY_LANDMARKS};
 
-/// Coordinates beyond this many metres from the hips are not a person.
-pub const MAX_COORDINATE_M: f32 = 10.0;
 /// Joints every request must carry: the torso frame the fill works in.
 pub const REQUIRED: [&str; 4] = ["left_shoulder", "right_shoulder", "left_hip", "right_hip"];
 
@@ -19,6 +18,7 @@ pub const REQUIRED: [&str; 4] = ["left_shoulder", "right_shoulder", "left_hip", 
 pub struct KeypointsRequest {
     /// BlazePose-named world keypoints, metres, hip-centred; any subset that includes the
     /// shoulders and hips.
+    #[schema(min_items = 1, max_items = 33)]
     pub keypoints: Vec<KeypointIn>,
     /// The person's bone lengths, when known (else estimated from shoulder width).
     #[serde(default)]
@@ -42,13 +42,28 @@ pub struct KeypointsRequest {
 #[derive(Clone, Debug, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct KeypointIn {
+    /// A BlazePose landmark name, each at most once.
+    #[schema(schema_with = landmark_name)]
     pub name: String,
+    /// Metres from the hips, within [`super::MAX_COORDINATE_M`].
+    #[schema(minimum = -10.0, maximum = 10.0)]
     pub x: f32,
+    #[schema(minimum = -10.0, maximum = 10.0)]
     pub y: f32,
+    #[schema(minimum = -10.0, maximum = 10.0)]
     pub z: f32,
     /// In [0, 1]; 1 when absent.
     #[serde(default)]
+    #[schema(minimum = 0.0, maximum = 1.0)]
     pub visibility: Option<f32>,
+}
+
+/// The OpenAPI schema of a landmark name: one of BlazePose's 33.
+fn landmark_name() -> utoipa::openapi::Object {
+    utoipa::openapi::ObjectBuilder::new()
+        .schema_type(utoipa::openapi::schema::Type::String)
+        .enum_values(Some(crate::pose::topology::LANDMARK_NAMES))
+        .build()
 }
 
 /// Bone lengths per arm, metres.
@@ -64,45 +79,11 @@ pub struct BonesIn {
 #[derive(Clone, Copy, Debug, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ArmBonesIn {
+    /// Metres, within [`ArmBones::is_plausible`]'s 0.05–0.6.
+    #[schema(minimum = 0.05, maximum = 0.6)]
     pub upper_arm: f32,
+    #[schema(minimum = 0.05, maximum = 0.6)]
     pub forearm: f32,
-}
-
-/// Why a request was refused: the field and the rule.
-#[derive(Clone, Debug, PartialEq, thiserror::Error)]
-#[error("{field}: {message}")]
-pub struct InvalidInput {
-    pub field: String,
-    pub message: String,
-}
-
-/// Each of x, y, z must be a finite number of metres within [`MAX_COORDINATE_M`] of the
-/// hips; `at` names the field (`keypoints[3].` + `x`).
-///
-/// ```
-/// use posebridge::ik::request::check_coordinates;
-/// let at = |f: &str| format!("k.{f}");
-/// assert!(check_coordinates(&at, [0.0, -10.0, 10.0]).is_ok()); // the bounds are inclusive
-/// assert_eq!(check_coordinates(&at, [0.0, 10.01, 0.0]).unwrap_err().field, "k.y");
-/// assert_eq!(check_coordinates(&at, [f32::NAN, 0.0, 0.0]).unwrap_err().field, "k.x");
-/// ```
-pub fn check_coordinates(at: &dyn Fn(&str) -> String, xyz: [f32; 3]) -> Result<(), InvalidInput> {
-    for (f, v) in ["x", "y", "z"].into_iter().zip(xyz) {
-        if !v.is_finite() {
-            return Err(invalid(at(f), "must be a finite number"));
-        }
-        if v.abs() > MAX_COORDINATE_M {
-            return Err(invalid(at(f), format!("{v} m is too far from the hips (limit {MAX_COORDINATE_M} m); coordinates are metres")));
-        }
-    }
-    Ok(())
-}
-
-fn invalid(field: impl Into<String>, message: impl Into<String>) -> InvalidInput {
-    InvalidInput {
-        field: field.into(),
-        message: message.into(),
-    }
 }
 
 /// A validated request.
@@ -116,8 +97,8 @@ pub struct Validated {
 
 impl KeypointsRequest {
     /// The robot part of the request.
-    pub fn command_spec<'a>(&'a self, robot: &'a str) -> crate::robot::request::CommandSpec<'a> {
-        crate::robot::request::CommandSpec {
+    pub fn command_spec<'a>(&'a self, robot: &'a str) -> CommandSpec<'a> {
+        CommandSpec {
             robot,
             mode: self.mode,
             timestamp: self.timestamp,
@@ -128,7 +109,7 @@ impl KeypointsRequest {
     /// Checks every rule; the first violation is returned.
     ///
     /// ```
-    /// use posebridge::ik::request::KeypointsRequest;
+    /// use posebridge::request::KeypointsRequest;
     /// let req: KeypointsRequest = serde_json::from_str(r#"{"keypoints": [
     ///     {"name": "left_shoulder", "x": 0.2, "y": -0.5, "z": 0.0},
     ///     {"name": "right_shoulder", "x": -0.2, "y": -0.5, "z": 0.0},
@@ -138,10 +119,10 @@ impl KeypointsRequest {
     /// ```
     pub fn validate(&self) -> Result<Validated, InvalidInput> {
         if self.keypoints.is_empty() {
-            return Err(invalid("keypoints", "must not be empty"));
+            return Err(InvalidInput::new("keypoints", "must not be empty"));
         }
         if self.keypoints.len() > BODY_LANDMARKS {
-            return Err(invalid(
+            return Err(InvalidInput::new(
                 "keypoints",
                 format!("at most {BODY_LANDMARKS} keypoints"),
             ));
@@ -149,19 +130,17 @@ impl KeypointsRequest {
         let mut frame: Frame = [None; BODY_LANDMARKS];
         for (i, k) in self.keypoints.iter().enumerate() {
             let at = |f: &str| format!("keypoints[{i}].{f}");
-            let index = index_of(&k.name).ok_or_else(|| {
-                invalid(
-                    at("name"),
-                    format!("unknown BlazePose landmark {:?}", k.name),
-                )
-            })?;
+            let index = landmark_index(&at, &k.name)?;
             if frame[index].is_some() {
-                return Err(invalid(at("name"), format!("{} given twice", k.name)));
+                return Err(InvalidInput::new(
+                    at("name"),
+                    format!("{} given twice", k.name),
+                ));
             }
             check_coordinates(&at, [k.x, k.y, k.z])?;
             let visibility = k.visibility.unwrap_or(1.0);
             if !(0.0..=1.0).contains(&visibility) {
-                return Err(invalid(at("visibility"), "must be in [0, 1]"));
+                return Err(InvalidInput::new(at("visibility"), "must be in [0, 1]"));
             }
             frame[index] = Some(Observed {
                 position: Point::new(k.x, k.y, k.z),
@@ -169,8 +148,11 @@ impl KeypointsRequest {
             });
         }
         for name in REQUIRED {
-            if frame[index_of(name).expect("known name")].is_none() {
-                return Err(invalid("keypoints", format!("{name} is required")));
+            if index_of(name).and_then(|i| frame[i]).is_none() {
+                return Err(InvalidInput::new(
+                    "keypoints",
+                    format!("{name} is required"),
+                ));
             }
         }
         let mut bones = [None, None];
@@ -185,7 +167,7 @@ impl KeypointsRequest {
                         forearm: a.forearm,
                     };
                     if !bone.is_plausible() {
-                        return Err(invalid(
+                        return Err(InvalidInput::new(
                             format!("bones.{side}"),
                             "each bone must be 0.05–0.6 m",
                         ));
