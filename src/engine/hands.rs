@@ -92,10 +92,7 @@ impl Engine {
         let robot = self.robot_hand(spec.robot)?;
         let label = Handedness::of(spec.side);
         let mut governor = robot.resume(spec.previous).map_err(|e| {
-            EngineError::InvalidInput(crate::request::InvalidInput::new(
-                format!("hand_previous.{}", e.field()),
-                e.to_string(),
-            ))
+            crate::request::InvalidInput::new(format!("hand_previous.{}", e.field()), e.to_string())
         })?;
         let chosen = found.iter().zip(hands.iter_mut());
         if let Some((seen, hand)) = chosen.into_iter().find(|(h, _)| h.handedness == label) {

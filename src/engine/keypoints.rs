@@ -102,7 +102,8 @@ impl Engine {
             self.config.ik.threshold,
             bones[robot.config.arm.index()],
         );
-        let mut governor = resume(robot, spec.previous).map_err(previous_error)?;
+        let mut governor = resume(robot, spec.previous)
+            .map_err(|e| InvalidInput::new(e.field(), e.to_string()))?;
         let inputs = Inputs {
             joints,
             previous_joints,
@@ -177,9 +178,4 @@ pub(super) fn world_keypoints(points: &[[f32; 3]], names: &[&'static str]) -> Ve
             z: v[2],
         })
         .collect()
-}
-
-/// A stateless request's unusable previous command: 422 naming the field.
-pub(super) fn previous_error(e: crate::robot::retarget::PreviousError) -> EngineError {
-    EngineError::InvalidInput(InvalidInput::new(e.field(), e.to_string()))
 }

@@ -224,6 +224,9 @@ pub struct Governor {
     state: JointState,
     /// Per joint, the last step's acceleration (Δv/Δt), for the jerk limit.
     accelerations: Vec<f64>,
+    /// Per joint, a latch the retargeting sets (a singular human angle froze it), kept
+    /// with the commanded state so that its hysteresis survives between steps.
+    frozen: Vec<bool>,
 }
 
 /// `x` within `[lo, hi]` (`lo` wins if they cross; never panics, unlike `f64::clamp`).
@@ -253,6 +256,7 @@ impl Governor {
                 velocities: vec![0.0; n],
             },
             accelerations: vec![0.0; n],
+            frozen: vec![false; n],
         };
         g.anchor(start);
         g
@@ -276,6 +280,19 @@ impl Governor {
                 0.0
             };
             self.accelerations[i] = 0.0;
+            self.frozen[i] = false;
+        }
+    }
+
+    /// Per joint, whether the retargeting froze it (see [`Governor::set_frozen`]).
+    pub fn frozen(&self) -> &[bool] {
+        &self.frozen
+    }
+
+    /// Latches (or releases) joint `i` as frozen; out-of-range indices are ignored.
+    pub fn set_frozen(&mut self, i: usize, frozen: bool) {
+        if let Some(f) = self.frozen.get_mut(i) {
+            *f = frozen;
         }
     }
 
@@ -426,10 +443,15 @@ fn joint_step(
         let m = 0.5 * (s_lo + s_hi);
         (m, m)
     };
-    let at_rest = v == 0.0 && a == 0.0;
+    // Within rounding of rest (the bisection's last bits): stop exactly, so that a held
+    // joint at rest stays bit-for-bit where it is (the jerk this takes is ~1e-12/Δt²).
+    let near_rest = v.abs() <= 1e-12 && a.abs() <= 1e-9;
+    let settled = match aim {
+        Aim::Target(g) => near_rest && (g - p).abs() <= 1e-12,
+        Aim::Hold => near_rest,
+    };
     let mut x = match aim {
-        Aim::Target(g) if at_rest && g == p => 0.0,
-        Aim::Hold if at_rest => 0.0,
+        _ if settled => within(-v / dt, lo, hi),
         Aim::Target(g) => root_of(s_lo, s_hi, g, |x| {
             let (p2, v2) = next(x);
             rest_position(p2, v2, x, accel, jerk)

@@ -221,7 +221,7 @@ impl Perceiver {
         // The speed check runs over the time between inputs, not between commands.
         let speed_ok = match (&arm, &t.previous_joints, dt_input) {
             (Some(a), Some(previous), Some(dt)) => crate::safety::plausibility::speed_plausible(
-                crate::robot::retarget::arm_names(&self.robot),
+                crate::robot::mapping::arm_names(&self.robot),
                 previous,
                 &a.joints,
                 dt,

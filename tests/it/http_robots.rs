@@ -111,7 +111,7 @@ async fn commands_move_within_limits_from_the_previous_one() {
             .as_array()
             .unwrap()
             .iter()
-            // From rest the jerk limit binds first (the governor ramps acceleration up).
+            // From rest the jerk limit binds first (it ramps the acceleration up).
             .any(|s| s == "acceleration_limit" || s == "jerk_limit"),
         "{cmd}"
     );

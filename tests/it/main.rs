@@ -17,4 +17,5 @@ mod http_pose;
 mod http_robots;
 mod ik_eval;
 mod labels;
+mod retarget_cases;
 mod teleop_support;
