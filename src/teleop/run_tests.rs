@@ -423,6 +423,67 @@ impl Driver for Governed {
     }
 }
 
+/// The stream the loop sends over the real governor for `inputs` (gap ms, target, action:
+/// 0 e-stop, 1 resume, else an input).
+fn sent_stream(
+    inputs: &[(u64, u64, u8)],
+    limits: crate::safety::governor::JointLimits,
+) -> Vec<(u64, f64)> {
+    use crate::safety::governor::GovernorOptions;
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_time()
+        .start_paused(true)
+        .build()
+        .unwrap();
+    rt.block_on(async {
+        let mailbox = Arc::new(Mailbox::default());
+        let latch = Arc::new(Latch::default());
+        let (control, control_rx) = mpsc::channel::<Control<String>>(16);
+        let (out_tx, mut out) = mpsc::channel(1 << 16);
+        let parts = Parts {
+            driver: Governed {
+                governor: crate::safety::governor::Governor::new(
+                    vec![limits],
+                    GovernorOptions::default(),
+                    &crate::safety::governor::JointState::at_rest(vec![0.0]),
+                ),
+                target: 0.0,
+            },
+            perceiver: (),
+            mailbox: mailbox.clone(),
+            control: control_rx,
+            latch: latch.clone(),
+            out: out_tx,
+            shutdown: CancellationToken::new(),
+            displaced: CancellationToken::new(),
+            displaced_by: Box::new(String::new),
+            metrics: Arc::new(Metrics::new(&[])),
+        };
+        let task = tokio::spawn(run(parts, config()));
+        for (k, (gap, target, action)) in inputs.iter().enumerate() {
+            tokio::time::sleep(Duration::from_millis(*gap)).await;
+            match action {
+                0 => {
+                    latch.set(StopKind::EStop, "prop");
+                }
+                1 => control.send(Control::Resume).await.unwrap(),
+                _ => {
+                    mailbox.put(input(k as u64 * 100_000 + target * 100 + 1));
+                }
+            }
+        }
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        task.abort();
+        let mut sent = Vec::new();
+        while let Ok(o) = out.try_recv() {
+            if let Output::Step { step, .. } = o {
+                sent.push((step.execute_at_us, step.command.positions[0]));
+            }
+        }
+        sent
+    })
+}
+
 proptest::proptest! {
     #![proptest_config(proptest::prelude::ProptestConfig::with_cases(24))]
 
@@ -433,7 +494,7 @@ proptest::proptest! {
     fn the_sent_stream_keeps_the_limits_under_irregular_input(
         inputs in proptest::collection::vec((2u64..=200, 0u64..1000, 0u8..20), 5..60),
     ) {
-        use crate::safety::governor::{GovernorOptions, JointLimits};
+        use crate::safety::governor::JointLimits;
         let limits = JointLimits {
             lower: -3.0,
             upper: 3.0,
@@ -442,59 +503,11 @@ proptest::proptest! {
             jerk: 100.0,
             stop_deceleration: 8.0,
         };
-        let rt = tokio::runtime::Builder::new_current_thread()
-            .enable_time()
-            .start_paused(true)
-            .build()
-            .unwrap();
-        let sent: Vec<(u64, f64)> = rt.block_on(async {
-            let mailbox = Arc::new(Mailbox::default());
-            let latch = Arc::new(Latch::default());
-            let (control, control_rx) = mpsc::channel::<Control<String>>(16);
-            let (out_tx, mut out) = mpsc::channel(1 << 16);
-            let parts = Parts {
-                driver: Governed {
-                    governor: crate::safety::governor::Governor::new(
-                        vec![limits],
-                        GovernorOptions::default(),
-                        &crate::safety::governor::JointState::at_rest(vec![0.0]),
-                    ),
-                    target: 0.0,
-                },
-                perceiver: (),
-                mailbox: mailbox.clone(),
-                control: control_rx,
-                latch: latch.clone(),
-                out: out_tx,
-                shutdown: CancellationToken::new(),
-                displaced: CancellationToken::new(),
-                displaced_by: Box::new(String::new),
-                metrics: Arc::new(Metrics::new(&[])),
-            };
-            let task = tokio::spawn(run(parts, config()));
-            for (k, (gap, target, action)) in inputs.iter().enumerate() {
-                tokio::time::sleep(Duration::from_millis(*gap)).await;
-                match action {
-                    0 => {
-                        latch.set(StopKind::EStop, "prop");
-                    }
-                    1 => control.send(Control::Resume).await.unwrap(),
-                    _ => {
-                        mailbox.put(input(k as u64 * 100_000 + target * 100 + 1));
-                    }
-                }
-            }
-            tokio::time::sleep(Duration::from_millis(300)).await;
-            task.abort();
-            let mut sent = Vec::new();
-            while let Ok(o) = out.try_recv() {
-                if let Output::Step { step, .. } = o {
-                    sent.push((step.execute_at_us, step.command.positions[0]));
-                }
-            }
-            sent
-        });
+        let sent = sent_stream(&inputs, limits);
         proptest::prop_assert!(sent.len() > 10);
+        // From the anchor: at rest at 0, one period before the first command.
+        let mut sent = sent;
+        sent.insert(0, (sent[0].0 - 10_000, 0.0));
         let (mut v_prev, mut a_prev) = (0.0, 0.0);
         for w in sent.windows(2) {
             let dt = (w[1].0 - w[0].0) as f64 * 1e-6;

@@ -115,9 +115,9 @@ async fn the_watchdog_holds_within_the_timeout_plus_a_tick_and_fresh_input_resum
             && waited <= Duration::from_millis(100 + 10 + 40) + perceived,
         "HOLD {waited:?} after the last input arrived (its command took {perceived:?})"
     );
-    // It decelerates within the acceleration limits (UR5e: 4 and 8 rad/s²) over the
+    // It brakes within the robot's stop deceleration (UR5e: 8 and 16 rad/s²) over the
     // execution times' intervals, to rest.
-    let accel = [4.0, 4.0, 4.0, 8.0, 8.0, 8.0];
+    let accel = robot("ur5e").stop_deceleration;
     let mut previous = hold.clone();
     loop {
         let (c, _) = s.any_command().await;
@@ -128,7 +128,7 @@ async fn the_watchdog_holds_within_the_timeout_plus_a_tick_and_fresh_input_resum
             "whole periods apart: {gap} µs"
         );
         let dt = gap as f64 * 1e-6;
-        for ((a, b), lim) in previous.velocities.iter().zip(&c.velocities).zip(accel) {
+        for ((a, b), lim) in previous.velocities.iter().zip(&c.velocities).zip(&accel) {
             assert!(
                 (a - b).abs() <= lim * dt + 1e-9,
                 "decelerating within limits"
