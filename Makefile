@@ -7,9 +7,12 @@ BIN := target/release/posebridge
 
 .PHONY: setup grpc-venv deploy-venv schemathesis-venv schemathesis openapi verify-deploy build run test lint bench bench-teleop bench-mediapipe models fixtures ik-data ik-train ik-eval clean
 
-## Install the ONNX Runtime shared library (from the PyPI onnxruntime wheel) into .local/.
+## Install the runtimes into .local/ (ONNX Runtime and OpenVINO, from their PyPI wheels)
+## and nasm (Debian's, for libjpeg-turbo's SIMD decoder) when it is missing.
 setup:
 	@./tools/setup_onnxruntime.sh
+	@./tools/setup_openvino.sh
+	@./tools/setup_nasm.sh
 
 build: setup
 	$(CARGO) build --release --locked

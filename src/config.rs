@@ -8,6 +8,7 @@ use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
 
+use crate::runtime::backend::{BackendKind, Precision};
 use crate::runtime::session::ExecutionProvider;
 
 /// Everything the service can be configured with.
@@ -114,8 +115,15 @@ pub struct ServerConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RuntimeConfig {
+    /// The inference runtime: `onnxruntime` or `openvino`.
+    pub backend: BackendKind,
+    /// The precision tier: `exact` (fp32), `fast` (bf16 detectors) or `fastest` (bf16
+    /// detectors and landmarks); the two bf16 tiers need `backend = "openvino"`.
+    pub precision: Precision,
     /// Path of `libonnxruntime.so`; found automatically when unset.
     pub ort_library: Option<PathBuf>,
+    /// Path of `libopenvino_c.so`; found automatically when unset.
+    pub openvino_library: Option<PathBuf>,
     /// Directory holding the ONNX models and `manifest.json`; found automatically when unset.
     pub models_dir: Option<PathBuf>,
     pub execution_provider: ExecutionProvider,
@@ -198,7 +206,10 @@ impl Default for ServerConfig {
 impl Default for RuntimeConfig {
     fn default() -> Self {
         Self {
+            backend: BackendKind::Onnxruntime,
+            precision: Precision::Exact,
             ort_library: None,
+            openvino_library: None,
             models_dir: None,
             execution_provider: ExecutionProvider::Cpu,
             workers: 2,
@@ -343,6 +354,17 @@ impl Config {
             r.intra_threads,
             "must be 1..=256",
         )?;
+        crate::runtime::backend::check_combination(
+            r.backend,
+            r.precision,
+            r.execution_provider,
+            r.thread_pool == ThreadPool::Global,
+        )
+        .map_err(|(field, value, reason)| ConfigError::Invalid {
+            field,
+            value,
+            reason,
+        })?;
         let b = &self.batching;
         check(
             (1..=64).contains(&b.max_batch),

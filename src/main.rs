@@ -13,6 +13,7 @@ use clap::{Args, Parser, Subcommand};
 use posebridge::config::{Config, LogFormat, ThreadPool};
 use posebridge::engine::{Engine, MODEL_NAMES};
 use posebridge::metrics::Metrics;
+use posebridge::runtime::backend::{BackendKind, Precision};
 use posebridge::runtime::session::ExecutionProvider;
 use posebridge::vision::image::FrameFormat;
 
@@ -120,6 +121,15 @@ overrides! {
     /// Path of libonnxruntime.so.
     #[arg(long, env = "POSEBRIDGE_ORT_LIB")]
     ort_lib: PathBuf => runtime.ort_library,
+    /// Inference runtime.
+    #[arg(long, env = "POSEBRIDGE_BACKEND", value_enum)]
+    backend: BackendKind => runtime.backend,
+    /// Precision tier (the bf16 tiers need the openvino backend).
+    #[arg(long, env = "POSEBRIDGE_PRECISION", value_enum)]
+    precision: Precision => runtime.precision,
+    /// Path of libopenvino_c.so.
+    #[arg(long, env = "POSEBRIDGE_OPENVINO_LIB")]
+    openvino_lib: PathBuf => runtime.openvino_library,
     /// Sessions (worker threads) per model.
     #[arg(long, env = "POSEBRIDGE_WORKERS")]
     workers: usize => runtime.workers,

@@ -21,8 +21,8 @@ pub use frames::{FrameAnalysis, FrameOptions, Keypoint, Person, StageTimings};
 pub use hands::{Hand, HandKeypoint, HandSource, HandSpec};
 pub use keypoints::{IkTimings, KeypointsResult, WorldKeypoint};
 pub use models::{
-    ModelInfo, ModelSpec, HAND_LANDMARKS, IK_MLP, IK_MLP_SEQUENCE, MODELS, MODEL_NAMES,
-    PALM_DETECTOR, POSE_DETECTOR, POSE_LANDMARKS,
+    runtime_options, ModelInfo, ModelSpec, HAND_LANDMARKS, IK_MLP, IK_MLP_SEQUENCE, MODELS,
+    MODEL_NAMES, PALM_DETECTOR, POSE_DETECTOR, POSE_LANDMARKS,
 };
 
 use crate::batch::Batcher;
@@ -33,7 +33,7 @@ use crate::pose::pipeline::{PoseOptions, PosePipeline};
 use crate::robot::hand::{load_hands, RobotHand};
 use crate::robot::registry::{Robot, RobotRegistry};
 use crate::robot::retarget::Command;
-use crate::runtime::library;
+use crate::runtime::backend::Runtime;
 use crate::runtime::manifest::Manifest;
 use crate::vision::image::RgbImage;
 
@@ -58,18 +58,22 @@ pub struct Engine {
 }
 
 impl Engine {
-    /// Loads ONNX Runtime, the robots and the models of [`MODELS`] (checksums verified) and
+    /// Loads the configured runtime, the robots and the models of [`MODELS`] (checksums verified) and
     /// starts their batchers. The engine is not ready until [`Engine::warm_up`] has run.
     pub fn load(config: &Config, metrics: Arc<Metrics>) -> Result<Self, EngineError> {
-        let (lib, env) =
-            library::init(config.runtime.ort_library.as_deref(), config.global_pool())?;
-        tracing::info!(library = %lib.display(), "ONNX Runtime loaded");
+        let runtime = Runtime::init(&runtime_options(config))?;
+        tracing::info!(
+            backend = ?config.runtime.backend,
+            precision = ?config.runtime.precision,
+            library = %runtime.library().display(),
+            "inference runtime loaded"
+        );
         let dir = config.models_dir();
         let manifest = Manifest::load(&dir)?;
         let robots = RobotRegistry::load(&config.robots_dir())?;
         let robot_hands = load_hands(&config.robots_dir().join("hands"))?;
         let (mut batchers, models) =
-            models::Batchers::spawn(&env, config, &dir, &manifest, &metrics)?;
+            models::Batchers::spawn(&runtime, config, &dir, &manifest, &metrics)?;
         let p = &config.pose;
         let pose = PosePipeline::new(
             batchers.take(POSE_DETECTOR)?,

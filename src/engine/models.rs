@@ -7,15 +7,18 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Duration;
 
-use ort::environment::Environment;
 use serde::Serialize;
 
 use super::EngineError;
-use crate::batch::{BatchConfig, Batcher};
+use crate::batch::{Backend, BatchConfig, Batcher};
 use crate::config::Config;
 use crate::metrics::Metrics;
+use crate::runtime::backend::{
+    BackendKind, ModelRole, Precision, Runtime, RuntimeOptions, Session,
+};
 use crate::runtime::manifest::{Manifest, ModelEntry};
-use crate::runtime::session::{Model, SessionOptions};
+use crate::runtime::session::{Output, SessionOptions};
+use crate::runtime::{Element, RuntimeError};
 
 /// The detector model's manifest name.
 pub const POSE_DETECTOR: &str = "pose_detection";
@@ -37,6 +40,8 @@ pub struct ModelSpec {
     pub name: &'static str,
     /// The outputs read, in the order the batcher returns them.
     pub outputs: &'static [&'static str],
+    /// What it does, which sets its precision in each tier.
+    pub role: ModelRole,
 }
 
 /// Every model the engine loads, in load order.
@@ -44,26 +49,32 @@ pub const MODELS: [ModelSpec; 6] = [
     ModelSpec {
         name: POSE_DETECTOR,
         outputs: crate::pose::pipeline::DETECTOR_OUTPUTS,
+        role: ModelRole::Detector,
     },
     ModelSpec {
         name: POSE_LANDMARKS,
         outputs: crate::pose::pipeline::LANDMARK_OUTPUTS,
+        role: ModelRole::Landmarks,
     },
     ModelSpec {
         name: PALM_DETECTOR,
         outputs: crate::hands::pipeline::PALM_OUTPUTS,
+        role: ModelRole::Detector,
     },
     ModelSpec {
         name: HAND_LANDMARKS,
         outputs: crate::hands::pipeline::HAND_OUTPUTS,
+        role: ModelRole::Landmarks,
     },
     ModelSpec {
         name: IK_MLP,
         outputs: &["elbow"],
+        role: ModelRole::Ik,
     },
     ModelSpec {
         name: IK_MLP_SEQUENCE,
         outputs: &["elbow"],
+        role: ModelRole::Ik,
     },
 ];
 
@@ -91,8 +102,41 @@ pub struct ModelInfo {
     #[schema(value_type = String)]
     pub path: PathBuf,
     pub workers: usize,
+    /// The runtime running it.
+    pub backend: BackendKind,
+    /// The configured precision tier.
+    pub precision: Precision,
+    /// The precision this model computes at in that tier.
+    pub element: Element,
     #[serde(flatten)]
     pub entry: ModelEntry,
+}
+
+/// The batcher's seam: a worker thread owns one session of either runtime.
+impl Backend for Session {
+    fn item_len(&self) -> usize {
+        Session::item_len(self)
+    }
+    fn run(&mut self, input: &[f32]) -> Result<Vec<Output>, RuntimeError> {
+        Session::run(self, input)
+    }
+}
+
+/// The runtime layer's view of `config.runtime`.
+pub fn runtime_options(config: &Config) -> RuntimeOptions {
+    let r = &config.runtime;
+    RuntimeOptions {
+        backend: r.backend,
+        precision: r.precision,
+        session: SessionOptions {
+            intra_threads: r.intra_threads,
+            spinning: r.spinning,
+            provider: r.execution_provider,
+        },
+        ort_library: r.ort_library.clone(),
+        openvino_library: r.openvino_library.clone(),
+        global_pool: config.global_pool(),
+    }
 }
 
 /// The batchers of every model in the table, taken out by name as the pipelines are built.
@@ -104,18 +148,14 @@ impl Batchers {
     /// Loads `config.runtime.workers` sessions of every model in [`MODELS`] (checksums
     /// verified) and starts a batcher for each.
     pub(super) fn spawn(
-        env: &Environment,
+        runtime: &Runtime,
         config: &Config,
         dir: &Path,
         manifest: &Manifest,
         metrics: &Arc<Metrics>,
     ) -> Result<(Self, Vec<ModelInfo>), EngineError> {
         let r = &config.runtime;
-        let options = SessionOptions {
-            intra_threads: r.intra_threads,
-            spinning: r.spinning,
-            provider: r.execution_provider,
-        };
+        let options = runtime_options(config);
         let b = &config.batching;
         let batch = BatchConfig {
             max_batch: b.max_batch,
@@ -127,13 +167,16 @@ impl Batchers {
         let mut infos = Vec::with_capacity(MODELS.len());
         for spec in MODELS {
             let sessions = (0..r.workers)
-                .map(|_| Model::load(env, dir, manifest, spec.name, spec.outputs, &options))
+                .map(|_| runtime.load(dir, manifest, spec.name, spec.outputs, spec.role, &options))
                 .collect::<Result<Vec<_>, _>>()?;
             let entry = manifest.entry(spec.name)?;
             infos.push(ModelInfo {
                 name: spec.name.to_string(),
                 path: dir.join(&entry.file),
                 workers: r.workers,
+                backend: r.backend,
+                precision: r.precision,
+                element: r.precision.element(spec.role),
                 entry: entry.clone(),
             });
             metrics

@@ -1,12 +1,17 @@
-//! ONNX Runtime: finding and loading the shared library, the model manifest, and sessions.
+//! The inference runtimes (ONNX Runtime, OpenVINO): finding and loading their shared
+//! libraries, the model manifest, precision tiers, and sessions ([`backend`] picks one).
 //!
 //! Nothing here is async: sessions are owned by batcher worker threads (see `crate::batch`).
 
+pub mod backend;
 pub mod library;
 pub mod manifest;
+pub mod openvino;
 pub mod session;
 
 use std::path::PathBuf;
+
+pub use backend::Element;
 
 /// Errors of the runtime layer.
 #[derive(Debug, thiserror::Error)]
@@ -22,6 +27,17 @@ pub enum RuntimeError {
     },
     #[error("could not load ONNX Runtime from {path}: {message}")]
     LibraryLoad { path: PathBuf, message: String },
+    #[error(
+        "OpenVINO {version} C library not found (looked in: {searched}); run `make setup`, \
+         or set {env}=/path/to/libopenvino_c.so"
+    )]
+    OpenVinoNotFound {
+        version: &'static str,
+        env: &'static str,
+        searched: String,
+    },
+    #[error("could not load OpenVINO from {path}: {message}")]
+    OpenVinoLoad { path: PathBuf, message: String },
     #[error("model manifest {path}: {message}")]
     Manifest { path: PathBuf, message: String },
     #[error("model {model} is not in the manifest")]

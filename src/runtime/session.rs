@@ -7,7 +7,7 @@ use ort::session::{builder::GraphOptimizationLevel, RunOptions, Session};
 use ort::value::TensorRef;
 use serde::{Deserialize, Serialize};
 
-use super::manifest::Manifest;
+use super::manifest::{Manifest, ModelEntry};
 use super::RuntimeError;
 
 /// Where a session executes.
@@ -57,6 +57,43 @@ impl Output {
     }
 }
 
+/// The input's name, the shape of one input item and the output names playing `roles` (in that order),
+/// from the manifest: the model must take one f32 input `[batch, fixed dims...]`.
+pub(crate) fn model_io(entry: &ModelEntry, roles: &[&str]) -> Result<ModelIo, String> {
+    let mut outputs = Vec::new();
+    for role in roles {
+        let out = entry
+            .output(role)
+            .ok_or_else(|| format!("manifest has no output with role {role}"))?;
+        outputs.push(out.to_string());
+    }
+    let input = entry
+        .inputs
+        .first()
+        .ok_or_else(|| "manifest lists no input".to_string())?;
+    let dims: Vec<usize> = input
+        .shape
+        .iter()
+        .skip(1)
+        .filter_map(|d| d.as_u64().map(|v| v as usize))
+        .collect();
+    if dims.is_empty() || dims.len() + 1 != input.shape.len() {
+        return Err("input must be [batch, fixed dims...]".to_string());
+    }
+    Ok(ModelIo {
+        input: input.name.clone(),
+        item_shape: dims,
+        outputs,
+    })
+}
+
+/// What [`model_io`] reads from the manifest.
+pub(crate) struct ModelIo {
+    pub input: String,
+    pub item_shape: Vec<usize>,
+    pub outputs: Vec<String>,
+}
+
 /// A loaded model: one f32 input `[batch, ...]` (NHWC images, or feature vectors) and the
 /// outputs the pipeline reads.
 pub struct Model {
@@ -86,27 +123,11 @@ impl Model {
         };
         let entry = manifest.entry(name)?;
         let (_, bytes) = manifest.read_verified(dir, name)?;
-        let mut outputs = Vec::new();
-        for role in roles {
-            let out = entry
-                .output(role)
-                .ok_or_else(|| session_err(&format!("manifest has no output with role {role}")))?;
-            outputs.push(out.to_string());
-        }
-        let input = entry
-            .inputs
-            .first()
-            .ok_or_else(|| session_err(&"manifest lists no input"))?;
-        let dims: Vec<usize> = input
-            .shape
-            .iter()
-            .skip(1)
-            .filter_map(|d| d.as_u64().map(|v| v as usize))
-            .collect();
-        if dims.is_empty() || dims.len() + 1 != input.shape.len() {
-            return Err(session_err(&"input must be [batch, fixed dims...]"));
-        }
-        let item_shape = dims;
+        let ModelIo {
+            input,
+            item_shape,
+            outputs,
+        } = model_io(entry, roles).map_err(|m| session_err(&m))?;
 
         let mut builder = Session::builder(env)
             .map_err(|e| session_err(&e))?
@@ -134,7 +155,7 @@ impl Model {
         Ok(Self {
             name: name.to_string(),
             session,
-            input_name: input.name.clone(),
+            input_name: input,
             item_shape,
             outputs,
             run_options,

@@ -2,6 +2,7 @@
 
 use crate::common;
 
+use posebridge::runtime::backend::{BackendKind, Precision};
 use serde_json::Value;
 
 /// Bounds from the issue: mean 2D error ≤ 0.5 % of the long side, visibility within
@@ -61,9 +62,89 @@ fn compare(expected: &Value, got: &Value) -> Errors {
     e
 }
 
+/// `fast` (bf16 detectors): measured worst fixture 5.03 % mean 2D, 0.33 visibility,
+/// 25.7 cm world (docs/accuracy.md); the bounds hold that with a margin, so a regression
+/// beyond the documented cost fails.
+const FAST: Bounds = Bounds {
+    mean_2d_percent: 7.0,
+    visibility: 0.5,
+    world_cm: 40.0,
+};
+/// `fastest` (bf16 landmarks too): measured worst 5.25 %, 0.62, 30.8 cm.
+const FASTEST: Bounds = Bounds {
+    mean_2d_percent: 7.0,
+    visibility: 0.8,
+    world_cm: 45.0,
+};
+
+/// How far a configuration may be from MediaPipe on every fixture.
+struct Bounds {
+    mean_2d_percent: f64,
+    visibility: f64,
+    world_cm: f64,
+}
+
+/// The `exact` tier's bounds (the issue's).
+const EXACT: Bounds = Bounds {
+    mean_2d_percent: MAX_MEAN_2D_PERCENT,
+    visibility: MAX_VISIBILITY_DIFF,
+    world_cm: MAX_WORLD_CM,
+};
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn keypoints_match_mediapipe_on_every_fixture() {
-    let server = common::serve(common::test_config(), true).await;
+    parity(common::test_config(), &EXACT).await;
+}
+
+fn openvino(precision: Precision) -> posebridge::config::Config {
+    let mut c = common::test_config();
+    c.runtime.backend = BackendKind::Openvino;
+    c.runtime.precision = precision;
+    c
+}
+
+/// OpenVINO at fp32 holds the same bounds as ONNX Runtime (docs/accuracy.md).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn openvino_exact_tier_matches_mediapipe_on_every_fixture() {
+    parity(openvino(Precision::Exact), &EXACT).await;
+}
+
+/// The bf16 detector moves the landmark crop slightly; the bounds are the measured
+/// cost with a margin (docs/accuracy.md).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn openvino_fast_tier_stays_within_its_documented_bounds() {
+    parity(openvino(Precision::Fast), &FAST).await;
+}
+
+/// bf16 landmarks too (docs/accuracy.md).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn openvino_fastest_tier_stays_within_its_documented_bounds() {
+    parity(openvino(Precision::Fastest), &FASTEST).await;
+}
+
+async fn parity(config: posebridge::config::Config, bounds: &Bounds) {
+    println!(
+        "parity: backend {:?}, precision {:?}",
+        config.runtime.backend, config.runtime.precision
+    );
+    let (backend, precision) = (config.runtime.backend, config.runtime.precision);
+    let server = common::serve(config, true).await;
+    // `/v1/models` says which runtime and tier produced what follows, per model.
+    let listed = common::get_json(&reqwest::Client::new(), &server, "/v1/models").await;
+    for m in listed["models"].as_array().unwrap() {
+        assert_eq!(m["backend"], serde_json::to_value(backend).unwrap(), "{m}");
+        assert_eq!(
+            m["precision"],
+            serde_json::to_value(precision).unwrap(),
+            "{m}"
+        );
+        let bf16 = match precision {
+            Precision::Exact => false,
+            Precision::Fast => m["name"].as_str().unwrap().contains("detection"),
+            Precision::Fastest => !m["name"].as_str().unwrap().starts_with("ik_"),
+        };
+        assert_eq!(m["element"], if bf16 { "bf16" } else { "f32" }, "{m}");
+    }
     let expected: Value = serde_json::from_slice(&common::fixture("expected.json")).unwrap();
     let client = reqwest::Client::new();
     println!("| fixture | size | mean 2D error (% long side) | max 2D | max visibility diff | mean world (cm) | max world (cm) |");
@@ -114,17 +195,17 @@ async fn keypoints_match_mediapipe_on_every_fixture() {
             e.max_world_cm
         );
         assert!(
-            e.mean_2d_percent <= MAX_MEAN_2D_PERCENT,
+            e.mean_2d_percent <= bounds.mean_2d_percent,
             "{name}: mean 2D {:.3}%",
             e.mean_2d_percent
         );
         assert!(
-            e.max_visibility <= MAX_VISIBILITY_DIFF,
+            e.max_visibility <= bounds.visibility,
             "{name}: visibility {:.4}",
             e.max_visibility
         );
         assert!(
-            e.max_world_cm <= MAX_WORLD_CM,
+            e.max_world_cm <= bounds.world_cm,
             "{name}: world {:.3} cm",
             e.max_world_cm
         );
