@@ -3,7 +3,10 @@
 //! model and then the whole pipeline (decode → detect → landmarks → JSON-ready result), so
 //! that noise on this shared machine falls on both sides alike. Then the same is done
 //! for throughput: `--concurrency` callers on the pipeline against as many threads
-//! driving their own bare sessions.
+//! driving their own bare sessions. With `--matrix`, every backend × precision tier
+//! follows on the same frames ([`matrix`]).
+
+mod matrix;
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -11,19 +14,19 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use clap::Args;
-use posebridge::engine::{POSE_DETECTOR, POSE_LANDMARKS};
+use posebridge::engine::{runtime_options, POSE_DETECTOR, POSE_LANDMARKS};
 use posebridge::pose::detector::PoseDetector;
 use posebridge::pose::landmarks;
 use posebridge::pose::pipeline::{DETECTOR_OUTPUTS, LANDMARK_OUTPUTS};
-use posebridge::runtime::library;
+use posebridge::runtime::backend::{ModelRole, Runtime, Session};
 use posebridge::runtime::manifest::Manifest;
-use posebridge::runtime::session::{Model, SessionOptions};
 use posebridge::vision::image::{decode, FrameFormat};
 
 use crate::CommonArgs;
 
-/// Loads one model with the bench's session options.
-type LoadModel<'a> = &'a dyn Fn(&str, &[&str]) -> Result<Model, posebridge::runtime::RuntimeError>;
+/// Loads one model with the bench's runtime and session options.
+type LoadModel<'a> =
+    &'a dyn Fn(&str, &[&str], ModelRole) -> Result<Session, posebridge::runtime::RuntimeError>;
 
 #[derive(Args)]
 pub struct BenchArgs {
@@ -39,11 +42,15 @@ pub struct BenchArgs {
     /// Seconds each throughput side runs.
     #[arg(long, default_value_t = 5.0)]
     seconds: f64,
+    /// Then every backend × precision tier side by side (needs OpenVINO: make setup).
+    #[arg(long)]
+    matrix: bool,
     #[command(flatten)]
     common: CommonArgs,
 }
 
-struct Frame {
+/// One bench frame: its bytes and the two models' inputs for it.
+pub(crate) struct Frame {
     name: String,
     bytes: bytes::Bytes,
     format: FrameFormat,
@@ -63,7 +70,7 @@ struct Sums {
     n: usize,
 }
 
-fn ms(d: Duration) -> f64 {
+pub(crate) fn ms(d: Duration) -> f64 {
     d.as_secs_f64() * 1e3
 }
 
@@ -73,19 +80,16 @@ pub async fn run(args: BenchArgs) -> anyhow::Result<()> {
     config.runtime.workers = 1;
     let (engine, _) = crate::load_engine(&config)?;
     engine.warm_up().await?;
-    let (_, env) = library::init(config.runtime.ort_library.as_deref(), config.global_pool())?;
+    let options = runtime_options(&config);
+    let runtime = Runtime::init(&options)?;
     let dir = config.models_dir();
     let manifest = Manifest::load(&dir)?;
     let r = &config.runtime;
-    let options = SessionOptions {
-        intra_threads: r.intra_threads,
-        spinning: r.spinning,
-        provider: r.execution_provider,
+    let load = |name: &str, roles: &[&str], role: ModelRole| {
+        runtime.load(&dir, &manifest, name, roles, role, &options)
     };
-    let load =
-        |name: &str, roles: &[&str]| Model::load(&env, &dir, &manifest, name, roles, &options);
-    let mut bare_det = load(POSE_DETECTOR, DETECTOR_OUTPUTS)?;
-    let mut bare_lm = load(POSE_LANDMARKS, LANDMARK_OUTPUTS)?;
+    let mut bare_det = load(POSE_DETECTOR, DETECTOR_OUTPUTS, ModelRole::Detector)?;
+    let mut bare_lm = load(POSE_LANDMARKS, LANDMARK_OUTPUTS, ModelRole::Landmarks)?;
 
     let detector = PoseDetector::new(config.pose.min_detection_confidence);
     let mut frames = Vec::new();
@@ -160,7 +164,8 @@ pub async fn run(args: BenchArgs) -> anyhow::Result<()> {
     let n = s.n as f64;
     let bare = (ms(s.bare_detect) + ms(s.bare_landmarks)) / n;
     println!(
-        "frames: {} ({}), rounds: {}, thread pool: {:?}, intra-op threads: {}, spinning: {}",
+        "frames: {} ({}), rounds: {}, backend: {:?}, precision: {:?}, thread pool: {:?}, \
+         intra-op threads: {}, spinning: {}",
         frames.len(),
         frames
             .iter()
@@ -168,6 +173,8 @@ pub async fn run(args: BenchArgs) -> anyhow::Result<()> {
             .collect::<Vec<_>>()
             .join(", "),
         args.rounds,
+        r.backend,
+        r.precision,
         r.thread_pool,
         r.intra_threads,
         r.spinning
@@ -176,7 +183,7 @@ pub async fn run(args: BenchArgs) -> anyhow::Result<()> {
     println!("| side | decode | detect | landmarks | queue | total | frames/s |");
     println!("|---|---|---|---|---|---|---|");
     println!(
-        "| bare ONNX sessions | – | {:.2} | {:.2} | – | {:.2} | {:.1} |",
+        "| bare sessions | – | {:.2} | {:.2} | – | {:.2} | {:.1} |",
         ms(s.bare_detect) / n,
         ms(s.bare_landmarks) / n,
         bare,
@@ -193,8 +200,12 @@ pub async fn run(args: BenchArgs) -> anyhow::Result<()> {
     );
     println!("pipeline / bare = {:.3}", s.total / n / bare);
 
+    let frames = Arc::new(frames);
     if args.concurrency > 0 {
-        throughput(&args, &config, frames, &load).await?;
+        throughput(&args, &config, frames.clone(), &load).await?;
+    }
+    if args.matrix {
+        matrix::run(&args, &config, &frames).await?;
     }
     Ok(())
 }
@@ -204,18 +215,17 @@ pub async fn run(args: BenchArgs) -> anyhow::Result<()> {
 async fn throughput(
     args: &BenchArgs,
     config: &posebridge::config::Config,
-    frames: Vec<Frame>,
+    frames: Arc<Vec<Frame>>,
     load: LoadModel<'_>,
 ) -> anyhow::Result<()> {
     let c = args.concurrency;
     let window = Duration::from_secs_f64(args.seconds);
-    let frames = Arc::new(frames);
 
     let mut pairs = Vec::new();
     for _ in 0..c {
         pairs.push((
-            load(POSE_DETECTOR, DETECTOR_OUTPUTS)?,
-            load(POSE_LANDMARKS, LANDMARK_OUTPUTS)?,
+            load(POSE_DETECTOR, DETECTOR_OUTPUTS, ModelRole::Detector)?,
+            load(POSE_LANDMARKS, LANDMARK_OUTPUTS, ModelRole::Landmarks)?,
         ));
     }
     let started = Instant::now();
@@ -246,21 +256,49 @@ async fn throughput(
 
     let mut config = config.clone();
     config.runtime.workers = c;
-    let (engine, _) = crate::load_engine(&config)?;
+    let pipeline_fps = pipeline_fps(&config, &frames, c, args.seconds).await?;
+    println!(
+        "\nthroughput, {c} concurrent callers, {c} sessions per model, {:.0} s each side",
+        args.seconds
+    );
+    println!("| side | frames/s |");
+    println!("|---|---|");
+    println!("| bare sessions ({c} threads) | {bare_fps:.1} |");
+    println!("| in-process pipeline ({c} callers) | {pipeline_fps:.1} |");
+    println!("pipeline / bare = {:.3}", pipeline_fps / bare_fps);
+    Ok(())
+}
+
+/// Frames per second of the whole in-process pipeline of `config` with `callers`
+/// concurrent callers over `seconds`.
+async fn pipeline_fps(
+    config: &posebridge::config::Config,
+    frames: &[Frame],
+    callers: usize,
+    seconds: f64,
+) -> anyhow::Result<f64> {
+    let window = Duration::from_secs_f64(seconds);
+    let frames = Arc::new(
+        frames
+            .iter()
+            .map(|f| (f.bytes.clone(), f.format))
+            .collect::<Vec<_>>(),
+    );
+    let (engine, _) = crate::load_engine(config)?;
     engine.warm_up().await?;
     let started = Instant::now();
-    let tasks: Vec<_> = (0..c)
+    let tasks: Vec<_> = (0..callers)
         .map(|i| {
             let (engine, frames) = (engine.clone(), frames.clone());
             tokio::spawn(async move {
                 let mut done = 0usize;
                 while started.elapsed() < window {
-                    let f = &frames[(i + done) % frames.len()];
+                    let (bytes, format) = &frames[(i + done) % frames.len()];
                     engine
                         .analyze_frame(
                             &engine.admit()?,
-                            f.bytes.clone(),
-                            f.format,
+                            bytes.clone(),
+                            *format,
                             &Default::default(),
                         )
                         .await?;
@@ -270,19 +308,9 @@ async fn throughput(
             })
         })
         .collect();
-    let mut pipeline_frames = 0;
+    let mut total = 0;
     for t in tasks {
-        pipeline_frames += t.await??;
+        total += t.await??;
     }
-    let pipeline_fps = pipeline_frames as f64 / started.elapsed().as_secs_f64();
-    println!(
-        "\nthroughput, {c} concurrent callers, {c} sessions per model, {:.0} s each side",
-        args.seconds
-    );
-    println!("| side | frames/s |");
-    println!("|---|---|");
-    println!("| bare ONNX sessions ({c} threads) | {bare_fps:.1} |");
-    println!("| in-process pipeline ({c} callers) | {pipeline_fps:.1} |");
-    println!("pipeline / bare = {:.3}", pipeline_fps / bare_fps);
-    Ok(())
+    Ok(total as f64 / started.elapsed().as_secs_f64())
 }

@@ -15,4 +15,5 @@ mod http_keypoints;
 mod http_pose;
 mod http_robots;
 mod ik_eval;
+mod jpeg_decode;
 mod labels;
