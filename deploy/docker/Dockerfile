@@ -14,7 +14,8 @@ ARG ORT_VERSION=1.31.1
 FROM rust:${RUST_VERSION}-bookworm AS build
 WORKDIR /src
 COPY . .
-RUN cargo build --release --locked --bin posebridge
+# nasm assembles libjpeg-turbo's SIMD decoder (installed from Debian when missing).
+RUN tools/setup_nasm.sh && cargo build --release --locked --bin posebridge
 
 FROM python:3.11-slim-bookworm AS onnxruntime
 ARG ORT_VERSION
