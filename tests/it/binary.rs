@@ -29,6 +29,47 @@ fn missing_onnx_runtime_is_one_clear_line_and_exit_1() {
 }
 
 #[test]
+fn missing_openvino_is_one_clear_line_and_exit_1() {
+    let out = Command::new(BIN)
+        .args([
+            "serve",
+            "--http-addr",
+            "127.0.0.1:0",
+            "--backend",
+            "openvino",
+        ])
+        .env("POSEBRIDGE_OPENVINO_LIB", "/nonexistent/libopenvino_c.so")
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let last = stderr.lines().last().unwrap_or("");
+    assert!(
+        last.starts_with("posebridge: OpenVINO 2026.5.0 C library not found"),
+        "{stderr}"
+    );
+    assert!(
+        last.contains("make setup") && last.contains("POSEBRIDGE_OPENVINO_LIB"),
+        "{stderr}"
+    );
+    assert!(!stderr.contains("panicked"), "{stderr}");
+}
+
+#[test]
+fn a_bf16_tier_on_onnx_runtime_is_refused_by_name() {
+    let out = Command::new(BIN)
+        .args(["serve", "--http-addr", "127.0.0.1:0", "--precision", "fast"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("runtime.precision = fast") && stderr.contains("openvino"),
+        "{stderr}"
+    );
+}
+
+#[test]
 fn invalid_config_names_the_field() {
     let out = Command::new(BIN)
         .args(["serve", "--max-batch", "0"])
