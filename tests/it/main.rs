@@ -16,6 +16,7 @@ mod http_keypoints;
 mod http_pose;
 mod http_robots;
 mod ik_eval;
+mod jpeg_decode;
 mod labels;
 mod retarget_cases;
 mod teleop_support;
