@@ -249,9 +249,7 @@ impl EngineError {
     /// A stable, machine-readable name for the error, sent as `kind`.
     pub fn kind(&self) -> &'static str {
         match self {
-            EngineError::Decode(DecodeError::TooManyPixels { .. }) => "too_many_pixels",
-            EngineError::Decode(DecodeError::Empty { .. }) => "empty_image",
-            EngineError::Decode(DecodeError::Undecodable { .. }) => "undecodable",
+            EngineError::Decode(d) => d.kind(),
             EngineError::Overloaded { .. } | EngineError::InFlightFull { .. } => "overloaded",
             EngineError::DeadlineExceeded { .. } => "deadline",
             EngineError::InvalidInput(_) => "invalid_input",

@@ -1,8 +1,10 @@
-//! Frame decoding with limits checked before any pixel buffer is allocated.
+//! Frame decoding with limits checked before any pixel buffer is allocated: [`probe`]
+//! reads the header (size, orientation, the decoder's peak memory) so the caller can
+//! budget it, [`decode_probed`] decodes, refusing truncated and corrupt data, and applies
+//! EXIF orientation.
 
-use std::io::Cursor;
-
-use image::{ImageFormat, ImageReader, Limits};
+use super::orientation::{self, Orientation};
+use super::{jpeg, png};
 
 /// An 8-bit RGB image, row-major, 3 bytes per pixel.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -20,14 +22,6 @@ pub enum FrameFormat {
 }
 
 impl FrameFormat {
-    /// Parses a media type (parameters ignored); `None` for anything but JPEG and PNG.
-    ///
-    /// ```
-    /// use posebridge::vision::image::FrameFormat;
-    /// assert_eq!(FrameFormat::from_media_type("image/jpeg"), Some(FrameFormat::Jpeg));
-    /// assert_eq!(FrameFormat::from_media_type("Image/PNG; q=1"), Some(FrameFormat::Png));
-    /// assert_eq!(FrameFormat::from_media_type("image/gif"), None);
-    /// ```
     /// The format from the file signature (JPEG `FF D8 FF`, PNG `89 50 4E 47 …`).
     ///
     /// ```
@@ -46,6 +40,22 @@ impl FrameFormat {
         }
     }
 
+    /// The format's name in messages.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Jpeg => "JPEG",
+            Self::Png => "PNG",
+        }
+    }
+
+    /// Parses a media type (parameters ignored); `None` for anything but JPEG and PNG.
+    ///
+    /// ```
+    /// use posebridge::vision::image::FrameFormat;
+    /// assert_eq!(FrameFormat::from_media_type("image/jpeg"), Some(FrameFormat::Jpeg));
+    /// assert_eq!(FrameFormat::from_media_type("Image/PNG; q=1"), Some(FrameFormat::Png));
+    /// assert_eq!(FrameFormat::from_media_type("image/gif"), None);
+    /// ```
     pub fn from_media_type(media_type: &str) -> Option<Self> {
         let essence = media_type.split(';').next()?.trim().to_ascii_lowercase();
         match essence.as_str() {
@@ -68,14 +78,100 @@ pub enum DecodeError {
     },
     #[error("image has a zero dimension ({width}x{height})")]
     Empty { width: u32, height: u32 },
+    /// Not an image this service reads (wrong signature, unsupported encoding).
     #[error("could not decode the {format} image: {message}")]
     Undecodable {
         format: &'static str,
         message: String,
     },
+    /// The file was cut: its data ends before the image does.
+    #[error("the {format} image is truncated: {message}")]
+    Truncated {
+        format: &'static str,
+        message: String,
+    },
+    /// The data is damaged, or disagrees with the header (e.g. fewer rows than declared).
+    #[error("the {format} image is corrupt: {message}")]
+    Corrupt {
+        format: &'static str,
+        message: String,
+    },
 }
 
-/// Decodes a JPEG or PNG frame to RGB, refusing images over `max_pixels` from their header.
+impl DecodeError {
+    /// The stable error kind clients see.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            DecodeError::TooManyPixels { .. } => "too_many_pixels",
+            DecodeError::Empty { .. } => "empty_image",
+            DecodeError::Undecodable { .. } => "undecodable",
+            DecodeError::Truncated { .. } => "truncated_image",
+            DecodeError::Corrupt { .. } => "corrupt_image",
+        }
+    }
+}
+
+/// What a frame's header promises, read without decoding: enough to budget memory
+/// before the decoder allocates anything.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct FrameHeader {
+    pub format: FrameFormat,
+    /// Stored (pre-orientation) size.
+    pub width: u32,
+    pub height: u32,
+    /// The most bytes decoding this frame holds at once, RGB output included.
+    pub peak_bytes: u64,
+    pub orientation: Orientation,
+}
+
+/// Reads a frame's header and checks its size, allocating nothing in proportion to it.
+///
+/// ```
+/// use posebridge::vision::image::{probe, DecodeError, FrameFormat};
+/// let jpg = [0xFF, 0xD8, 0xFF, 0xC0, 0, 11, 8, 0, 2, 0, 3, 1, 1, 0x11, 0, 0xFF, 0xDA, 0, 2];
+/// let h = probe(&jpg, FrameFormat::Jpeg, 100).unwrap();
+/// assert_eq!((h.width, h.height, h.peak_bytes), (3, 2, 18));
+/// assert!(matches!(probe(&jpg, FrameFormat::Jpeg, 5), Err(DecodeError::TooManyPixels { .. })));
+/// ```
+pub fn probe(
+    bytes: &[u8],
+    format: FrameFormat,
+    max_pixels: u64,
+) -> Result<FrameHeader, DecodeError> {
+    let header = match format {
+        FrameFormat::Jpeg => {
+            let h = jpeg::parse_header(bytes)?;
+            let pixels = u64::from(h.width) * u64::from(h.height);
+            // Progressive: 2-byte coefficients for every sample of every component.
+            let coefficients = if h.progressive {
+                pixels * 2 * u64::from(h.components)
+            } else {
+                0
+            };
+            FrameHeader {
+                format,
+                width: h.width,
+                height: h.height,
+                peak_bytes: pixels * 3 + coefficients,
+                orientation: h.orientation,
+            }
+        }
+        FrameFormat::Png => png::probe(bytes)?,
+    };
+    check_size(header.width, header.height, max_pixels)?;
+    let rotated = if header.orientation == Orientation::Upright {
+        0
+    } else {
+        u64::from(header.width) * u64::from(header.height) * 3
+    };
+    Ok(FrameHeader {
+        peak_bytes: header.peak_bytes + rotated,
+        ..header
+    })
+}
+
+/// Decodes a JPEG or PNG frame to upright RGB, refusing images over `max_pixels` from
+/// their header, and truncated or corrupt data.
 ///
 /// ```
 /// use posebridge::vision::image::{decode, DecodeError, FrameFormat};
@@ -84,13 +180,33 @@ pub enum DecodeError {
 /// assert!(matches!(decode(b"nope", FrameFormat::Jpeg, 10), Err(DecodeError::Undecodable { .. })));
 /// ```
 pub fn decode(bytes: &[u8], format: FrameFormat, max_pixels: u64) -> Result<RgbImage, DecodeError> {
-    match format {
-        FrameFormat::Jpeg => decode_jpeg(bytes, max_pixels),
-        FrameFormat::Png => decode_png(bytes, max_pixels),
+    let header = probe(bytes, format, max_pixels)?;
+    decode_probed(bytes, &header)
+}
+
+/// [`decode`] for a frame already [`probe`]d (and its memory reserved).
+pub fn decode_probed(bytes: &[u8], header: &FrameHeader) -> Result<RgbImage, DecodeError> {
+    let stored = match header.format {
+        FrameFormat::Jpeg => jpeg::decode(bytes, &jpeg::parse_header(bytes)?)?,
+        FrameFormat::Png => png::decode(bytes)?,
+    };
+    if (stored.width, stored.height) != (header.width, header.height) {
+        return Err(DecodeError::Corrupt {
+            format: header.format.name(),
+            message: "the decoded size differs from the header".to_string(),
+        });
     }
+    Ok(orientation::apply(stored, header.orientation))
 }
 
 /// Refuses an image over `max_pixels` or with a zero side.
+///
+/// ```
+/// use posebridge::vision::image::check_size;
+/// assert!(check_size(100, 100, 10_000).is_ok());
+/// assert!(check_size(100, 101, 10_000).is_err());
+/// assert!(check_size(0, 5, 10_000).is_err());
+/// ```
 pub fn check_size(width: u32, height: u32, max_pixels: u64) -> Result<(), DecodeError> {
     let pixels = width as u64 * height as u64;
     if pixels > max_pixels {
@@ -105,137 +221,4 @@ pub fn check_size(width: u32, height: u32, max_pixels: u64) -> Result<(), Decode
         return Err(DecodeError::Empty { width, height });
     }
     Ok(())
-}
-
-/// JPEG through libjpeg-turbo's decoder (islow IDCT, fancy upsampling): the pixels PIL and
-/// OpenCV produce, which is what MediaPipe's own users feed it. A pure-Rust decoder
-/// differs by up to 4 grey levels, which moved MediaPipe's own landmarks by 2 % of the
-/// image on a bust.
-fn decode_jpeg(bytes: &[u8], max_pixels: u64) -> Result<RgbImage, DecodeError> {
-    let undecodable = |message: String| DecodeError::Undecodable {
-        format: "JPEG",
-        message,
-    };
-    // libjpeg reports fatal errors by unwinding through the wrapper; catch them here.
-    let outcome = std::panic::catch_unwind(|| -> Result<RgbImage, DecodeError> {
-        let header = mozjpeg::Decompress::new_mem(bytes).map_err(|e| undecodable(e.to_string()))?;
-        let (width, height) = (header.width() as u32, header.height() as u32);
-        check_size(width, height, max_pixels)?;
-        let mut started = header.rgb().map_err(|e| undecodable(e.to_string()))?;
-        let pixels = started
-            .read_scanlines::<u8>()
-            .map_err(|e| undecodable(e.to_string()))?;
-        started.finish().map_err(|e| undecodable(e.to_string()))?;
-        if pixels.len() != width as usize * height as usize * 3 {
-            return Err(undecodable(format!(
-                "decoder returned {} bytes for {width}x{height}",
-                pixels.len()
-            )));
-        }
-        Ok(RgbImage {
-            width,
-            height,
-            pixels,
-        })
-    });
-    outcome.unwrap_or_else(|payload| {
-        let message = payload
-            .downcast_ref::<String>()
-            .cloned()
-            .or_else(|| payload.downcast_ref::<&str>().map(|s| s.to_string()))
-            .unwrap_or_else(|| "libjpeg error".to_string());
-        Err(undecodable(message))
-    })
-}
-
-fn decode_png(bytes: &[u8], max_pixels: u64) -> Result<RgbImage, DecodeError> {
-    let undecodable = |e: image::ImageError| DecodeError::Undecodable {
-        format: "PNG",
-        message: e.to_string(),
-    };
-    let reader = || {
-        let mut r = ImageReader::with_format(Cursor::new(bytes), ImageFormat::Png);
-        let mut limits = Limits::default();
-        // RGBA at 16 bits is the largest layout the decoder may allocate: 8 bytes a pixel.
-        limits.max_alloc = Some(max_pixels.saturating_mul(8).max(1 << 20));
-        r.limits(limits);
-        r
-    };
-    let (width, height) = reader().into_dimensions().map_err(undecodable)?;
-    check_size(width, height, max_pixels)?;
-    let decoded = reader().decode().map_err(undecodable)?.into_rgb8();
-    Ok(RgbImage {
-        width,
-        height,
-        pixels: decoded.into_raw(),
-    })
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn encode_png(w: u32, h: u32) -> Vec<u8> {
-        let img = image::RgbImage::from_pixel(w, h, image::Rgb([1, 2, 3]));
-        let mut out = Cursor::new(Vec::new());
-        img.write_to(&mut out, ImageFormat::Png).unwrap();
-        out.into_inner()
-    }
-
-    #[test]
-    fn pixel_limit_is_checked_from_the_header() {
-        let png = encode_png(100, 100);
-        assert_eq!(
-            decode(&png, FrameFormat::Png, 10_000).unwrap().pixels.len(),
-            30_000
-        );
-        assert_eq!(
-            decode(&png, FrameFormat::Png, 9_999),
-            Err(DecodeError::TooManyPixels {
-                width: 100,
-                height: 100,
-                pixels: 10_000,
-                limit: 9_999
-            })
-        );
-    }
-
-    #[test]
-    fn jpeg_limits_and_garbage() {
-        let img = image::RgbImage::from_pixel(40, 30, image::Rgb([200, 100, 50]));
-        let mut jpg = Cursor::new(Vec::new());
-        img.write_to(&mut jpg, ImageFormat::Jpeg).unwrap();
-        let jpg = jpg.into_inner();
-        let ok = decode(&jpg, FrameFormat::Jpeg, 1200).unwrap();
-        assert_eq!((ok.width, ok.height, ok.pixels.len()), (40, 30, 3600));
-        assert!(matches!(
-            decode(&jpg, FrameFormat::Jpeg, 1199),
-            Err(DecodeError::TooManyPixels { .. })
-        ));
-        assert!(matches!(
-            decode(&jpg[..20], FrameFormat::Jpeg, 1200),
-            Err(DecodeError::Undecodable { .. })
-        ));
-        assert!(matches!(
-            decode(&encode_png(4, 4), FrameFormat::Jpeg, 1200),
-            Err(DecodeError::Undecodable { .. })
-        ));
-    }
-
-    #[test]
-    fn wrong_format_and_truncation_are_errors() {
-        let png = encode_png(10, 10);
-        assert!(matches!(
-            decode(&png, FrameFormat::Jpeg, 1000),
-            Err(DecodeError::Undecodable { .. })
-        ));
-        assert!(matches!(
-            decode(&png[..png.len() / 2], FrameFormat::Png, 1000),
-            Err(DecodeError::Undecodable { .. })
-        ));
-        assert!(matches!(
-            decode(&[], FrameFormat::Png, 1000),
-            Err(DecodeError::Undecodable { .. })
-        ));
-    }
 }

@@ -4,5 +4,13 @@
 pub mod anchors;
 pub mod detection;
 pub mod image;
+pub mod jpeg;
+pub mod orientation;
+pub mod png;
 pub mod rect;
 pub mod warp;
+
+#[cfg(test)]
+mod decode_tests;
+#[cfg(test)]
+pub(crate) mod test_frames;

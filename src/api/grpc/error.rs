@@ -12,7 +12,9 @@ pub fn code(e: &EngineError) -> (Code, Option<String>) {
     match e {
         EngineError::Decode(DecodeError::TooManyPixels { .. })
         | EngineError::Decode(DecodeError::Empty { .. })
-        | EngineError::Decode(DecodeError::Undecodable { .. }) => {
+        | EngineError::Decode(DecodeError::Undecodable { .. })
+        | EngineError::Decode(DecodeError::Truncated { .. })
+        | EngineError::Decode(DecodeError::Corrupt { .. }) => {
             (Code::InvalidArgument, Some("image".to_string()))
         }
         EngineError::InvalidInput(i) => (Code::InvalidArgument, Some(i.field.clone())),

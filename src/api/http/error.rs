@@ -52,7 +52,9 @@ impl ApiError {
                 let (status, field) = match e {
                     EngineError::Decode(DecodeError::TooManyPixels { .. })
                     | EngineError::Decode(DecodeError::Empty { .. })
-                    | EngineError::Decode(DecodeError::Undecodable { .. }) => {
+                    | EngineError::Decode(DecodeError::Undecodable { .. })
+                    | EngineError::Decode(DecodeError::Truncated { .. })
+                    | EngineError::Decode(DecodeError::Corrupt { .. }) => {
                         (StatusCode::UNPROCESSABLE_ENTITY, field("image"))
                     }
                     EngineError::InvalidInput(i) => {
