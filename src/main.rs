@@ -520,7 +520,13 @@ fn ik_throughput(
     std::hint::black_box(sink);
 }
 
+/// mimalloc for Rust allocations: freed memory goes back to the OS after its purge delay
+/// (10 ms), where glibc's arenas kept ~1 GB after large frames (docs/reliability.md).
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn main() {
+    posebridge::vision::budget::tune_c_allocator();
     let cli = Cli::parse();
     let runtime = match tokio::runtime::Builder::new_multi_thread()
         .enable_all()

@@ -2,6 +2,7 @@
 //! corner-mapped warp, SSD anchors, detection decoding and NMS, ROI rectangles.
 
 pub mod anchors;
+pub mod budget;
 pub mod detection;
 pub mod image;
 pub mod jpeg;
