@@ -12,6 +12,8 @@ services:
     ports: ["8080:8080", "50051:50051", "50052:50052"]
     environment:
       POSEBRIDGE_LOG_FORMAT: json
+    # The built-in memory.limit_mib (1024); deploy/check_k8s.py checks they agree.
+    mem_limit: 1024m
     stop_grace_period: 30s
     restart: unless-stopped
 

@@ -43,19 +43,32 @@ http=$(free_port); grpc=$(free_port); teleop=$(free_port); prom=$(free_port)
 # Any build of the binary proves the layout; `make test` has the debug one at hand.
 bin="${POSEBRIDGE_BIN:-$root/target/debug/posebridge}"
 [ -x "$bin" ] || cargo build --locked --bin posebridge
-say "assembling the runtime layout ($bin)"
-POSEBRIDGE_BIN="$bin" deploy/docker/assemble.sh "$work/rootfs" >/dev/null
 # As the image: an unprivileged user, from the install tree (read-only), no source tree.
 as_user=()
 if [ "$(id -u)" = 0 ] && id nobody >/dev/null 2>&1; then as_user=(setpriv --reuid=nobody --regid=nogroup --clear-groups); fi
-chmod a+rx "$root" "$root/target" "$work" 2>/dev/null || true
+# The layout goes where that user can reach it: the clone may sit under a 0700 directory
+# (a root home, mktemp -d), so not under target/ but in a fresh world-traversable
+# directory of its own, removed on exit.
+rootfs="$work/rootfs"
+if [ ${#as_user[@]} -gt 0 ]; then
+  layout=$(mktemp -d "${TMPDIR:-/tmp}/posebridge-verify.XXXXXX")
+  "${as_user[@]}" test -x "$layout/.." 2>/dev/null || { rmdir "$layout"; layout=$(mktemp -d /tmp/posebridge-verify.XXXXXX); }
+  chmod 755 "$layout"
+  rootfs="$layout/rootfs"
+fi
+say "assembling the runtime layout ($bin) in $rootfs"
+POSEBRIDGE_BIN="$bin" deploy/docker/assemble.sh "$rootfs" >/dev/null
 # The image's ENTRYPOINT and WORKDIR, with nothing of the source tree in reach.
-(cd "$work/rootfs/opt/posebridge" && exec env -i PATH=/usr/bin:/bin POSEBRIDGE_LOG_FORMAT=json \
+(cd "$rootfs/opt/posebridge" && exec env -i PATH=/usr/bin:/bin POSEBRIDGE_LOG_FORMAT=json \
   "${as_user[@]}" ./bin/posebridge serve \
   --http-addr "127.0.0.1:$http" --grpc-addr "127.0.0.1:$grpc" --teleop-addr "127.0.0.1:$teleop") \
   > "$work/service.log" 2>&1 &
 pid=$!
-cleanup() { kill -TERM "$pid" 2>/dev/null || true; [ -n "${ppid_:-}" ] && kill "$ppid_" 2>/dev/null || true; }
+cleanup() {
+  kill -TERM "$pid" 2>/dev/null || true; [ -n "${ppid_:-}" ] && kill "$ppid_" 2>/dev/null || true
+  [ -n "${layout:-}" ] && { wait "$pid" 2>/dev/null || true; chmod -R u+w "$layout"; rm -rf "$layout"; }
+  return 0
+}
 trap cleanup EXIT
 for _ in $(seq 1 300); do
   curl -sf "127.0.0.1:$http/readyz" >/dev/null && break
@@ -65,7 +78,7 @@ done
 curl -sf "127.0.0.1:$http/readyz" >/dev/null || { cat "$work/service.log"; fail "not ready"; }
 lib=$(grep -o '"library":"[^"]*"' "$work/service.log" | head -1 | cut -d'"' -f4)
 lib=$(realpath "$lib")
-case "$lib" in "$work/rootfs/opt/posebridge/lib/"*) say "library found in the layout: $lib" ;;
+case "$lib" in "$(realpath "$rootfs")/opt/posebridge/lib/"*) say "library found in the layout: $lib" ;;
   *) fail "library loaded from $lib, not the assembled layout" ;; esac
 models=$(curl -sf "127.0.0.1:$http/v1/models" | "$py" -c 'import json,sys; print(json.load(sys.stdin)["models"][0]["path"])')
 case "$models" in *"/share/posebridge/models/"*) say "models found in the layout: $models" ;;
@@ -107,7 +120,7 @@ say "dashboard and alerts name only metrics that exist"
 "$py" deploy/check_metric_names.py "$work/metrics.txt" deploy/grafana/dashboards/posebridge.json deploy/prometheus/alerts.yml
 
 say "kubernetes manifests"
-"$py" deploy/check_k8s.py deploy/k8s "$bin"
+"$py" deploy/check_k8s.py deploy/k8s "$bin" deploy/compose.yaml
 
 kill -TERM "$pid"
 for _ in $(seq 1 100); do kill -0 "$pid" 2>/dev/null || break; sleep 0.1; done

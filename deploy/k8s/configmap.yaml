@@ -20,5 +20,11 @@ data:
     hold_timeout_ms = 100
     max_sessions = 4
 
+    # Equal to the Deployments' limits.memory (deploy/check_k8s.py checks it); decoded
+    # frames may use limit_mib - reserved_mib (docs/reliability.md).
+    [memory]
+    limit_mib = 1024
+    reserved_mib = 512
+
     [logging]
     format = "json"

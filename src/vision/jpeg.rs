@@ -245,8 +245,8 @@ fn classify(bytes: &[u8], header: &JpegHeader, fault: &Fault) -> DecodeError {
         DecodeError::Corrupt {
             format: FORMAT,
             message: format!(
-                "the header's {}x{} does not match the image data, which ends early",
-                header.width, header.height
+                "the image data ends before the {}x{} the header declares ({})",
+                header.width, header.height, fault.message
             ),
         }
     } else if fault.warning {

@@ -44,6 +44,9 @@ pub fn probe(bytes: &[u8]) -> Result<FrameHeader, DecodeError> {
             return Err(truncated("the data ends inside the header"));
         };
         let len = u32::from_be_bytes([len[0], len[1], len[2], len[3]]) as usize;
+        if ihdr.is_some() && (kind == b"IDAT" || kind == b"IEND") {
+            break;
+        }
         let Some(data) = rest.get(8..8 + len) else {
             return Err(truncated("the data ends inside a header chunk"));
         };
@@ -60,7 +63,6 @@ pub fn probe(bytes: &[u8]) -> Result<FrameHeader, DecodeError> {
                 })
             }
             (b"eXIf", Some(_)) => orientation = parse_exif(data),
-            (b"IDAT", Some(_)) | (b"IEND", Some(_)) => break,
             _ => {}
         }
         // Length, type, data, CRC.

@@ -9,6 +9,7 @@ mod governor_props;
 mod grpc_python;
 mod grpc_teleop;
 mod grpc_unary;
+mod hostile;
 mod http_api;
 mod http_hands;
 mod http_keypoints;
