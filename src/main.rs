@@ -520,10 +520,23 @@ fn ik_throughput(
     std::hint::black_box(sink);
 }
 
-/// mimalloc for Rust allocations: freed memory goes back to the OS after its purge delay
-/// (10 ms), where glibc's arenas kept ~1 GB after large frames (docs/reliability.md).
+/// jemalloc for Rust allocations, with background threads that return freed pages to the
+/// OS on a timer, so an idle server shrinks back after a burst of large frames
+/// (docs/reliability.md has the RSS measured against glibc and mimalloc).
 #[global_allocator]
-static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+static GLOBAL: tikv_jemallocator::Jemalloc = tikv_jemallocator::Jemalloc;
+
+/// A C string pointer for jemalloc's `malloc_conf`, read once at its initialisation.
+#[repr(transparent)]
+struct MallocConf(*const u8);
+// SAFETY: the pointer is to a static, immutable, NUL-terminated byte string.
+unsafe impl Sync for MallocConf {}
+
+/// Dirty pages are purged after 1 s (default 10 s) straight to `MADV_DONTNEED`
+/// (muzzy 0: `MADV_FREE` pages still count in RSS until the kernel needs them).
+#[export_name = "_rjem_malloc_conf"]
+static MALLOC_CONF: MallocConf =
+    MallocConf(b"background_thread:true,dirty_decay_ms:1000,muzzy_decay_ms:0\0".as_ptr());
 
 fn main() {
     posebridge::vision::budget::tune_c_allocator();

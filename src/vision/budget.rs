@@ -147,7 +147,7 @@ impl MemoryBudget {
 /// Runtime), hand large blocks back at once: a fixed 1 MiB mmap threshold (glibc otherwise
 /// raises it up to 32 MiB after the first large free, after which multi-megabyte buffers
 /// live in arenas that are rarely trimmed) and trimming above 8 MiB of free heap top.
-/// Rust's allocations go through mimalloc (`main.rs`).
+/// Rust's allocations go through jemalloc (`main.rs`).
 pub fn tune_c_allocator() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     // SAFETY: mallopt only sets allocator parameters; called before other threads start.

@@ -5,6 +5,7 @@ mod batching;
 mod binary;
 #[allow(dead_code)]
 mod common;
+mod fuzz_decode;
 mod governor_props;
 mod grpc_python;
 mod grpc_teleop;
