@@ -28,7 +28,8 @@ use crate::robot::retarget::{command as retarget, governor_for, Command, Inputs}
 use crate::runtime::manifest::{Manifest, ModelEntry};
 use crate::runtime::session::{Model, SessionOptions};
 use crate::runtime::{library, RuntimeError};
-use crate::vision::image::{decode, DecodeError, FrameFormat, RgbImage};
+use crate::vision::budget::{BudgetError, MemoryBudget, Reservation};
+use crate::vision::image::{decode_probed, probe, DecodeError, FrameFormat, RgbImage};
 use crate::vision::rect::NormRect;
 
 /// The detector model's manifest name.
@@ -216,6 +217,8 @@ pub enum EngineError {
     NotReady,
     #[error("internal error: {message}")]
     Internal { message: String },
+    #[error(transparent)]
+    Budget(#[from] BudgetError),
 }
 
 impl From<PoseError> for EngineError {
@@ -256,6 +259,8 @@ impl EngineError {
             EngineError::UnknownRobot { .. } => "unknown_robot",
             EngineError::NotReady => "not_ready",
             EngineError::Internal { .. } => "internal",
+            EngineError::Budget(BudgetError::Exhausted { .. }) => "memory_budget",
+            EngineError::Budget(BudgetError::TooLarge { .. }) => "frame_too_large",
         }
     }
 }
@@ -268,6 +273,8 @@ pub struct Admission {
 /// The loaded service core.
 pub struct Engine {
     admission: Arc<tokio::sync::Semaphore>,
+    /// Decoded bytes, process-wide (`memory` config).
+    budget: MemoryBudget,
     config: Config,
     pose: PosePipeline,
     hands: crate::hands::pipeline::HandPipeline,
@@ -392,6 +399,7 @@ impl Engine {
         };
         Ok(Self {
             admission: Arc::new(tokio::sync::Semaphore::new(config.server.max_in_flight)),
+            budget: MemoryBudget::new(config.memory.decode_budget_bytes()),
             config: config.clone(),
             pose: PosePipeline::new(detect, landmarks, options),
             hands: crate::hands::pipeline::HandPipeline::new(
@@ -498,20 +506,54 @@ impl Engine {
     }
 
     /// Decodes an encoded (JPEG/PNG, by signature) frame off the async threads, within the
-    /// pixel limit.
+    /// pixel limit and the memory budget (held for the decode only).
     pub async fn decode_frame(&self, bytes: bytes::Bytes) -> Result<RgbImage, EngineError> {
         let format = FrameFormat::sniff(&bytes).ok_or(DecodeError::Undecodable {
             format: "image",
             message: "neither a JPEG nor a PNG signature".to_string(),
         })?;
-        let max_pixels = self.config.pose.max_pixels;
-        Ok(
-            tokio::task::spawn_blocking(move || decode(&bytes, format, max_pixels))
-                .await
-                .map_err(|e| EngineError::Internal {
-                    message: format!("decode task failed: {e}"),
-                })??,
-        )
+        let deadline = Instant::now() + self.config.request_timeout();
+        Ok(self.decode_budgeted(bytes, format, deadline).await?.0)
+    }
+
+    /// Reads the frame's header, reserves its decode peak against the memory budget
+    /// (waiting behind earlier frames until `deadline`), decodes off the async threads,
+    /// and checks the deadline again, so a frame that waited for memory is not run late.
+    /// The reservation is the caller's to hold while the image lives.
+    pub async fn decode_budgeted(
+        &self,
+        bytes: bytes::Bytes,
+        format: FrameFormat,
+        deadline: Instant,
+    ) -> Result<(RgbImage, Reservation), EngineError> {
+        let started = Instant::now();
+        let header = probe(&bytes, format, self.config.pose.max_pixels)?;
+        let late = |started: Instant| EngineError::DeadlineExceeded {
+            model: "decode".to_string(),
+            waited_ms: started.elapsed().as_secs_f64() * 1e3,
+        };
+        if Instant::now() >= deadline {
+            return Err(late(started));
+        }
+        let held = self
+            .budget
+            .reserve(header.peak_bytes, deadline)
+            .await
+            .inspect_err(|_| {
+                self.metrics
+                    .rejections
+                    .with_label_values(&["memory_budget"])
+                    .inc();
+            })?;
+        let image = tokio::task::spawn_blocking(move || decode_probed(&bytes, &header))
+            .await
+            .map_err(|e| EngineError::Internal {
+                message: format!("decode task failed: {e}"),
+            })??;
+        if Instant::now() >= deadline {
+            return Err(late(started));
+        }
+        Ok((image, held))
     }
 
     /// Checks a raw RGB frame against its declared size and the pixel limit.
@@ -739,12 +781,9 @@ impl Engine {
         if let Some(h) = &options.hand {
             self.robot_hand(h.robot)?;
         }
-        let max_pixels = self.config.pose.max_pixels;
-        let image = tokio::task::spawn_blocking(move || decode(&bytes, format, max_pixels))
-            .await
-            .map_err(|e| EngineError::Internal {
-                message: format!("decode task failed: {e}"),
-            })??;
+        let deadline = started + self.config.request_timeout();
+        // The decoded bytes stay reserved until the analysis is done with the image.
+        let (image, _held) = self.decode_budgeted(bytes, format, deadline).await?;
         self.analyze_image(_admission, image, started, options)
             .await
     }

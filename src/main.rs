@@ -528,7 +528,7 @@ static GLOBAL: tikv_jemallocator::Jemalloc = tikv_jemallocator::Jemalloc;
 
 /// A C string pointer for jemalloc's `malloc_conf`, read once at its initialisation.
 #[repr(transparent)]
-struct MallocConf(*const u8);
+struct MallocConf(*const std::ffi::c_char);
 // SAFETY: the pointer is to a static, immutable, NUL-terminated byte string.
 unsafe impl Sync for MallocConf {}
 
@@ -536,7 +536,7 @@ unsafe impl Sync for MallocConf {}
 /// (muzzy 0: `MADV_FREE` pages still count in RSS until the kernel needs them).
 #[export_name = "_rjem_malloc_conf"]
 static MALLOC_CONF: MallocConf =
-    MallocConf(b"background_thread:true,dirty_decay_ms:1000,muzzy_decay_ms:0\0".as_ptr());
+    MallocConf(c"background_thread:true,dirty_decay_ms:1000,muzzy_decay_ms:0".as_ptr());
 
 fn main() {
     posebridge::vision::budget::tune_c_allocator();

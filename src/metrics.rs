@@ -21,6 +21,7 @@ pub const REJECTION_REASONS: &[&str] = &[
     "cancelled",
     "inference_error",
     "not_ready",
+    "memory_budget",
 ];
 /// Pipeline stages timed per request.
 pub const STAGES: &[&str] = &["decode", "detect", "landmarks", "ik", "hands", "total"];

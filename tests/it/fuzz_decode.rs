@@ -28,7 +28,10 @@ fn jpeg(space: ColorSpace, progressive: bool) -> Vec<u8> {
     let (w, h) = (40, 24);
     let rgb = pixels(w, h);
     let data: Vec<u8> = match space {
-        ColorSpace::JCS_CMYK => rgb.chunks_exact(3).flat_map(|p| [p[0], p[1], p[2], 200]).collect(),
+        ColorSpace::JCS_CMYK => rgb
+            .chunks_exact(3)
+            .flat_map(|p| [p[0], p[1], p[2], 200])
+            .collect(),
         ColorSpace::JCS_GRAYSCALE => rgb.chunks_exact(3).map(|p| p[0]).collect(),
         _ => rgb,
     };
@@ -53,7 +56,11 @@ fn png(color: png::ColorType, depth: png::BitDepth) -> Vec<u8> {
         png::ColorType::Rgb => 3,
         _ => 4,
     };
-    let bytes_per_sample = if depth == png::BitDepth::Sixteen { 2 } else { 1 };
+    let bytes_per_sample = if depth == png::BitDepth::Sixteen {
+        2
+    } else {
+        1
+    };
     let data: Vec<u8> = (0..(w * h) as usize * samples * bytes_per_sample)
         .map(|i| (i * 31 % 251) as u8)
         .collect();
@@ -74,10 +81,22 @@ fn seeds() -> Vec<(FrameFormat, Vec<u8>)> {
         (FrameFormat::Jpeg, jpeg(ColorSpace::JCS_RGB, true)),
         (FrameFormat::Jpeg, jpeg(ColorSpace::JCS_CMYK, false)),
         (FrameFormat::Jpeg, jpeg(ColorSpace::JCS_GRAYSCALE, true)),
-        (FrameFormat::Png, png(png::ColorType::Rgb, png::BitDepth::Eight)),
-        (FrameFormat::Png, png(png::ColorType::Rgba, png::BitDepth::Sixteen)),
-        (FrameFormat::Png, png(png::ColorType::Grayscale, png::BitDepth::Eight)),
-        (FrameFormat::Png, png(png::ColorType::GrayscaleAlpha, png::BitDepth::Sixteen)),
+        (
+            FrameFormat::Png,
+            png(png::ColorType::Rgb, png::BitDepth::Eight),
+        ),
+        (
+            FrameFormat::Png,
+            png(png::ColorType::Rgba, png::BitDepth::Sixteen),
+        ),
+        (
+            FrameFormat::Png,
+            png(png::ColorType::Grayscale, png::BitDepth::Eight),
+        ),
+        (
+            FrameFormat::Png,
+            png(png::ColorType::GrayscaleAlpha, png::BitDepth::Sixteen),
+        ),
     ]
 }
 
@@ -86,7 +105,8 @@ fn check(bytes: &[u8], format: FrameFormat) -> Result<(), TestCaseError> {
     let header = probe(bytes, format, MAX_PIXELS);
     match decode(bytes, format, MAX_PIXELS) {
         Ok(img) => {
-            let header = header.map_err(|e| TestCaseError::fail(format!("decoded but probe said {e}")))?;
+            let header =
+                header.map_err(|e| TestCaseError::fail(format!("decoded but probe said {e}")))?;
             let (w, h) = if header.orientation.swaps_axes() {
                 (header.height, header.width)
             } else {
@@ -117,8 +137,11 @@ fn mutation() -> impl Strategy<Value = Mutation> {
         any::<usize>().prop_map(|at| Mutation::Cut { at }),
         (any::<usize>(), prop::collection::vec(any::<u8>(), 1..16))
             .prop_map(|(at, run)| Mutation::Splice { at, run }),
-        (any::<usize>(), any::<usize>(), 1..64usize)
-            .prop_map(|(from, to, len)| Mutation::Copy { from, to, len }),
+        (any::<usize>(), any::<usize>(), 1..64usize).prop_map(|(from, to, len)| Mutation::Copy {
+            from,
+            to,
+            len
+        }),
     ]
 }
 

@@ -5,6 +5,7 @@
 use tonic::{Code, Status};
 
 use crate::engine::EngineError;
+use crate::vision::budget::BudgetError;
 use crate::vision::image::DecodeError;
 
 /// The code and field of each error.
@@ -25,6 +26,10 @@ pub fn code(e: &EngineError) -> (Code, Option<String>) {
         EngineError::DeadlineExceeded { .. } => (Code::DeadlineExceeded, None),
         EngineError::NotReady => (Code::Unavailable, None),
         EngineError::Internal { .. } => (Code::Internal, None),
+        EngineError::Budget(BudgetError::Exhausted { .. }) => (Code::ResourceExhausted, None),
+        EngineError::Budget(BudgetError::TooLarge { .. }) => {
+            (Code::InvalidArgument, Some("image".to_string()))
+        }
     }
 }
 

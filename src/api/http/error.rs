@@ -6,6 +6,7 @@ use axum::Json;
 use serde::Serialize;
 
 use crate::engine::EngineError;
+use crate::vision::budget::BudgetError;
 use crate::vision::image::DecodeError;
 
 /// Every error an HTTP handler returns.
@@ -68,6 +69,12 @@ impl ApiError {
                         (StatusCode::SERVICE_UNAVAILABLE, None)
                     }
                     EngineError::Internal { .. } => (StatusCode::INTERNAL_SERVER_ERROR, None),
+                    EngineError::Budget(BudgetError::Exhausted { .. }) => {
+                        (StatusCode::SERVICE_UNAVAILABLE, None)
+                    }
+                    EngineError::Budget(BudgetError::TooLarge { .. }) => {
+                        (StatusCode::UNPROCESSABLE_ENTITY, field("image"))
+                    }
                 };
                 (status, e.kind(), field)
             }
@@ -119,7 +126,12 @@ impl IntoResponse for ApiError {
         };
         let mut response = (status, Json(body)).into_response();
         if status == StatusCode::TOO_MANY_REQUESTS
-            || matches!(self, ApiError::Engine(EngineError::NotReady))
+            || matches!(
+                self,
+                ApiError::Engine(
+                    EngineError::NotReady | EngineError::Budget(BudgetError::Exhausted { .. })
+                )
+            )
         {
             response
                 .headers_mut()
