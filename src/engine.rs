@@ -500,6 +500,11 @@ impl Engine {
         }
     }
 
+    /// The process-wide budget of decoded bytes.
+    pub fn budget(&self) -> &MemoryBudget {
+        &self.budget
+    }
+
     /// The service's metrics.
     pub fn metrics(&self) -> &Arc<Metrics> {
         &self.metrics

@@ -608,3 +608,44 @@ fn png_rgb(w: u32, h: u32, px: &[u8], orientation: Option<u16>) -> Vec<u8> {
     }
     out
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_full_memory_budget_refuses_at_the_deadline_then_frees() {
+    let config = common::test_config();
+    let timeout = std::time::Duration::from_millis(config.server.request_timeout_ms);
+    let server = common::serve(config, true).await;
+    let client = reqwest::Client::new();
+    let budget = server.engine.budget();
+    // Everything reserved, as if large frames were decoding.
+    let held = budget.try_reserve(budget.total()).unwrap();
+    let started = std::time::Instant::now();
+    let r = common::post_frame(
+        &client,
+        &server,
+        "image/jpeg",
+        common::fixture("astronaut.jpg"),
+    )
+    .await;
+    assert_eq!(r.status(), StatusCode::SERVICE_UNAVAILABLE);
+    assert_eq!(r.headers()["retry-after"], "1");
+    let v: serde_json::Value = r.json().await.unwrap();
+    assert_eq!(v["kind"], "memory_budget", "{v}");
+    // It waited for memory until its deadline, not forever and not zero.
+    assert!(started.elapsed() >= timeout);
+    let m = common::metrics_text(&client, &server).await;
+    assert!(
+        m.contains("posebridge_rejections_total{reason=\"memory_budget\"} 1"),
+        "{m}"
+    );
+    drop(held);
+    let r = common::post_frame(
+        &client,
+        &server,
+        "image/jpeg",
+        common::fixture("astronaut.jpg"),
+    )
+    .await;
+    assert_eq!(r.status(), StatusCode::OK);
+    // Every reservation was returned with its response.
+    assert_eq!(budget.available(), budget.total());
+}
