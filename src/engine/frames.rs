@@ -183,6 +183,7 @@ impl Engine {
         };
         let robot = self.robot(spec.robot)?;
         let previous_joints = spec.validate()?;
+        spec.check_state(robot)?;
         Ok(Checked {
             command: Some((robot, spec)),
             previous_joints,

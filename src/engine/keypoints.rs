@@ -132,6 +132,9 @@ impl Engine {
             .as_deref()
             .map(|name| self.robot(name))
             .transpose()?;
+        if let Some(r) = robot {
+            request.command_spec(&r.name).check_state(r)?;
+        }
         let joints = self
             .fill_frame(
                 &valid.frame,

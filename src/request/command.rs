@@ -4,7 +4,11 @@
 use super::{check_coordinates, landmark_index, InvalidInput};
 use crate::ik::fill::{Joint, JointSource};
 use crate::pose::topology::LANDMARK_NAMES;
+use crate::robot::registry::Robot;
 use crate::robot::retarget::{PreviousCommand, RetargetMode};
+
+/// At most one entry per BlazePose landmark in `previous.keypoints`.
+pub const MAX_PREVIOUS_KEYPOINTS: usize = LANDMARK_NAMES.len();
 
 /// A robot command request, borrowed from whichever transport carried it.
 #[derive(Clone, Copy, Debug)]
@@ -59,6 +63,15 @@ impl CommandSpec<'_> {
         let Some(keypoints) = &p.keypoints else {
             return Ok(None);
         };
+        if keypoints.len() > MAX_PREVIOUS_KEYPOINTS {
+            return Err(InvalidInput::new(
+                "previous.keypoints",
+                format!(
+                    "{} entries; at most {MAX_PREVIOUS_KEYPOINTS}, one per BlazePose landmark",
+                    keypoints.len()
+                ),
+            ));
+        }
         let mut joints = Vec::with_capacity(keypoints.len());
         for (i, k) in keypoints.iter().enumerate() {
             let at = |f: &str| format!("previous.keypoints[{i}].{f}");
@@ -76,6 +89,75 @@ impl CommandSpec<'_> {
             });
         }
         Ok(Some(joints))
+    }
+
+    /// Checks the previous state against `robot`: one position (and, when given, one
+    /// velocity) per joint, positions within the joint limits and velocities within the
+    /// velocity limits. The governor resumes from this state, so a wrong one is refused,
+    /// never replaced by home or clamped.
+    ///
+    /// ```
+    /// use posebridge::request::CommandSpec;
+    /// use posebridge::robot::registry::RobotRegistry;
+    /// use posebridge::robot::retarget::{PreviousCommand, RetargetMode};
+    /// let robots = RobotRegistry::load(&posebridge::config::Config::default().robots_dir()).unwrap();
+    /// let ur5e = robots.get("ur5e").unwrap();
+    /// let check = |json: &str| {
+    ///     let previous: PreviousCommand = serde_json::from_str(json).unwrap();
+    ///     let spec = CommandSpec { robot: "ur5e", mode: RetargetMode::Joint, timestamp: None, previous: Some(&previous) };
+    ///     spec.check_state(ur5e).map_err(|e| e.field)
+    /// };
+    /// let six = "[0, -1.5, 1.5, 0, 0, 0]";
+    /// assert!(check(&format!(r#"{{"positions": {six}, "velocities": [0,0,0,0,0,0], "timestamp": 1}}"#)).is_ok());
+    /// assert_eq!(check(r#"{"positions": [0, 0], "timestamp": 1}"#), Err("previous.positions".into()));
+    /// assert_eq!(check(&format!(r#"{{"positions": {six}, "velocities": [0], "timestamp": 1}}"#)), Err("previous.velocities".into()));
+    /// assert_eq!(check(&format!(r#"{{"positions": {six}, "velocities": [0,1e6,0,0,0,0], "timestamp": 1}}"#)), Err("previous.velocities[1]".into()));
+    /// ```
+    pub fn check_state(&self, robot: &Robot) -> Result<(), InvalidInput> {
+        let Some(p) = self.previous else {
+            return Ok(());
+        };
+        let joints = &robot.model.joints;
+        let n = joints.len();
+        let count = |field: &str, got: usize| {
+            InvalidInput::new(
+                field,
+                format!("{got} values; robot {} has {n} joints", robot.name),
+            )
+        };
+        if p.positions.len() != n {
+            return Err(count("previous.positions", p.positions.len()));
+        }
+        for (i, (q, j)) in p.positions.iter().zip(joints).enumerate() {
+            // The governor never sends a position outside the limits.
+            if *q < j.lower - 1e-9 || *q > j.upper + 1e-9 {
+                return Err(InvalidInput::new(
+                    format!("previous.positions[{i}]"),
+                    format!(
+                        "{q} is outside joint {}'s limits [{}, {}]",
+                        j.name, j.lower, j.upper
+                    ),
+                ));
+            }
+        }
+        let Some(velocities) = &p.velocities else {
+            return Ok(());
+        };
+        if velocities.len() != n {
+            return Err(count("previous.velocities", velocities.len()));
+        }
+        for (i, (v, j)) in velocities.iter().zip(joints).enumerate() {
+            if v.abs() > j.velocity + 1e-9 {
+                return Err(InvalidInput::new(
+                    format!("previous.velocities[{i}]"),
+                    format!(
+                        "{v} exceeds joint {}'s velocity limit {}",
+                        j.name, j.velocity
+                    ),
+                ));
+            }
+        }
+        Ok(())
     }
 
     /// Seconds since the previous command, when both timestamps are known.

@@ -53,7 +53,13 @@ pub fn check_coordinates(at: &dyn Fn(&str) -> String, xyz: [f32; 3]) -> Result<(
 /// ```
 pub fn landmark_index(at: &dyn Fn(&str) -> String, name: &str) -> Result<usize, InvalidInput> {
     crate::pose::topology::index_of(name).ok_or_else(|| {
-        InvalidInput::new(at("name"), format!("unknown BlazePose landmark {name:?}"))
+        // Echo at most 64 characters of what the client sent.
+        let shown: String = name.chars().take(64).collect();
+        let cut = if shown.len() < name.len() { "…" } else { "" };
+        InvalidInput::new(
+            at("name"),
+            format!("unknown BlazePose landmark {shown:?}{cut}"),
+        )
     })
 }
 

@@ -291,7 +291,7 @@ async fn reflection_lists_the_services() {
         (server.grpc_url(), "posebridge.v1.Inference"),
         (server.teleop_url(), "posebridge.v1.Teleop"),
     ] {
-        let mut client = ServerReflectionClient::new(channel(url).await);
+        let mut client = ServerReflectionClient::new(channel(url.clone()).await);
         let request = ServerReflectionRequest {
             host: String::new(),
             message_request: Some(MessageRequest::ListServices(String::new())),
@@ -311,5 +311,35 @@ async fn reflection_lists_the_services() {
             names.iter().any(|n| n == "grpc.health.v1.Health"),
             "{names:?}"
         );
+        // Only what this port serves: the other port's service is not listed.
+        let other = if want.ends_with("Inference") {
+            "posebridge.v1.Teleop"
+        } else {
+            "posebridge.v1.Inference"
+        };
+        assert!(!names.iter().any(|n| n == other), "{names:?}");
+        // v1alpha (grpcio's Python reflection client) lists the same.
+        use tonic_reflection::pb::v1alpha::server_reflection_client::ServerReflectionClient as AlphaClient;
+        use tonic_reflection::pb::v1alpha::server_reflection_request::MessageRequest as AlphaRequest;
+        use tonic_reflection::pb::v1alpha::server_reflection_response::MessageResponse as AlphaResponse;
+        let mut alpha = AlphaClient::new(channel(url).await);
+        let request = tonic_reflection::pb::v1alpha::ServerReflectionRequest {
+            host: String::new(),
+            message_request: Some(AlphaRequest::ListServices(String::new())),
+        };
+        let reply = alpha
+            .server_reflection_info(tokio_stream::iter([request]))
+            .await
+            .unwrap()
+            .into_inner()
+            .message()
+            .await
+            .unwrap()
+            .unwrap();
+        let Some(AlphaResponse::ListServicesResponse(list)) = reply.message_response else {
+            panic!("unexpected v1alpha reflection reply");
+        };
+        let alpha_names: Vec<String> = list.service.into_iter().map(|s| s.name).collect();
+        assert_eq!(alpha_names, names);
     }
 }

@@ -6,6 +6,7 @@ pub mod convert;
 pub mod error;
 pub mod inference;
 pub mod teleop;
+pub mod wire;
 
 use std::future::Future;
 use std::sync::Arc;
@@ -76,14 +77,26 @@ impl Health {
     }
 }
 
-fn reflection() -> tonic_reflection::server::v1::ServerReflectionServer<
-    impl tonic_reflection::server::v1::ServerReflection,
-> {
-    tonic_reflection::server::Builder::configure()
-        .register_encoded_file_descriptor_set(pb::FILE_DESCRIPTOR_SET)
-        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
-        .build_v1()
-        .expect("the embedded descriptor sets are valid")
+/// The services reflection lists on a port serving `service`: that service, health and
+/// both reflection versions, never the other port's service.
+fn reflected(service: &'static str) -> tonic_reflection::server::Builder<'static> {
+    [
+        service,
+        "grpc.health.v1.Health",
+        "grpc.reflection.v1.ServerReflection",
+        "grpc.reflection.v1alpha.ServerReflection",
+    ]
+    .into_iter()
+    .fold(
+        tonic_reflection::server::Builder::configure()
+            .register_encoded_file_descriptor_set(pb::FILE_DESCRIPTOR_SET)
+            .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+            .register_encoded_file_descriptor_set(tonic_reflection::pb::v1::FILE_DESCRIPTOR_SET)
+            .register_encoded_file_descriptor_set(tonic_reflection::pb::v1alpha::FILE_DESCRIPTOR_SET)
+            // Both versions are registered above, whichever one this builds.
+            .include_reflection_service(false),
+        |b, name| b.with_service_name(name),
+    )
 }
 
 /// A gRPC port's health service and its reporter, NOT_SERVING to start with.
@@ -109,11 +122,12 @@ pub async fn serve_inference(
     shutdown: CancellationToken,
 ) -> Result<(), tonic::transport::Error> {
     let limit = engine.config().server.max_body_bytes;
+    let metrics = engine.metrics().clone();
     let service =
         pb::inference_server::InferenceServer::new(inference::InferenceService { engine })
             .max_decoding_message_size(limit);
-    builder(health)
-        .add_service(service)
+    builder(health, "posebridge.v1.Inference")
+        .add_service(wire::WireErrors::new(service, metrics))
         .serve_with_incoming_shutdown(TcpListenerStream::new(listener), shutdown.cancelled_owned())
         .await
 }
@@ -129,23 +143,37 @@ pub async fn serve_teleop(
     shutdown: CancellationToken,
 ) -> Result<(), tonic::transport::Error> {
     let limit = engine.config().server.max_body_bytes;
+    let metrics = engine.metrics().clone();
     let service =
         pb::teleop_server::TeleopServer::new(teleop::TeleopService::new(engine, shutdown.clone()))
             .max_decoding_message_size(limit);
-    builder(health)
-        .add_service(service)
+    builder(health, "posebridge.v1.Teleop")
+        .add_service(wire::WireErrors::new(service, metrics))
         .serve_with_incoming_shutdown(TcpListenerStream::new(listener), shutdown.cancelled_owned())
         .await
 }
 
-/// A server with what every gRPC port has: request spans, health and reflection.
+/// A server with what every gRPC port has: request spans, health and reflection (v1 and
+/// v1alpha, which grpcio's Python client still speaks) listing `service`'s port only.
 fn builder(
     health: tonic_health::pb::health_server::HealthServer<
         impl tonic_health::pb::health_server::Health,
     >,
+    service: &'static str,
 ) -> tonic::transport::server::Router {
+    // The descriptor sets are compiled in; should one not parse, the port serves
+    // without reflection rather than not at all.
+    let v1 = reflected(service)
+        .build_v1()
+        .inspect_err(|e| tracing::error!(error = %e, "reflection v1 unavailable"))
+        .ok();
+    let v1alpha = reflected(service)
+        .build_v1alpha()
+        .inspect_err(|e| tracing::error!(error = %e, "reflection v1alpha unavailable"))
+        .ok();
     tonic::transport::Server::builder()
         .trace_fn(request_span)
         .add_service(health)
-        .add_service(reflection())
+        .add_optional_service(v1)
+        .add_optional_service(v1alpha)
 }

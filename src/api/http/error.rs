@@ -14,8 +14,9 @@ use crate::vision::image::DecodeError;
 pub enum ApiError {
     #[error(transparent)]
     Engine(#[from] EngineError),
-    #[error("unsupported content type {got:?}: send image/jpeg, image/png or multipart/form-data with an `image` part")]
-    UnsupportedMediaType { got: String },
+    /// `expected` is the route's own rule (`FRAMES_TYPES`, `KEYPOINTS_TYPES`, `IMAGE_PART_TYPES`).
+    #[error("unsupported content type {got:?}: send {expected}")]
+    UnsupportedMediaType { got: String, expected: &'static str },
     #[error("body too large: the limit is {limit} bytes")]
     PayloadTooLarge { limit: usize },
     #[error("empty body: send the image bytes")]
@@ -24,6 +25,12 @@ pub enum ApiError {
     Multipart { message: String },
     #[error("multipart body has no `image` part")]
     MissingImagePart,
+    #[error("multipart body has more than one `{name}` part")]
+    DuplicatePart { name: &'static str },
+    #[error("no route for {path}; see /docs")]
+    NotFound { path: String },
+    #[error("{method} is not allowed here")]
+    MethodNotAllowed { method: String },
     #[error("could not read the request body: {message}")]
     Body { message: String },
     #[error("malformed JSON: {message}")]
@@ -105,6 +112,13 @@ impl ApiError {
                 "missing_image_part",
                 field("image"),
             ),
+            ApiError::DuplicatePart { name } => {
+                (StatusCode::BAD_REQUEST, "duplicate_part", field(name))
+            }
+            ApiError::NotFound { .. } => (StatusCode::NOT_FOUND, "not_found", None),
+            ApiError::MethodNotAllowed { .. } => {
+                (StatusCode::METHOD_NOT_ALLOWED, "method_not_allowed", None)
+            }
             ApiError::Body { .. } => (StatusCode::BAD_REQUEST, "body_read_failed", field("body")),
             ApiError::MalformedJson { .. } => {
                 (StatusCode::BAD_REQUEST, "malformed_json", field("body"))
@@ -118,13 +132,53 @@ impl ApiError {
     }
 }
 
+/// Error messages echo client input (a name, a path, serde's "unknown variant"); past
+/// these lengths it is cut, so a 1 MB name does not come back as a 1 MB error.
+pub const MAX_MESSAGE_CHARS: usize = 512;
+pub const MAX_FIELD_CHARS: usize = 128;
+
+/// The route's accepted types, named in its 415.
+pub const FRAMES_TYPES: &str = "image/jpeg, image/png or multipart/form-data with an `image` part";
+pub const KEYPOINTS_TYPES: &str = "application/json";
+pub const IMAGE_PART_TYPES: &str =
+    "image/jpeg or image/png as the `image` part's type (or a .jpg/.jpeg/.png filename)";
+
+/// `text` cut to at most `max` characters, marked with `…` when cut.
+///
+/// ```
+/// use posebridge::api::http::error::truncate;
+/// assert_eq!(truncate("abc".into(), 3), "abc");
+/// assert_eq!(truncate("abcd".into(), 3), "abc…");
+/// assert_eq!(truncate("ééé".into(), 2), "éé…"); // characters, not bytes
+/// ```
+pub fn truncate(text: String, max: usize) -> String {
+    match text.char_indices().nth(max) {
+        None => text,
+        Some((cut, _)) => format!("{}…", &text[..cut]),
+    }
+}
+
+/// JSON 404 for any path no route matches.
+pub async fn not_found(uri: axum::http::Uri) -> ApiError {
+    ApiError::NotFound {
+        path: uri.path().to_string(),
+    }
+}
+
+/// JSON 405 for a known path with the wrong method.
+pub async fn method_not_allowed(method: axum::http::Method) -> ApiError {
+    ApiError::MethodNotAllowed {
+        method: method.to_string(),
+    }
+}
+
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
         let (status, kind, field) = self.parts();
         let body = ErrorBody {
-            error: self.to_string(),
+            error: truncate(self.to_string(), MAX_MESSAGE_CHARS),
             kind,
-            field,
+            field: field.map(|f| truncate(f, MAX_FIELD_CHARS)),
         };
         let mut response = (status, Json(body)).into_response();
         if status == StatusCode::TOO_MANY_REQUESTS

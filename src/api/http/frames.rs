@@ -106,12 +106,7 @@ struct FrameRequest {
 
 /// Parses a multipart JSON part holding a previous command, naming fields under `part`.
 fn previous_part(part: &str, text: &[u8]) -> Result<PreviousCommand, ApiError> {
-    let mut de = serde_json::Deserializer::from_slice(text);
-    let p: PreviousCommand =
-        serde_path_to_error::deserialize(&mut de).map_err(|e| ApiError::JsonShape {
-            field: format!("{part}.{}", e.path()),
-            message: e.into_inner().to_string(),
-        })?;
+    let p: PreviousCommand = super::keypoints::parse(text, &format!("{part}."))?;
     let spec = CommandSpec {
         robot: "",
         mode: RetargetMode::Joint,
@@ -150,7 +145,10 @@ async fn extract_image(request: Request, limit: usize) -> Result<FrameRequest, A
         });
     }
     if !ct.to_ascii_lowercase().starts_with("multipart/form-data") {
-        return Err(ApiError::UnsupportedMediaType { got: ct });
+        return Err(ApiError::UnsupportedMediaType {
+            got: ct,
+            expected: super::error::FRAMES_TYPES,
+        });
     }
     let (parts, body) = request.into_parts();
     // The multipart parser reads from a body that is already capped at the limit.
@@ -194,15 +192,22 @@ async fn extract_image(request: Request, limit: usize) -> Result<FrameRequest, A
                 message: e.body_text(),
             })?;
             let p = previous_part(&name, &text)?;
-            if name == "previous" {
-                previous = Some(p);
+            let (slot, name) = if name == "previous" {
+                (&mut previous, "previous")
             } else {
-                hand_previous = Some(p);
+                (&mut hand_previous, "hand_previous")
+            };
+            if slot.replace(p).is_some() {
+                return Err(ApiError::DuplicatePart { name });
             }
             continue;
         }
-        if name != "image" || image.is_some() {
+        if name != "image" {
             continue;
+        }
+        // A second image would be silently ignored: which one did the client mean?
+        if image.is_some() {
+            return Err(ApiError::DuplicatePart { name: "image" });
         }
         let part_type = field.content_type().unwrap_or("").to_string();
         let filename = field.file_name().unwrap_or("").to_ascii_lowercase();
@@ -225,7 +230,10 @@ async fn extract_image(request: Request, limit: usize) -> Result<FrameRequest, A
                 None
             }
         });
-        let format = format.ok_or(ApiError::UnsupportedMediaType { got: part_type })?;
+        let format = format.ok_or(ApiError::UnsupportedMediaType {
+            got: part_type,
+            expected: super::error::IMAGE_PART_TYPES,
+        })?;
         if bytes.is_empty() {
             return Err(ApiError::EmptyBody);
         }

@@ -10,10 +10,39 @@ use super::AppState;
 use crate::engine::KeypointsResult;
 use crate::request::KeypointsRequest;
 
-/// Parses JSON keeping the path of a shape error (e.g. `keypoints[2].x`) for the reply.
-fn parse(bytes: &[u8]) -> Result<KeypointsRequest, ApiError> {
+/// Parses one JSON object keeping the path of a shape error (e.g. `keypoints[2].x`) for
+/// the reply; `prefix` names where the JSON sits (`""` for a body, `"previous."` for a
+/// multipart part). Refused: anything after the object (400, where serde would read the
+/// first value only), and a top level that is not an object (serde would read an array
+/// positionally as the struct).
+pub(super) fn parse<T: serde::de::DeserializeOwned>(
+    bytes: &[u8],
+    prefix: &str,
+) -> Result<T, ApiError> {
+    let start = bytes.iter().position(|b| !b.is_ascii_whitespace());
+    if start.is_some_and(|i| bytes[i] != b'{') {
+        return Err(ApiError::JsonShape {
+            field: if prefix.is_empty() {
+                "body".to_string()
+            } else {
+                prefix.trim_end_matches('.').to_string()
+            },
+            message: "must be a JSON object".to_string(),
+        });
+    }
     let mut de = serde_json::Deserializer::from_slice(bytes);
-    serde_path_to_error::deserialize(&mut de).map_err(|e| {
+    let value = parse_value(&mut de, prefix)?;
+    de.end().map_err(|e| ApiError::MalformedJson {
+        message: format!("data after the JSON object: {e}"),
+    })?;
+    Ok(value)
+}
+
+fn parse_value<T: serde::de::DeserializeOwned>(
+    de: &mut serde_json::Deserializer<serde_json::de::SliceRead<'_>>,
+    prefix: &str,
+) -> Result<T, ApiError> {
+    serde_path_to_error::deserialize(de).map_err(|e| {
         let field = e.path().to_string();
         let inner = e.into_inner();
         if inner.is_syntax() || inner.is_eof() {
@@ -21,10 +50,10 @@ fn parse(bytes: &[u8]) -> Result<KeypointsRequest, ApiError> {
                 message: inner.to_string(),
             }
         } else {
-            let field = if field == "." {
-                "body".to_string()
-            } else {
-                field
+            let field = match (field.as_str(), prefix) {
+                (".", "") => "body".to_string(),
+                (".", p) => p.trim_end_matches('.').to_string(),
+                (f, p) => format!("{p}{f}"),
             };
             ApiError::JsonShape {
                 field,
@@ -70,6 +99,7 @@ pub async fn post_keypoints(
     {
         return Err(ApiError::UnsupportedMediaType {
             got: content_type.to_string(),
+            expected: super::error::KEYPOINTS_TYPES,
         });
     }
     let bytes = read_limited(
@@ -77,7 +107,7 @@ pub async fn post_keypoints(
         state.engine.config().server.max_body_bytes,
     )
     .await?;
-    let parsed = parse(&bytes)?;
+    let parsed: KeypointsRequest = parse(&bytes, "")?;
     Ok(Json(
         state.engine.fill_keypoints(&admission, &parsed).await?,
     ))

@@ -58,6 +58,8 @@ pub fn app(state: AppState) -> Router {
         .route("/metrics", get(metrics))
         // Serves the document at /openapi.json and the UI at /docs.
         .merge(utoipa_swagger_ui::SwaggerUi::new("/docs").url("/openapi.json", ApiDoc::openapi()))
+        .fallback(error::not_found)
+        .method_not_allowed_fallback(error::method_not_allowed)
         .layer(middleware::from_fn_with_state(state.clone(), track))
         // The frames handler enforces its own, configurable limit with a JSON 413.
         .layer(axum::extract::DefaultBodyLimit::disable())

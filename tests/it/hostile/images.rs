@@ -1,48 +1,12 @@
-//! The hostile-input corpus (`tests/corpus/`, listed in `cases.json`): every body is sent
-//! to the real server over a real socket and must get exactly its expected status and
-//! `kind`; afterwards the server must still answer a good frame. The corpus is committed;
-//! `cargo test --test it hostile::generate_corpus -- --ignored` rebuilds it from the
-//! fixtures (deterministically), so a new case is added in `cases()` below.
-
-use std::path::{Path, PathBuf};
+//! The image half of the corpus: JPEG and PNG cut, corrupted, lying about their size,
+//! and valid but unusual (CMYK, YCCK, EXIF-oriented, progressive, grey).
 
 use mozjpeg::{ColorSpace, Compress, Marker};
-use reqwest::StatusCode;
-use serde::{Deserialize, Serialize};
 
+use super::Body;
 use crate::common;
 
-#[derive(Clone, Debug, Serialize, Deserialize)]
-struct Case {
-    name: String,
-    route: String,
-    content_type: String,
-    file: String,
-    status: u16,
-    kind: Option<String>,
-}
-
-fn corpus_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/corpus")
-}
-
-fn load() -> Vec<Case> {
-    let text = std::fs::read_to_string(corpus_dir().join("cases.json")).unwrap();
-    serde_json::from_str(&text).unwrap()
-}
-
-/// A case under construction: the body, and what the server must answer.
-struct Body {
-    name: &'static str,
-    ext: &'static str,
-    route: &'static str,
-    content_type: &'static str,
-    bytes: Vec<u8>,
-    status: u16,
-    kind: Option<&'static str>,
-}
-
-fn frame(
+pub(super) fn frame(
     name: &'static str,
     ext: &'static str,
     content_type: &'static str,
@@ -52,6 +16,7 @@ fn frame(
 ) -> Body {
     Body {
         name,
+        method: "POST",
         ext,
         route: "/v1/frames",
         content_type,
@@ -61,11 +26,11 @@ fn frame(
     }
 }
 
-fn cut(bytes: &[u8], percent: usize) -> Vec<u8> {
+pub(super) fn cut(bytes: &[u8], percent: usize) -> Vec<u8> {
     bytes[..bytes.len() * percent / 100].to_vec()
 }
 
-fn rgb_of_jpeg(jpg: &[u8]) -> (usize, usize, Vec<u8>) {
+pub(super) fn rgb_of_jpeg(jpg: &[u8]) -> (usize, usize, Vec<u8>) {
     let d = mozjpeg::Decompress::new_mem(jpg).unwrap();
     let (w, h) = (d.width(), d.height());
     let mut s = d.rgb().unwrap();
@@ -122,14 +87,14 @@ fn png_header_only(w: u32, h: u32, depth: u8, color: u8, idat: Option<&[u8]>) ->
     out
 }
 
-fn exif(orientation: u16) -> Vec<u8> {
+pub(super) fn exif(orientation: u16) -> Vec<u8> {
     let mut t = b"Exif\0\0II*\0\x08\0\0\0\x01\0\x12\x01\x03\0\x01\0\0\0".to_vec();
     t.extend_from_slice(&orientation.to_le_bytes());
     t.extend_from_slice(&[0; 6]);
     t
 }
 
-fn rotate_ccw(w: usize, h: usize, px: &[u8]) -> Vec<u8> {
+pub(super) fn rotate_ccw(w: usize, h: usize, px: &[u8]) -> Vec<u8> {
     // Stored so that "rotate 90° clockwise" (orientation 6) displays it upright.
     let mut out = vec![0u8; px.len()];
     for y in 0..w {
@@ -143,7 +108,7 @@ fn rotate_ccw(w: usize, h: usize, px: &[u8]) -> Vec<u8> {
 }
 
 /// Every case. Statuses are the contract, decided here, not read back from the server.
-fn cases() -> Vec<Body> {
+pub(super) fn cases() -> Vec<Body> {
     let jpg = common::fixture("astronaut.jpg");
     let png = common::fixture("astronaut_small_offcentre.png");
     let (w, h, px) = rgb_of_jpeg(&jpg);
@@ -490,162 +455,4 @@ fn cases() -> Vec<Body> {
         Some("unsupported_media_type"),
     ));
     v
-}
-
-#[test]
-#[ignore = "rewrites tests/corpus/ from the fixtures"]
-fn generate_corpus() {
-    let dir = corpus_dir();
-    std::fs::create_dir_all(&dir).unwrap();
-    let mut manifest = Vec::new();
-    for b in cases() {
-        let file = format!("{}.{}", b.name, b.ext);
-        std::fs::write(dir.join(&file), &b.bytes).unwrap();
-        manifest.push(Case {
-            name: b.name.to_string(),
-            route: b.route.to_string(),
-            content_type: b.content_type.to_string(),
-            file,
-            status: b.status,
-            kind: b.kind.map(str::to_string),
-        });
-    }
-    let text = serde_json::to_string_pretty(&manifest).unwrap();
-    std::fs::write(dir.join("cases.json"), text + "\n").unwrap();
-}
-
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn every_corpus_body_gets_its_status_and_the_server_still_serves() {
-    let server = common::serve(common::test_config(), true).await;
-    let client = reqwest::Client::new();
-    let cases = load();
-    assert!(cases.len() >= 40, "{} cases", cases.len());
-    let mut wrong = Vec::new();
-    for c in &cases {
-        let body = std::fs::read(corpus_dir().join(&c.file)).unwrap();
-        let mut req = client.post(server.url(&c.route)).body(body);
-        if !c.content_type.is_empty() {
-            req = req.header("content-type", &c.content_type);
-        }
-        let r = req.send().await.unwrap();
-        let status = r.status().as_u16();
-        let text = r.text().await.unwrap();
-        let kind = serde_json::from_str::<serde_json::Value>(&text)
-            .ok()
-            .and_then(|v| v["kind"].as_str().map(str::to_string));
-        if status != c.status || (c.kind.is_some() && kind != c.kind) {
-            wrong.push(format!(
-                "{}: want {} {:?}, got {status} {kind:?}: {}",
-                c.name,
-                c.status,
-                c.kind,
-                text.chars().take(200).collect::<String>()
-            ));
-        }
-    }
-    assert!(
-        wrong.is_empty(),
-        "{} of {}:\n{}",
-        wrong.len(),
-        cases.len(),
-        wrong.join("\n")
-    );
-    // Still serving: health, and a real frame with a person in it.
-    let health = client.get(server.url("/healthz")).send().await.unwrap();
-    assert_eq!(health.status(), StatusCode::OK);
-    let r = common::post_frame(
-        &client,
-        &server,
-        "image/jpeg",
-        common::fixture("astronaut.jpg"),
-    )
-    .await;
-    assert_eq!(r.status(), StatusCode::OK);
-    let v: serde_json::Value = r.json().await.unwrap();
-    assert_eq!(v["people"].as_array().unwrap().len(), 1, "{v}");
-}
-
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_rotated_and_tagged_frame_gives_the_upright_keypoints() {
-    // PNG is lossless, so the oriented pixels are exactly the upright ones and the
-    // keypoints must agree to the last digit.
-    let server = common::serve(common::test_config(), true).await;
-    let client = reqwest::Client::new();
-    let (w, h, px) = rgb_of_jpeg(&common::fixture("astronaut.jpg"));
-    let upright = png_rgb(w as u32, h as u32, &px, None);
-    let tagged = png_rgb(h as u32, w as u32, &rotate_ccw(w, h, &px), Some(6));
-    let untagged = png_rgb(h as u32, w as u32, &rotate_ccw(w, h, &px), None);
-    let mut answers = Vec::new();
-    for body in [upright, tagged, untagged] {
-        let r = common::post_frame(&client, &server, "image/png", body).await;
-        assert_eq!(r.status(), StatusCode::OK);
-        let v: serde_json::Value = r.json().await.unwrap();
-        answers.push(v);
-    }
-    let kp = |v: &serde_json::Value| v["people"][0]["keypoints"].clone();
-    assert_eq!(
-        (answers[1]["width"].clone(), answers[1]["height"].clone()),
-        (w.into(), h.into())
-    );
-    assert_eq!(kp(&answers[0]), kp(&answers[1]));
-    // Without the tag the same pixels are a sideways person: the tag is what made the
-    // difference.
-    assert_ne!(kp(&answers[0]), kp(&answers[2]));
-}
-
-fn png_rgb(w: u32, h: u32, px: &[u8], orientation: Option<u16>) -> Vec<u8> {
-    let mut out = Vec::new();
-    {
-        let mut e = png::Encoder::new(&mut out, w, h);
-        e.set_color(png::ColorType::Rgb);
-        e.set_depth(png::BitDepth::Eight);
-        let mut wr = e.write_header().unwrap();
-        if let Some(o) = orientation {
-            wr.write_chunk(png::chunk::ChunkType(*b"eXIf"), &exif(o)[6..])
-                .unwrap();
-        }
-        wr.write_image_data(px).unwrap();
-    }
-    out
-}
-
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_full_memory_budget_refuses_at_the_deadline_then_frees() {
-    let config = common::test_config();
-    let timeout = std::time::Duration::from_millis(config.server.request_timeout_ms);
-    let server = common::serve(config, true).await;
-    let client = reqwest::Client::new();
-    let budget = server.engine.budget();
-    // Everything reserved, as if large frames were decoding.
-    let held = budget.try_reserve(budget.total()).unwrap();
-    let started = std::time::Instant::now();
-    let r = common::post_frame(
-        &client,
-        &server,
-        "image/jpeg",
-        common::fixture("astronaut.jpg"),
-    )
-    .await;
-    assert_eq!(r.status(), StatusCode::SERVICE_UNAVAILABLE);
-    assert_eq!(r.headers()["retry-after"], "1");
-    let v: serde_json::Value = r.json().await.unwrap();
-    assert_eq!(v["kind"], "memory_budget", "{v}");
-    // It waited for memory until its deadline, not forever and not zero.
-    assert!(started.elapsed() >= timeout);
-    let m = common::metrics_text(&client, &server).await;
-    assert!(
-        m.contains("posebridge_rejections_total{reason=\"memory_budget\"} 1"),
-        "{m}"
-    );
-    drop(held);
-    let r = common::post_frame(
-        &client,
-        &server,
-        "image/jpeg",
-        common::fixture("astronaut.jpg"),
-    )
-    .await;
-    assert_eq!(r.status(), StatusCode::OK);
-    // Every reservation was returned with its response.
-    assert_eq!(budget.available(), budget.total());
 }
