@@ -117,9 +117,15 @@ impl Engine {
     ) -> Result<(RgbImage, Reservation), EngineError> {
         let started = Instant::now();
         let header = probe(&bytes, format, self.config.pose.max_pixels)?;
-        let late = |started: Instant| EngineError::DeadlineExceeded {
-            model: "decode".to_string(),
-            waited_ms: started.elapsed().as_secs_f64() * 1e3,
+        let late = |started: Instant| {
+            self.metrics
+                .rejections
+                .with_label_values(&["deadline"])
+                .inc();
+            EngineError::DeadlineExceeded {
+                model: "decode".to_string(),
+                waited_ms: started.elapsed().as_secs_f64() * 1e3,
+            }
         };
         if Instant::now() >= deadline {
             return Err(late(started));

@@ -45,7 +45,10 @@ fn parse_value<T: serde::de::DeserializeOwned>(
     serde_path_to_error::deserialize(de).map_err(|e| {
         let field = e.path().to_string();
         let inner = e.into_inner();
-        if inner.is_syntax() || inner.is_eof() {
+        // A number past f64's range is valid JSON that no field can hold: a bad value
+        // (422, with its field), not bad syntax.
+        let out_of_range = inner.to_string().starts_with("number out of range");
+        if (inner.is_syntax() || inner.is_eof()) && !out_of_range {
             ApiError::MalformedJson {
                 message: inner.to_string(),
             }
