@@ -196,3 +196,20 @@ fn garbage_and_wrong_formats_are_undecodable() {
         assert!(matches!(r, Err(DecodeError::Undecodable { .. })), "{r:?}");
     }
 }
+
+#[test]
+fn a_png_header_of_4g_by_4g_is_refused_not_overflowed() {
+    // Found by tests/it/fuzz_decode.rs: the peak estimate multiplied past u64.
+    let mut png = b"\x89PNG\r\n\x1a\n\0\0\0\x0dIHDR".to_vec();
+    png.extend_from_slice(&[0xFF; 8]);
+    png.extend_from_slice(&[16, 6, 0, 0, 0, 0, 0, 0, 0]);
+    png.extend_from_slice(b"\0\0\0\0IDAT");
+    assert!(matches!(
+        probe(&png, FrameFormat::Png, u64::MAX),
+        Ok(h) if h.peak_bytes == u64::MAX
+    ));
+    assert!(matches!(
+        probe(&png, FrameFormat::Png, 16_000_000),
+        Err(DecodeError::TooManyPixels { .. })
+    ));
+}

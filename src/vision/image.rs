@@ -165,7 +165,7 @@ pub fn probe(
         u64::from(header.width) * u64::from(header.height) * 3
     };
     Ok(FrameHeader {
-        peak_bytes: header.peak_bytes + rotated,
+        peak_bytes: header.peak_bytes.saturating_add(rotated),
         ..header
     })
 }

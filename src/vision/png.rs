@@ -25,6 +25,7 @@ fn truncated(message: impl Into<String>) -> DecodeError {
 /// use posebridge::vision::png::probe;
 /// let mut png = b"\x89PNG\r\n\x1a\n\0\0\0\x0dIHDR".to_vec();
 /// png.extend_from_slice(&[0, 0, 0, 4, 0, 0, 0, 2, 16, 6, 0, 0, 0, 0, 0, 0, 0]);
+/// png.extend_from_slice(b"\0\0\0\0IDAT"); // the image data starts: the header is read
 /// let h = probe(&png).unwrap();
 /// // 4x2 RGBA at 16 bits decodes to 8-bit RGBA: 4 bytes a pixel at the peak.
 /// assert_eq!((h.width, h.height, h.peak_bytes), (4, 2, 4 * 2 * 4 + 2 * 65));
@@ -86,14 +87,18 @@ pub fn probe(bytes: &[u8]) -> Result<FrameHeader, DecodeError> {
         2 => 3,
         _ => 4,
     };
-    let pixels = u64::from(width) * u64::from(height);
+    // Saturating: a header may claim 2^32-1 on each side (found by fuzzing); the pixel
+    // limit refuses such a frame right after, but the estimate must not wrap first.
+    let pixels = u64::from(width).saturating_mul(u64::from(height));
     // The decoder's two raw rows (current and previous, for the filters).
     let row = (u64::from(width) * samples * u64::from(bit_depth.max(1))).div_ceil(8) + 1;
     Ok(FrameHeader {
         format: FrameFormat::Png,
         width,
         height,
-        peak_bytes: pixels * expanded.max(3) + 2 * row,
+        peak_bytes: pixels
+            .saturating_mul(expanded.max(3))
+            .saturating_add(2 * row),
         orientation,
     })
 }
