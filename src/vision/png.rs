@@ -28,7 +28,8 @@ fn truncated(message: impl Into<String>) -> DecodeError {
 /// png.extend_from_slice(b"\0\0\0\0IDAT"); // the image data starts: the header is read
 /// let h = probe(&png).unwrap();
 /// // 4x2 RGBA at 16 bits decodes to 8-bit RGBA: 4 bytes a pixel at the peak.
-/// assert_eq!((h.width, h.height, h.peak_bytes), (4, 2, 4 * 2 * 4 + 2 * 65));
+/// // Plus two raw rows for the filters: 4 pixels x 8 bytes + the filter byte.
+/// assert_eq!((h.width, h.height, h.peak_bytes), (4, 2, 4 * 2 * 4 + 2 * 33));
 /// assert!(probe(&png[..20]).is_err());
 /// ```
 pub fn probe(bytes: &[u8]) -> Result<FrameHeader, DecodeError> {
