@@ -7,6 +7,7 @@ use crate::pose::pipeline::PoseError;
 use crate::request::InvalidInput;
 use crate::robot::model::RobotError;
 use crate::runtime::RuntimeError;
+use crate::vision::budget::BudgetError;
 use crate::vision::image::DecodeError;
 
 /// Why a request could not be served, or the engine could not be loaded.
@@ -34,6 +35,9 @@ pub enum EngineError {
     /// A robot or robot-hand description in `robots/` is invalid (start-up only).
     #[error("robots: {0}")]
     Robots(#[from] RobotError),
+    /// The frame's decoded bytes did not fit the memory budget in time.
+    #[error(transparent)]
+    Budget(#[from] BudgetError),
 }
 
 impl From<PoseError> for EngineError {
@@ -76,9 +80,9 @@ impl EngineError {
     /// A stable, machine-readable name for the error, sent as `kind`.
     pub fn kind(&self) -> &'static str {
         match self {
-            EngineError::Decode(DecodeError::TooManyPixels { .. }) => "too_many_pixels",
-            EngineError::Decode(DecodeError::Empty { .. }) => "empty_image",
-            EngineError::Decode(DecodeError::Undecodable { .. }) => "undecodable",
+            EngineError::Decode(d) => d.kind(),
+            EngineError::Budget(BudgetError::Exhausted { .. }) => "memory_budget",
+            EngineError::Budget(BudgetError::TooLarge { .. }) => "frame_too_large",
             EngineError::Overloaded { .. } | EngineError::InFlightFull { .. } => "overloaded",
             EngineError::DeadlineExceeded { .. } => "deadline",
             EngineError::InvalidInput(_) => "invalid_input",

@@ -16,7 +16,8 @@ use crate::pose::topology::LANDMARK_NAMES;
 use crate::request::{CommandSpec, InvalidInput};
 use crate::robot::registry::Robot;
 use crate::robot::retarget::{hold_all, resume, Command};
-use crate::vision::image::{check_size, decode, DecodeError, FrameFormat, RgbImage};
+use crate::vision::budget::Reservation;
+use crate::vision::image::{check_size, decode_probed, probe, DecodeError, FrameFormat, RgbImage};
 use crate::vision::rect::NormRect;
 
 /// An image keypoint: x, y in pixels; z on the scale of x (MediaPipe's z × image width),
@@ -93,26 +94,59 @@ struct Checked<'a> {
 
 impl Engine {
     /// Decodes an encoded (JPEG/PNG, by signature) frame off the async threads, within the
-    /// pixel limit.
+    /// pixel limit and the memory budget (held for the decode only).
     pub async fn decode_frame(&self, bytes: bytes::Bytes) -> Result<RgbImage, EngineError> {
         let format = FrameFormat::sniff(&bytes).ok_or(DecodeError::Undecodable {
             format: "image",
             message: "neither a JPEG nor a PNG signature".to_string(),
         })?;
-        self.decode(bytes, format).await
+        let deadline = Instant::now() + self.config.request_timeout();
+        Ok(self.decode(bytes, format, deadline).await?.0)
     }
 
-    /// The one place frames are decoded: on tokio's blocking pool, within `max_pixels`.
+    /// The one place frames are decoded. Reads the header, reserves the decode's peak
+    /// bytes against the memory budget (waiting behind earlier frames until `deadline`),
+    /// decodes on tokio's blocking pool, and checks the deadline again, so a frame that
+    /// waited for memory is not run late. The caller holds the reservation while the
+    /// image lives.
     async fn decode(
         &self,
         bytes: bytes::Bytes,
         format: FrameFormat,
-    ) -> Result<RgbImage, EngineError> {
-        let max_pixels = self.config.pose.max_pixels;
-        tokio::task::spawn_blocking(move || decode(&bytes, format, max_pixels))
+        deadline: Instant,
+    ) -> Result<(RgbImage, Reservation), EngineError> {
+        let started = Instant::now();
+        let header = probe(&bytes, format, self.config.pose.max_pixels)?;
+        let late = |started: Instant| {
+            self.metrics
+                .rejections
+                .with_label_values(&["deadline"])
+                .inc();
+            EngineError::DeadlineExceeded {
+                model: "decode".to_string(),
+                waited_ms: started.elapsed().as_secs_f64() * 1e3,
+            }
+        };
+        if Instant::now() >= deadline {
+            return Err(late(started));
+        }
+        let held = self
+            .budget
+            .reserve(header.peak_bytes, deadline)
             .await
-            .map_err(|e| EngineError::internal(format!("decode task failed: {e}")))?
-            .map_err(EngineError::from)
+            .inspect_err(|_| {
+                self.metrics
+                    .rejections
+                    .with_label_values(&["memory_budget"])
+                    .inc();
+            })?;
+        let image = tokio::task::spawn_blocking(move || decode_probed(&bytes, &header))
+            .await
+            .map_err(|e| EngineError::internal(format!("decode task failed: {e}")))??;
+        if Instant::now() >= deadline {
+            return Err(late(started));
+        }
+        Ok((image, held))
     }
 
     /// Checks a raw RGB frame against its declared size and the pixel limit.
@@ -155,6 +189,9 @@ impl Engine {
         };
         let robot = self.robot(spec.robot)?;
         let previous_joints = spec.validate()?;
+        // The previous state is checked before any decoding, by the rule the governor
+        // resumes with.
+        resume(robot, spec.previous).map_err(|e| InvalidInput::new(e.field(), e.to_string()))?;
         Ok(Checked {
             command: Some((robot, spec)),
             previous_joints,
@@ -172,7 +209,9 @@ impl Engine {
     ) -> Result<FrameAnalysis, EngineError> {
         let started = Instant::now();
         let checked = self.check(options)?;
-        let image = self.decode(bytes, format).await?;
+        let deadline = started + self.config.request_timeout();
+        // The decoded bytes stay reserved until the analysis is done with the image.
+        let (image, _held) = self.decode(bytes, format, deadline).await?;
         self.analyze(admission, image, started, options, checked)
             .await
     }

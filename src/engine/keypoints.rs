@@ -133,6 +133,11 @@ impl Engine {
             .as_deref()
             .map(|name| self.robot(name))
             .transpose()?;
+        if let Some(r) = robot {
+            // Refused before the fill, by the rule the governor resumes with.
+            resume(r, request.previous.as_ref())
+                .map_err(|e| InvalidInput::new(e.field(), e.to_string()))?;
+        }
         let joints = self
             .fill_frame(
                 &valid.frame,

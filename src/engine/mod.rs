@@ -35,6 +35,7 @@ use crate::robot::registry::{Robot, RobotRegistry};
 use crate::robot::retarget::Command;
 use crate::runtime::backend::Runtime;
 use crate::runtime::manifest::Manifest;
+use crate::vision::budget::MemoryBudget;
 use crate::vision::image::RgbImage;
 
 /// A frame's place in the pipeline, held until its result is ready.
@@ -45,6 +46,8 @@ pub struct Admission {
 /// The loaded service core.
 pub struct Engine {
     admission: Arc<tokio::sync::Semaphore>,
+    /// Decoded bytes, process-wide (`memory` config).
+    budget: MemoryBudget,
     config: Config,
     pose: PosePipeline,
     hands: HandPipeline,
@@ -95,6 +98,7 @@ impl Engine {
         );
         Ok(Self {
             admission: Arc::new(tokio::sync::Semaphore::new(config.server.max_in_flight)),
+            budget: MemoryBudget::new(config.memory.decode_budget_bytes()),
             config: config.clone(),
             pose,
             hands,
@@ -192,6 +196,11 @@ impl Engine {
     /// The configuration the engine runs with.
     pub fn config(&self) -> &Config {
         &self.config
+    }
+
+    /// The process-wide budget of decoded bytes.
+    pub fn budget(&self) -> &MemoryBudget {
+        &self.budget
     }
 
     /// The service's metrics.

@@ -6,6 +6,9 @@ use crate::ik::fill::{Joint, JointSource};
 use crate::pose::topology::LANDMARK_NAMES;
 use crate::robot::retarget::{PreviousCommand, RetargetMode};
 
+/// At most one entry per BlazePose landmark in `previous.keypoints`.
+pub const MAX_PREVIOUS_KEYPOINTS: usize = LANDMARK_NAMES.len();
+
 /// A robot command request, borrowed from whichever transport carried it.
 #[derive(Clone, Copy, Debug)]
 pub struct CommandSpec<'a> {
@@ -59,6 +62,15 @@ impl CommandSpec<'_> {
         let Some(keypoints) = &p.keypoints else {
             return Ok(None);
         };
+        if keypoints.len() > MAX_PREVIOUS_KEYPOINTS {
+            return Err(InvalidInput::new(
+                "previous.keypoints",
+                format!(
+                    "{} entries; at most {MAX_PREVIOUS_KEYPOINTS}, one per BlazePose landmark",
+                    keypoints.len()
+                ),
+            ));
+        }
         let mut joints = Vec::with_capacity(keypoints.len());
         for (i, k) in keypoints.iter().enumerate() {
             let at = |f: &str| format!("previous.keypoints[{i}].{f}");

@@ -5,11 +5,13 @@ mod batching;
 mod binary;
 #[allow(dead_code)]
 mod common;
+mod fuzz_decode;
 mod governor_props;
 mod grpc_python;
 mod grpc_teleop;
 mod grpc_teleop_robots;
 mod grpc_unary;
+mod hostile;
 mod http_api;
 mod http_hands;
 mod http_keypoints;

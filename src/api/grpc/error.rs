@@ -5,6 +5,7 @@
 use tonic::{Code, Status};
 
 use crate::engine::EngineError;
+use crate::vision::budget::BudgetError;
 use crate::vision::image::DecodeError;
 
 /// The code and field of each error.
@@ -12,7 +13,9 @@ pub fn code(e: &EngineError) -> (Code, Option<String>) {
     match e {
         EngineError::Decode(DecodeError::TooManyPixels { .. })
         | EngineError::Decode(DecodeError::Empty { .. })
-        | EngineError::Decode(DecodeError::Undecodable { .. }) => {
+        | EngineError::Decode(DecodeError::Undecodable { .. })
+        | EngineError::Decode(DecodeError::Truncated { .. })
+        | EngineError::Decode(DecodeError::Corrupt { .. }) => {
             (Code::InvalidArgument, Some("image".to_string()))
         }
         EngineError::InvalidInput(i) => (Code::InvalidArgument, Some(i.field.clone())),
@@ -24,6 +27,10 @@ pub fn code(e: &EngineError) -> (Code, Option<String>) {
         EngineError::NotReady => (Code::Unavailable, None),
         EngineError::Internal { .. } | EngineError::Runtime(_) | EngineError::Robots(_) => {
             (Code::Internal, None)
+        }
+        EngineError::Budget(BudgetError::Exhausted { .. }) => (Code::ResourceExhausted, None),
+        EngineError::Budget(BudgetError::TooLarge { .. }) => {
+            (Code::InvalidArgument, Some("image".to_string()))
         }
     }
 }
