@@ -443,15 +443,16 @@ fn joint_step(
         let m = 0.5 * (s_lo + s_hi);
         (m, m)
     };
-    // Within rounding of rest (the bisection's last bits): stop exactly, so that a held
-    // joint at rest stays bit-for-bit where it is (the jerk this takes is ~1e-12/Δt²).
-    let near_rest = v.abs() <= 1e-12 && a.abs() <= 1e-9;
+    // Within the bisection's last bits of rest: stop exactly (inside the box and the
+    // envelopes, so no limit is bent), so that a held joint at rest stays bit-for-bit
+    // where it is.
+    let near_rest = v.abs() <= 1e-9 && a.abs() <= 1e-6;
     let settled = match aim {
-        Aim::Target(g) => near_rest && (g - p).abs() <= 1e-12,
+        Aim::Target(g) => near_rest && (g - p).abs() <= 1e-9,
         Aim::Hold => near_rest,
     };
     let mut x = match aim {
-        _ if settled => within(-v / dt, lo, hi),
+        _ if settled => within(-v / dt, s_lo, s_hi),
         Aim::Target(g) => root_of(s_lo, s_hi, g, |x| {
             let (p2, v2) = next(x);
             rest_position(p2, v2, x, accel, jerk)
