@@ -126,7 +126,7 @@ fn run(robot: &Robot, mode: RetargetMode, frames: &[Frame]) -> Vec<(f64, Command
 
 /// The worst ratio of the sent stream to each limit (position past its limit counts as
 /// ratio > 1), by backward differences over the execution-time intervals:
-/// v_k = Δp/Δt_k, a_k = Δv/Δt_k, j_k = Δa/Δt_k. On e-stop and watchdog commands the
+/// v_k = Δp/Δt_k, a_k = Δv/Δt_k, j_k = Δa/Δt_k. On e-stop commands the
 /// acceleration is taken against the stop deceleration.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct Ratios {
@@ -160,7 +160,7 @@ fn ratios(robot: &Robot, start: &[f64], stream: &[(f64, Command)]) -> Ratios {
         for i in 0..n {
             let (lo, hi, vl, al, jl) = lim[i];
             // A stop may brake at the robot's stop deceleration.
-            let stopping = c.status.iter().any(|s| s == "estop" || s == "watchdog");
+            let stopping = c.status.iter().any(|s| s == "estop");
             let al = if stopping {
                 al.max(robot.stop_deceleration[i])
             } else {

@@ -69,7 +69,7 @@ pub struct RobotConfig {
     /// rad/s³ per joint; default 10 × `acceleration` (full acceleration in 0.1 s).
     #[serde(default)]
     pub jerk: Option<Vec<f64>>,
-    /// rad/s² per joint for e-stop and watchdog stops; one value for every joint, or one
+    /// rad/s² per joint for e-stops (the watchdog brakes within `acceleration`); one value for every joint, or one
     /// per joint; default `acceleration`.
     #[serde(default)]
     pub stop_deceleration: Option<PerJoint>,

@@ -30,7 +30,7 @@ pub struct JointLimits {
     pub acceleration: f64,
     /// |jerk| bound (rad/s³ or m/s³).
     pub jerk: f64,
-    /// |acceleration| bound while stopping for an e-stop or the watchdog.
+    /// |acceleration| bound while stopping for an e-stop.
     pub stop_deceleration: f64,
 }
 
@@ -54,7 +54,8 @@ impl Default for GovernorOptions {
     }
 }
 
-/// Why the robot is being stopped: both brake at each joint's `stop_deceleration`.
+/// Why the robot is being stopped: an e-stop brakes at each joint's `stop_deceleration`,
+/// the watchdog within the ordinary acceleration limit.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum StopKind {
     EStop,
@@ -263,23 +264,30 @@ impl Governor {
     }
 
     /// Jumps the commanded state to `measured` (reconnect, resume, engage: start from
-    /// where the robot is) and forgets the acceleration history, so the next command is
-    /// within one step of `measured`. Callers validate `measured` with [`check_state`].
+    /// where the robot is) and forgets the acceleration history of every joint it moved,
+    /// so the next command is within one step of `measured`. Callers validate `measured`
+    /// with [`check_state`].
     pub fn anchor(&mut self, measured: &JointState) {
         for (i, l) in self.limits.iter().enumerate() {
             let q = measured.positions.get(i).copied().unwrap_or(f64::NAN);
             let v = measured.velocities.get(i).copied().unwrap_or(0.0);
-            self.state.positions[i] = if q.is_finite() {
+            let q = if q.is_finite() {
                 within(q, l.lower, l.upper)
             } else {
                 (l.lower + l.upper) / 2.0
             };
-            self.state.velocities[i] = if v.is_finite() {
+            let v = if v.is_finite() {
                 within(v, -l.velocity, l.velocity)
             } else {
                 0.0
             };
-            self.accelerations[i] = 0.0;
+            // Anchoring where the command already is changes nothing the robot sees: the
+            // acceleration history stays, so the jerk limit still holds across it.
+            if q != self.state.positions[i] || v != self.state.velocities[i] {
+                self.accelerations[i] = 0.0;
+            }
+            self.state.positions[i] = q;
+            self.state.velocities[i] = v;
             self.frozen[i] = false;
         }
     }
@@ -334,12 +342,14 @@ impl Governor {
         self.advance(&aims, dt, false, interventions)
     }
 
-    /// Governs one step of stopping every joint at its `stop_deceleration` (`kind` says
-    /// why; both brake alike), `dt` seconds after the previous command.
+    /// Governs one step of stopping every joint, `dt` seconds after the previous command:
+    /// at its `stop_deceleration` for an e-stop, its acceleration limit for the watchdog.
     pub fn stop(&mut self, kind: StopKind, dt: f64) -> Governed {
-        let _ = kind;
         let n = self.limits.len();
-        self.advance(&vec![Aim::Hold; n], dt, true, vec![Vec::new(); n])
+        // The watchdog fires on every input gap past the hold timeout: it brakes within
+        // the ordinary limits, so a network hiccup is not a hard stop.
+        let hard = kind == StopKind::EStop;
+        self.advance(&vec![Aim::Hold; n], dt, hard, vec![Vec::new(); n])
     }
 
     fn advance(
