@@ -5,7 +5,7 @@ CARGO ?= cargo
 PYTHON ?= python3
 BIN := target/release/posebridge
 
-.PHONY: setup grpc-venv deploy-venv schemathesis-venv schemathesis openapi verify-deploy build run test lint bench bench-teleop bench-mediapipe models fixtures ik-data ik-train ik-eval clean
+.PHONY: setup grpc-venv deploy-venv schemathesis-venv schemathesis openapi verify-deploy build run test lint bench bench-teleop bench-mediapipe models fixtures ik-data ik-data2 ik-train ik-eval clean
 
 ## Install the ONNX Runtime shared library (from the PyPI onnxruntime wheel) into .local/.
 setup:
@@ -107,6 +107,12 @@ tools/.venv-train/.done: tools/requirements-train.txt
 ik-data: tools/.venv-train/.done
 	tools/.venv-train/bin/python tools/ik_data.py --out tests/fixtures/ik
 	mv tests/fixtures/ik/train.npz .local/ik_train.npz
+
+## The second, independently written generator (issue 17): hold-outs (committed), its own
+## training set (.local/, not committed) and its self-check.
+ik-data2: tools/.venv-train/.done
+	tools/.venv-train/bin/python tools/ik_gen2.py --out tests/fixtures/ik2 --self-check
+	tools/.venv-train/bin/python tools/ik_gen2.py --train 200000 --train-out .local/ik2_train.npz
 
 ## Retrain the elbow MLPs (seeded) into models/ and the manifest.
 ik-train: tools/.venv-train/.done
