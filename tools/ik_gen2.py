@@ -75,7 +75,10 @@ Outputs
 `--out DIR` writes DIR/holdout_single.json (400 one-frame "sequences", motion "single") and
 DIR/holdout_seq.json (60 sequences), each in the fixture's format, plus *.tags.json sidecars
 ({"sequences": [{"noise_sigma", "episodes": [{"model", "joints", "start", "end"}], "flip":
-[start, end] | null, "angles": first frame's [left, right] × [flex, abd, rot, elbow] deg}]}).
+[start, end] | null, "angles": first frame's [left, right] × [flex, abd, rot, elbow] deg}]});
+frames are [start, end) and episodes name the TRUE joint: inside a flip its report (and its low
+visibility) appears under the other side's label. The single set uses --seed, the sequence set
+--seed + 1.
 `--train N --train-out FILE.npz` writes N single-frame samples drawn like the single hold-out
 (`--train-kind seq`: N sequences of 90 frames):
   truth (N, 8, 3) float32, observed (N, 8, 3) float32, visibility (N, 8) float32,
@@ -134,27 +137,41 @@ MOTIONS = ["minjerk", "periodic", "wave", "circle"]
 
 # ----------------------------------------------------------------------------- body model
 
-def sample_subject(rng):
-    """One subject: dict of lengths (m), sex, and the fixed trunk posture angles (rad)."""
-    sex = "m" if rng.random() < 0.6 else "f"
-    mu, sd = STATURE[sex]
-    h = mu + sd * float(np.clip(rng.standard_normal(), -3, 3))
-    res = RES_CHOL @ rng.standard_normal(5)
-    ua, fa, sw, hw, th = h * RATIO[sex] * np.exp(res)
+def sample_subjects(rng, n):
+    """n subjects: dict of (n,) arrays of lengths (m), sex (True = male) and the trunk posture
+    angles (rad)."""
+    male = rng.random(n) < 0.6
+    mu = np.where(male, STATURE["m"][0], STATURE["f"][0])
+    sd = np.where(male, STATURE["m"][1], STATURE["f"][1])
+    h = mu + sd * np.clip(rng.standard_normal(n), -3, 3)
+    res = rng.standard_normal((n, 5)) @ RES_CHOL.T
+    ratio = np.where(male[:, None], RATIO["m"], RATIO["f"])
+    ua, fa, sw, hw, th = (h[:, None] * ratio * np.exp(res)).T
     return {
-        "sex": sex, "stature": h, "upper_arm": ua, "forearm": fa, "shoulder_width": sw,
-        "hip_width": hw, "torso": th, "shoulder_fwd": 0.01 + 0.015 * rng.standard_normal(),
-        "yaw": rng.uniform(-YAW, YAW) * D2R,
-        "lean": float(np.clip(rng.normal(4.0, 5.0), -8.0, 15.0)) * D2R,
-        "roll": float(np.clip(rng.normal(0.0, 3.0), -8.0, 8.0)) * D2R,
+        "male": male, "stature": h, "upper_arm": ua, "forearm": fa, "shoulder_width": sw,
+        "hip_width": hw, "torso": th, "shoulder_fwd": 0.01 + 0.015 * rng.standard_normal(n),
+        "yaw": rng.uniform(-YAW, YAW, n) * D2R,
+        "lean": np.clip(rng.normal(4.0, 5.0, n), -8.0, 15.0) * D2R,
+        "roll": np.clip(rng.normal(0.0, 3.0, n), -8.0, 8.0) * D2R,
     }
+
+
+def subset(subj, idx):
+    return {k: v[idx] for k, v in subj.items()}
+
+
+def col(v):
+    """(n,) → (n, 1) so that a per-subject value broadcasts over (n or T, 3); (1,) works for
+    every frame of one subject."""
+    return np.asarray(v, float).reshape(-1, 1)
 
 
 def trunk_frames(yaw, lean, roll):
     """Pelvis and trunk bases as rows (lat, down, fwd) in (left, down, forward) coordinates.
 
-    yaw, lean, roll: arrays (T,). Returns pelvis (T,3,3) and trunk (T,3,3)."""
+    yaw: (T,); lean, roll: (T,) or (1,). Returns pelvis (T,3,3) and trunk (T,3,3)."""
     T = yaw.shape[0]
+    lean, roll = np.broadcast_to(lean, (T,)), np.broadcast_to(roll, (T,))
     lat = np.stack([np.cos(yaw), np.zeros(T), np.sin(yaw)], -1)
     fwd = np.stack([-np.sin(yaw), np.zeros(T), np.cos(yaw)], -1)
     down = np.tile([0.0, 1.0, 0.0], (T, 1))
@@ -183,19 +200,20 @@ def arm_dirs(trunk, side, ang):
 
 
 def build(subj, yaw, ang_l, ang_r):
-    """Truth landmarks (T,8,3) in (left, down, forward) coordinates."""
+    """Truth landmarks (T,8,3) in (left, down, forward) coordinates: T frames of one subject
+    (subject arrays of shape (1,)) or T subjects of one frame each (arrays of shape (T,))."""
     T = yaw.shape[0]
-    pelvis, trunk = trunk_frames(yaw, np.full(T, subj["lean"]), np.full(T, subj["roll"]))
+    pelvis, trunk = trunk_frames(yaw, subj["lean"], subj["roll"])
     X = np.zeros((T, 8, 3))
-    X[:, LH] = 0.5 * subj["hip_width"] * pelvis[:, 0]
+    X[:, LH] = 0.5 * col(subj["hip_width"]) * pelvis[:, 0]
     X[:, RH] = -X[:, LH]
-    sc = -subj["torso"] * trunk[:, 1] + subj["shoulder_fwd"] * trunk[:, 2]
-    X[:, LS] = sc + 0.5 * subj["shoulder_width"] * trunk[:, 0]
-    X[:, RS] = sc - 0.5 * subj["shoulder_width"] * trunk[:, 0]
+    sc = -col(subj["torso"]) * trunk[:, 1] + col(subj["shoulder_fwd"]) * trunk[:, 2]
+    X[:, LS] = sc + 0.5 * col(subj["shoulder_width"]) * trunk[:, 0]
+    X[:, RS] = sc - 0.5 * col(subj["shoulder_width"]) * trunk[:, 0]
     for side, s, e, w, ang in ((1, LS, LE, LW, ang_l), (-1, RS, RE, RW, ang_r)):
         u, fo = arm_dirs(trunk, side, ang)
-        X[:, e] = X[:, s] + subj["upper_arm"] * u
-        X[:, w] = X[:, e] + subj["forearm"] * fo
+        X[:, e] = X[:, s] + col(subj["upper_arm"]) * u
+        X[:, w] = X[:, e] + col(subj["forearm"]) * fo
     return X, trunk
 
 
@@ -205,7 +223,7 @@ def pose_ok(subj, X, trunk):
     ok = np.ones(X.shape[0], bool)
     sc = 0.5 * (X[:, LS] + X[:, RS])
     for s, e, w in ((LS, LE, LW), (RS, RE, RW)):
-        u = (X[:, e] - X[:, s]) / subj["upper_arm"]
+        u = (X[:, e] - X[:, s]) / col(subj["upper_arm"])
         ok &= np.einsum("ti,ti->t", u, trunk[:, 2]) >= -0.5
         for j in (e, w):
             p = X[:, j] - sc
@@ -230,14 +248,19 @@ def sample_arm_angles(rng, n):
     return ang
 
 
-def valid_pose(rng, subj, yaw):
-    """A valid single pose for this subject: (X (1,8,3), trunk, ang_l, ang_r)."""
-    y = np.array([yaw])
-    while True:
-        al, ar = sample_arm_angles(rng, 1), sample_arm_angles(rng, 1)
-        X, trunk = build(subj, y, al, ar)
-        if pose_ok(subj, X, trunk)[0]:
-            return X, trunk, al, ar
+def valid_poses(rng, subj, yaw):
+    """One valid pose per subject (arrays (n,)) at yaw (n,), redrawing rejected poses:
+    (X (n,8,3), trunk (n,3,3), ang_l (n,4), ang_r (n,4))."""
+    n = yaw.shape[0]
+    al, ar = sample_arm_angles(rng, n), sample_arm_angles(rng, n)
+    X, trunk = build(subj, yaw, al, ar)
+    bad = np.flatnonzero(~pose_ok(subj, X, trunk))
+    while bad.size:
+        sb = subset(subj, bad)
+        al[bad], ar[bad] = sample_arm_angles(rng, bad.size), sample_arm_angles(rng, bad.size)
+        X[bad], trunk[bad] = build(sb, yaw[bad], al[bad], ar[bad])
+        bad = bad[~pose_ok(sb, X[bad], trunk[bad])]
+    return X, trunk, al, ar
 
 
 # ----------------------------------------------------------------------------- motions
@@ -272,10 +295,10 @@ def motion_angles(rng, kind, subj, T, yaw):
     for _ in range(2):
         if kind == "minjerk":
             k = int(rng.integers(2, 6))
-            vias = np.concatenate([valid_pose(rng, subj, yaw)[2] for _ in range(k)])
+            vias = valid_poses(rng, subset(subj, np.zeros(k, int)), np.full(k, yaw))[2]
             a = minjerk(rng, vias, T)
         elif kind == "periodic":
-            c = valid_pose(rng, subj, yaw)[2][0]
+            c = valid_poses(rng, subj, np.array([yaw]))[2][0]
             amp = rng.uniform([5, 5, 10, 10], [35, 30, 50, 45])
             fr = rng.uniform(0.3, 1.4, 4)
             ph = rng.uniform(0, 2 * np.pi, 4)
@@ -303,7 +326,7 @@ def motion_angles(rng, kind, subj, T, yaw):
 
 def sample_sequence(rng, T=None):
     """One subject performing one motion: (subj, motion, truth (T,8,3), trunk, ang (T,2,4))."""
-    subj = sample_subject(rng)
+    subj = sample_subjects(rng, 1)
     if T is None:
         T = int(rng.integers(2 * FPS, 4 * FPS + 1))
     kind = MOTIONS[int(rng.integers(len(MOTIONS)))]
@@ -311,8 +334,8 @@ def sample_sequence(rng, T=None):
     while True:
         swing = rng.uniform(0, 10) * D2R * np.sin(2 * np.pi * rng.uniform(0.05, 0.3) * t
                                                    + rng.uniform(0, 2 * np.pi))
-        yaw = np.clip(subj["yaw"] + swing, -YAW * D2R, YAW * D2R)
-        al, ar = motion_angles(rng, kind, subj, T, subj["yaw"])
+        yaw = np.clip(subj["yaw"][0] + swing, -YAW * D2R, YAW * D2R)
+        al, ar = motion_angles(rng, kind, subj, T, subj["yaw"][0])
         X, trunk = build(subj, yaw, al, ar)
         if pose_ok(subj, X, trunk).all():
             return subj, kind, X, trunk, np.stack([al, ar], 1)
@@ -393,40 +416,44 @@ def observe_sequence(rng, X, trunk):
     return obs, vis, {"noise_sigma": round(sigma, 4), "episodes": episodes, "flip": flip}
 
 
-def observe_single(rng, X, trunk):
-    """Observed landmarks, visibility and tags for one single frame (1,8,3)."""
-    sigma = rng.uniform(0.003, 0.012)
-    obs = X + sigma * rng.standard_normal(X.shape)
-    vis = vis_visible(rng, (1, 8))
-    u = rng.random()
-    sides = [0] if u < 0.45 else ([1] if u < 0.9 else [0, 1])
-    episodes = []
-    for side in sides:
-        joints = [(LE, RE)[side]] + ([(LW, RW)[side]] if rng.random() < P_WRIST_SINGLE else [])
-        model = pick(rng, SINGLE_OCC_P)
-        for j in joints:
-            if model == "noise15":
-                obs[0, j] = X[0, j] + 0.15 * rng.standard_normal(3)
-            else:
-                d = outward(X, trunk, j)[0]
-                obs[0, j] = X[0, j] + rng.uniform(0.1, 0.3) * d + 0.02 * rng.standard_normal(3)
-            vis[0, j] = vis_occluded(rng, 1)[0]
-        episodes.append({"model": model, "joints": [JOINTS[j] for j in joints],
-                         "start": 0, "end": 1})
-    flip = None
-    if rng.random() < P_FLIP_SINGLE:
-        pairs = [(LE, RE), (LW, RW)] + ([(LS, RS)] if rng.random() < 0.5 else [])
-        for a, b in pairs:
-            obs[0, a], obs[0, b] = obs[0, b].copy(), obs[0, a].copy()
-            vis[0, a], vis[0, b] = vis[0, b], vis[0, a]
-        flip = [0, 1]
-    return obs, vis, {"noise_sigma": round(sigma, 4), "episodes": episodes, "flip": flip}
+def observe_singles(rng, X, trunk):
+    """Observed landmarks, visibility and per-case tags for n single frames X (n,8,3)."""
+    n = X.shape[0]
+    sigma = rng.uniform(0.003, 0.012, n)
+    obs = X + sigma[:, None, None] * rng.standard_normal(X.shape)
+    vis = vis_visible(rng, (n, 8))
+    u = rng.random(n)
+    occ_side = np.stack([(u < 0.45) | (u >= 0.9), u >= 0.45], 1)  # left 45 %, right 45 %, both
+    wrist = occ_side & (rng.random((n, 2)) < P_WRIST_SINGLE)
+    noise15 = rng.random((n, 2)) < SINGLE_OCC_P["noise15"]  # else drift
+    for side, (e, w) in enumerate(((LE, LW), (RE, RW))):
+        for j, m in ((e, occ_side[:, side]), (w, wrist[:, side])):
+            d = outward(X, trunk, j)
+            drift = (X[:, j] + rng.uniform(0.1, 0.3, (n, 1)) * d
+                     + 0.02 * rng.standard_normal((n, 3)))
+            noisy = X[:, j] + 0.15 * rng.standard_normal((n, 3))
+            obs[m, j] = np.where(noise15[m, side][:, None], noisy[m], drift[m])
+            vis[m, j] = vis_occluded(rng, int(m.sum()))
+    flip = rng.random(n) < P_FLIP_SINGLE
+    with_sh = flip & (rng.random(n) < 0.5)
+    for a, b, m in ((LE, RE, flip), (LW, RW, flip), (LS, RS, with_sh)):
+        obs[m, a], obs[m, b] = obs[m, b], obs[m, a].copy()
+        vis[m, a], vis[m, b] = vis[m, b], vis[m, a].copy()
+    tags = []
+    for i in range(n):
+        eps = [{"model": "noise15" if noise15[i, sd] else "drift",
+                "joints": [JOINTS[e]] + ([JOINTS[w]] if wrist[i, sd] else []), "start": 0,
+                "end": 1} for sd, (e, w) in enumerate(((LE, LW), (RE, RW))) if occ_side[i, sd]]
+        tags.append({"noise_sigma": round(float(sigma[i]), 4), "episodes": eps,
+                     "flip": [0, 1] if flip[i] else None})
+    return obs, vis, tags
 
 
-def single_case(rng):
-    subj = sample_subject(rng)
-    X, trunk, al, ar = valid_pose(rng, subj, subj["yaw"])
-    obs, vis, tags = observe_single(rng, X, trunk)
+def single_cases(rng, n):
+    """n single-frame cases, one subject each: (subj, X, obs, vis, tags, angles (n,2,4))."""
+    subj = sample_subjects(rng, n)
+    X, trunk, al, ar = valid_poses(rng, subj, subj["yaw"])
+    obs, vis, tags = observe_singles(rng, X, trunk)
     return subj, X, obs, vis, tags, np.stack([al, ar], 1)
 
 
@@ -442,19 +469,19 @@ def r4(a):
     return np.round(a, 4).tolist()
 
 
-def bones(subj):
-    return {k: round(float(subj[k]), 4) for k in ("upper_arm", "forearm", "shoulder_width")}
+def bones(subj, i=0):
+    return {k: round(float(subj[k][i]), 4) for k in ("upper_arm", "forearm", "shoulder_width")}
 
 
 def holdout_single(seed, n, fz):
     rng = np.random.default_rng(seed)
-    seqs, tags = [], []
-    for _ in range(n):
-        subj, X, obs, vis, tg, ang = single_case(rng)
-        seqs.append({"motion": "single", "bones": bones(subj), "truth": r4(zsign(X, fz)),
-                     "observed": r4(zsign(obs, fz)), "visibility": r4(vis)})
-        tg["angles"] = np.round(ang[0], 1).tolist()
-        tags.append(tg)
+    subj, X, obs, vis, tags, ang = single_cases(rng, n)
+    seqs = []
+    for i, tg in enumerate(tags):
+        one = slice(i, i + 1)
+        seqs.append({"motion": "single", "bones": bones(subj, i), "truth": r4(zsign(X[one], fz)),
+                     "observed": r4(zsign(obs[one], fz)), "visibility": r4(vis[one])})
+        tg["angles"] = np.round(ang[i], 1).tolist()
     return seqs, tags
 
 
@@ -495,7 +522,8 @@ def occluded_mask(tags, T):
     return m
 
 
-def train_set(seed, n, kind, fz):
+def train_set(seed, n, kind, fz, chunk=20000):
+    """The training arrays described in the module docstring."""
     rng = np.random.default_rng(seed)
     T = 90
     shp = (n,) if kind == "single" else (n, T)
@@ -506,17 +534,23 @@ def train_set(seed, n, kind, fz):
     angles = np.zeros(shp + (2, 4), np.float32)
     bn = np.zeros((n, 3), np.float32)
     flipped = np.zeros(n, bool)
-    for i in range(n):
-        if kind == "single":
-            subj, X, obs, v, tg, ang = single_case(rng)
-            X, obs, v, ang, m = X[0], obs[0], v[0], ang[0], occluded_mask(tg, 1)[0]
-        else:
+    keys = ("upper_arm", "forearm", "shoulder_width")
+    if kind == "single":
+        for i0 in range(0, n, chunk):
+            sl = slice(i0, min(n, i0 + chunk))
+            subj, X, obs, v, tags, ang = single_cases(rng, sl.stop - i0)
+            truth[sl], observed[sl], vis[sl], angles[sl] = zsign(X, fz), zsign(obs, fz), v, ang
+            occ[sl] = np.stack([occluded_mask(tg, 1)[0] for tg in tags])
+            bn[sl] = np.stack([subj[k] for k in keys], 1)
+            flipped[sl] = [tg["flip"] is not None for tg in tags]
+    else:
+        for i in range(n):
             subj, _, X, trunk, ang = sample_sequence(rng, T)
             obs, v, tg = observe_sequence(rng, X, trunk)
-            m = occluded_mask(tg, T)
-        truth[i], observed[i], vis[i], occ[i], angles[i] = zsign(X, fz), zsign(obs, fz), v, m, ang
-        bn[i] = [subj["upper_arm"], subj["forearm"], subj["shoulder_width"]]
-        flipped[i] = tg["flip"] is not None
+            truth[i], observed[i], vis[i], angles[i] = zsign(X, fz), zsign(obs, fz), v, ang
+            occ[i] = occluded_mask(tg, T)
+            bn[i] = [subj[k][0] for k in keys]
+            flipped[i] = tg["flip"] is not None
     return {"truth": truth, "observed": observed, "visibility": vis, "bones": bn,
             "angles": angles, "occluded": occ, "flipped": flipped}
 

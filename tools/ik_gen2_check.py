@@ -103,8 +103,7 @@ def check_file(rep, g, path, n, single):
 def check_proportions(rep, g, seed):
     rng = np.random.default_rng(seed + 77)
     sides, models, wrist, flips = [], [], [], 0
-    for _ in range(N_PROP_SINGLE):
-        _, _, _, _, tg, _ = g.single_case(rng)
+    for tg in g.single_cases(rng, N_PROP_SINGLE)[4]:
         j = [ep["joints"][0] for ep in tg["episodes"]]
         sides.append("both" if len(j) == 2 else j[0])
         models += [ep["model"] for ep in tg["episodes"]]
@@ -165,11 +164,11 @@ def run_checks(g, seed, fz, out):
             g.write_holdouts(out, seed, fz)
         check_file(rep, g, os.path.join(out, "holdout_single.json"), 400, True)
         check_file(rep, g, os.path.join(out, "holdout_seq.json"), 60, False)
-        a, b = g.holdout_single(seed, 5, fz), g.holdout_single(seed, 5, fz)
-        c = g.holdout_single(seed + 7, 5, fz)
+        a, b = g.holdout_single(seed, 400, fz), g.holdout_single(seed, 400, fz)
+        c = g.holdout_single(seed + 7, 400, fz)
         rep.check(a == b and a != c, "deterministic for a seed, different across seeds")
-        same = json.load(open(os.path.join(out, "holdout_single.json")))["sequences"][:5]
-        rep.check(same == a[0], "the files are what this seed generates")
+        on_disk = json.load(open(os.path.join(out, "holdout_single.json")))["sequences"]
+        rep.check(on_disk == a[0], "holdout_single.json is what this seed generates")
     check_proportions(rep, g, seed)
     t = g.train_set(seed + 1000, 50, "single", fz)
     rep.check(t["truth"].shape == (50, 8, 3) and t["bones"].shape == (50, 3)
