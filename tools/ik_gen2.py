@@ -12,11 +12,14 @@ Metres, origin at the hip centre, x toward the person's left (left joints have x
 "reach" wrists are up to +0.6 m in z from the shoulder). Note: MediaPipe documents the opposite
 z sign for a person facing the camera (smaller z = closer to the camera); `--forward-z -1`
 writes that convention instead. The body is built from explicit anatomical direction vectors
-(lateral, down, forward), so the pose is anatomically valid in either convention.
+(lateral, down, forward), so the pose is anatomically valid in either convention. (x left,
+y down, z forward is a left-handed frame: real BlazePose output, z away from the camera, is
+right-handed, so the fixtures' convention deserves a check against real detections.)
 
 Body model (one subject per hold-out case / sequence / training sample)
 -----------------------------------------------------------------------
-ANSUR-II-like: sex mix 60 % male; stature N(1.756, 0.069) m men, N(1.629, 0.064) m women,
+ANSUR-II-like (approximate values recalled from ANSUR II summaries and segment-length/stature
+ratios, not copied from a table): sex mix 60 % male; stature N(1.756, 0.069) m men, N(1.629, 0.064) m women,
 truncated to ±3 SD. Joint-centre segment lengths are stature × a sex-specific ratio × exp(r),
 with r a correlated individual residual (SD 3–4.5 %; correlation 0.55 upper arm–forearm,
 0.3 arm–shoulder, 0.25 shoulder–hip, 0.2 torso with others):
