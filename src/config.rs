@@ -81,6 +81,9 @@ pub struct IkConfig {
     /// Joints below this visibility are filled (or held).
     pub threshold: f32,
     pub method: crate::ik::fill::FillMethod,
+    /// A filled elbow whose `expected_error_m` is above this (metres) is an uncertain
+    /// fill: the governor slows or holds the robot joints it drives.
+    pub max_expected_error_m: f32,
 }
 
 impl Default for IkConfig {
@@ -89,6 +92,7 @@ impl Default for IkConfig {
             threshold: 0.5,
             // The most accurate on both hold-outs, single frame and in streams (docs/ik.md).
             method: crate::ik::fill::FillMethod::Mlp,
+            max_expected_error_m: 0.1,
         }
     }
 }
@@ -400,6 +404,12 @@ impl Config {
             "ik.threshold",
             self.ik.threshold,
             "must be in [0, 1]",
+        )?;
+        check(
+            (0.01..=1.0).contains(&self.ik.max_expected_error_m),
+            "ik.max_expected_error_m",
+            self.ik.max_expected_error_m,
+            "must be in [0.01, 1] (metres)",
         )?;
         check(
             unit(p.min_detection_confidence),

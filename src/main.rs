@@ -3,6 +3,7 @@
 //! `bench-robot`, `ik-eval` and `hand-eval` (the measurements behind docs/).
 
 mod bench;
+mod ik_eval;
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -70,8 +71,9 @@ enum Command {
     },
     /// Score the occlusion-fill methods on the IK hold-out sets (docs/ik.md).
     IkEval {
-        /// Hold-out sets written by tools/ik_data.py.
-        #[arg(default_values = ["tests/fixtures/ik/holdout_subject.json", "tests/fixtures/ik/holdout_motion.json"])]
+        /// Directories of hold-out sets, one per generator (every `*.json` in each): one
+        /// table per directory.
+        #[arg(default_values = ["tests/fixtures/ik", "tests/fixtures/ik2"])]
         sets: Vec<PathBuf>,
         /// Visibility below which a joint counts as occluded.
         #[arg(long, default_value_t = 0.5)]
@@ -347,6 +349,7 @@ fn bench_robot(frames: usize, common: &CommonArgs) -> anyhow::Result<()> {
         source: JointSource::Detected,
         confidence: None,
         clamped: false,
+        expected_error_m: None,
     };
     println!("| robot | mode | µs per frame (retarget + governor) |");
     println!("|---|---|---|");
@@ -393,140 +396,6 @@ fn bench_robot(frames: usize, common: &CommonArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn ik_eval(sets: &[PathBuf], threshold: f32, common: &CommonArgs) -> anyhow::Result<()> {
-    use posebridge::ik::eval::{evaluate, Dataset};
-    use posebridge::runtime::{library, manifest::Manifest, session::Model};
-    let config = common.config()?;
-    let (_, env) = library::init(config.runtime.ort_library.as_deref(), config.global_pool())?;
-    let dir = config.models_dir();
-    let manifest = Manifest::load(&dir)?;
-    let options = posebridge::runtime::session::SessionOptions::default();
-    let mut thesis = Model::load(&env, &dir, &manifest, "ik_mlp_thesis", &["elbow"], &options)?;
-    let mut ours = Model::load(
-        &env,
-        &dir,
-        &manifest,
-        "ik_mlp_posebridge",
-        &["elbow"],
-        &options,
-    )?;
-    let mut seq = Model::load(
-        &env,
-        &dir,
-        &manifest,
-        "ik_mlp_posebridge_seq",
-        &["elbow"],
-        &options,
-    )?;
-    let mut reports = Vec::new();
-    for path in sets {
-        let data: Dataset = serde_json::from_slice(
-            &std::fs::read(path).with_context(|| format!("reading {}", path.display()))?,
-        )?;
-        let run =
-            |m: &mut Model, x: &[f32]| m.run(x).map(|mut o| o.remove(0).data).unwrap_or_default();
-        let report = evaluate(
-            &data,
-            threshold,
-            &mut |x| run(&mut thesis, x),
-            &mut |x| run(&mut ours, x),
-            &mut |x| run(&mut seq, x),
-        );
-        reports.push((
-            path.file_stem()
-                .unwrap_or_default()
-                .to_string_lossy()
-                .into_owned(),
-            serde_json::to_value(report)?,
-        ));
-    }
-    println!(
-        "| method | {} |",
-        reports
-            .iter()
-            .map(|(n, _)| format!("{n} mean / p95 mm (frames)"))
-            .collect::<Vec<_>>()
-            .join(" | ")
-    );
-    println!("|---|{}", "---|".repeat(reports.len()));
-    let first = reports[0].1.as_object().context("report")?.clone();
-    for key in first.keys() {
-        let cells: Vec<String> = reports
-            .iter()
-            .map(|(_, r)| {
-                let s = &r[key];
-                format!(
-                    "{:.1} / {:.1} ({})",
-                    s["mean_mm"].as_f64().unwrap_or(0.0),
-                    s["p95_mm"].as_f64().unwrap_or(0.0),
-                    s["frames"]
-                )
-            })
-            .collect();
-        println!("| {key} | {} |", cells.join(" | "));
-    }
-    ik_throughput(&mut thesis, &mut ours, &mut seq);
-    Ok(())
-}
-
-/// Frames per second of each fill method, in process, on one thread, side by side.
-fn ik_throughput(
-    thesis: &mut posebridge::runtime::session::Model,
-    ours: &mut posebridge::runtime::session::Model,
-    seq: &mut posebridge::runtime::session::Model,
-) {
-    use posebridge::ik::{bones::ArmBones, geometric::solve_elbow, Point};
-    use std::time::Instant;
-    let bones = ArmBones {
-        upper_arm: 0.31,
-        forearm: 0.26,
-    };
-    let n = 1_000_000;
-    let started = Instant::now();
-    let mut sink = 0.0f32;
-    for i in 0..n {
-        let t = i as f32 * 1e-6;
-        let w = Point::new(0.3 + t * 0.1, -0.2 + t * 0.05, -0.1);
-        if let Some(sol) = solve_elbow(
-            &Point::new(0.2, -0.5, 0.0),
-            &w,
-            &bones,
-            &Point::new(0.35, -0.3, t),
-        ) {
-            sink += sol.elbow.x;
-        }
-    }
-    let geometric = n as f64 / started.elapsed().as_secs_f64();
-    let batch = 4096;
-    let mut rate = |m: &mut posebridge::runtime::session::Model, width: usize| {
-        let input: Vec<f32> = (0..batch * width)
-            .map(|i| (i % 97) as f32 * 0.003)
-            .collect();
-        let _ = m.run(&input);
-        let started = Instant::now();
-        let rounds = 50;
-        for _ in 0..rounds {
-            if let Ok(out) = m.run(&input) {
-                sink += out[0].data[0];
-            }
-        }
-        (rounds * batch) as f64 / started.elapsed().as_secs_f64()
-    };
-    let (t, o, q) = (
-        rate(thesis, 6),
-        rate(ours, posebridge::ik::mlp::POSEBRIDGE_INPUTS),
-        rate(seq, posebridge::ik::mlp::SEQUENCE_INPUTS),
-    );
-    println!("\nthroughput, one thread (frames/s; MLPs batched {batch} rows a run)");
-    println!("| method | frames/s |");
-    println!("|---|---|");
-    println!("| geometric two-bone IK | {geometric:.0} |");
-    println!("| thesis replica MLP | {t:.0} |");
-    println!("| posebridge MLP | {o:.0} |");
-    println!("| posebridge sequence MLP | {q:.0} |");
-    std::hint::black_box(sink);
-}
-
 fn main() {
     let cli = Cli::parse();
     let runtime = match tokio::runtime::Builder::new_multi_thread()
@@ -548,7 +417,9 @@ fn main() {
                 sets,
                 threshold,
                 common,
-            } => ik_eval(&sets, threshold, &common),
+            } => common
+                .config()
+                .and_then(|config| ik_eval::run(&sets, threshold, &config)),
             Command::BenchRobot { frames, common } => bench_robot(frames, &common),
             Command::HandEval { hands, common } => hand_eval(hands, &common),
             Command::CheckConfig { common } => common.config().and_then(|c| {

@@ -36,7 +36,9 @@ Splits (all seeded):
   train           subjects with shoulder width between the 10th and 90th percentile,
                   motions reach, wave, point, plus range-of-motion sweeps drawn from
                   their own seed (seed + 1) after the hold-outs, so adding them left the
-                  committed hold-outs byte for byte unchanged;
+                  committed hold-outs byte for byte unchanged; plus (issue 17, seed + 2)
+                  broad sequences: every joint over its whole range, humeral rotation
+                  −90..90°, the body turned ±45° about the vertical;
   holdout_subject subjects outside that band (small and large bodies), same motions;
   holdout_motion  mid-band subjects, unseen motions lift and tool_use.
 
@@ -57,6 +59,8 @@ FPS = 30
 FRAMES = 90
 TRAIN_MOTIONS = ["reach", "wave", "point"]
 SWEEP = "range_of_motion"  # training only
+BROAD = "broad"  # training only: the whole range of every joint, the body turned about the vertical
+BROAD_YAW_DEG = 45.0
 HOLDOUT_MOTIONS = ["lift", "tool_use"]
 JOINTS = ["left_shoulder", "right_shoulder", "left_elbow", "right_elbow", "left_wrist", "right_wrist",
           "left_hip", "right_hip"]
@@ -132,6 +136,11 @@ def motion_angles(rng, motion: str, frames: int) -> np.ndarray:
         a[:, 0] += u(5, 15) * np.sin(2 * np.pi * f * t + 1.0)
     elif motion == SWEEP:
         a = keyframes(rng, [np.array([u(-40, 175), u(0, 170), u(-80, 65), u(0, 145)]) for _ in range(4)], frames)
+    elif motion == BROAD:
+        # Anything the joints allow, humeral rotation over its whole range included: the
+        # poses a new user may make that no scripted motion above contains.
+        a = keyframes(rng, [np.array([u(-60, 180), u(0, 180), u(-90, 90), u(0, 150)]) for _ in range(4)], frames)
+        return np.clip(a, [-60, 0, -90, 0], [180, 180, 90, 150])
     else:
         raise ValueError(motion)
     # Keep within the normal ranges of motion (extension as negative flexion).
@@ -182,6 +191,9 @@ def sequence(rng, subj: dict, motion: str) -> dict:
             truth[f, si], truth[f, ei], truth[f, wi] = s, e, w
         truth[f, 6] = [subj["hip_width"], 0, 0]
         truth[f, 7] = [-subj["hip_width"], 0, 0]
+    if motion == BROAD:
+        # A person turned away from the camera, the whole sequence (about the vertical y).
+        truth = truth @ rot_y(np.radians(rng.uniform(-BROAD_YAW_DEG, BROAD_YAW_DEG))).T
     observed = truth + rng.normal(0, 1, truth.shape) * np.array([0.008, 0.008, 0.020])
     outlier = rng.random(truth.shape[:2]) < 0.003
     observed[outlier] += rng.normal(0, 0.1, (outlier.sum(), 3))
@@ -233,6 +245,8 @@ def main() -> None:
     parser.add_argument("--train-sequences", type=int, default=4000)
     parser.add_argument("--holdout-sequences", type=int, default=60)
     parser.add_argument("--sweep-sequences", type=int, default=1333, help="range-of-motion sweeps added to train")
+    parser.add_argument("--broad-sequences", type=int, default=2000,
+                        help="broad sequences (every joint's whole range, turned bodies) added to train")
     parser.add_argument("--seed", type=int, default=4)
     args = parser.parse_args()
     rng = np.random.default_rng(args.seed)
@@ -249,6 +263,9 @@ def main() -> None:
         if name == "train":
             sweep_rng = np.random.default_rng(args.seed + 1)
             seqs += [sequence(sweep_rng, s, SWEEP) for s in subjects_in_band(sweep_rng, args.sweep_sequences, lo, hi)]
+            # Issue 17: from a third seed, after everything above, so nothing before changed.
+            broad_rng = np.random.default_rng(args.seed + 2)
+            seqs += [sequence(broad_rng, s, BROAD) for s in subjects_in_band(broad_rng, args.broad_sequences, lo, hi)]
             np.savez_compressed(args.out / "train.npz",
                                 truth=np.stack([s["truth"] for s in seqs]),
                                 observed=np.stack([s["observed"] for s in seqs]),

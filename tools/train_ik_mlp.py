@@ -69,14 +69,27 @@ def thesis_features(obs: np.ndarray, side: int) -> np.ndarray:
     return np.concatenate([obs[..., s, :], obs[..., w, :]], -1)
 
 
-def frame_features(obs: np.ndarray, vis: np.ndarray, side: int) -> np.ndarray:
-    """ik_mlp_posebridge's 17 inputs: wrist, other shoulder, own-side hip, other hip and the
+def frame_features(obs: np.ndarray, vis: np.ndarray, side: int, given: np.ndarray) -> np.ndarray:
+    """ik_mlp_posebridge's 20 inputs: wrist, other shoulder, own-side hip, other hip and the
     detected elbow, each relative to this shoulder, mirrored, over the shoulder width;
-    the elbow's visibility; the shoulder width in metres."""
+    the elbow's visibility; the shoulder width in metres; the client's bones (upper arm,
+    forearm) over the width and 1, or 0, 0, 0 when none were given (`given` [..., 3])."""
     _, e, w, other, hip, other_hip = ARM[side]
     sc = width(obs)
     parts = [relative(obs, j, side) / sc for j in (w, other, hip, other_hip, e)]
-    return np.concatenate(parts + [vis[..., e][..., None], sc], -1)
+    bones = np.concatenate([given[..., :2] / sc, given[..., 2:]], -1)
+    return np.concatenate(parts + [vis[..., e][..., None], sc, bones], -1)
+
+
+GIVEN_BONES_SHARE = 0.5  # of training rows whose client sent the true bones
+
+
+def given_bones(bones: np.ndarray, shape: tuple, rng) -> np.ndarray:
+    """[..., 3]: the true bones (1 % measurement noise) and a 1 for about half the rows,
+    zeros for the rest, so one network serves requests with and without `bones`."""
+    b = np.broadcast_to(bones, shape + (2,)) * (1 + rng.normal(0, 0.01, shape + (2,)))
+    flag = (rng.random(shape) < GIVEN_BONES_SHARE)[..., None]
+    return np.concatenate([b, np.ones(shape + (1,))], -1) * flag
 
 
 def sequence_features(frame: np.ndarray, sc: np.ndarray, last_elbow: np.ndarray, last_wrist: np.ndarray,
@@ -97,12 +110,24 @@ def target(truth: np.ndarray, obs: np.ndarray, side: int) -> np.ndarray:
     return (truth[..., e, :] - obs[..., s, :]) * mirror(side) / width(obs)
 
 
-def occlusion_drift(truth_x: np.ndarray, rng, magnitude=None) -> np.ndarray:
-    """tools/ik_data.py's occluded-detection error: a drift of 5–20 cm toward the body's
-    centre line plus 3 cm of noise per axis."""
+ISOTROPIC_SHARE = 0.5  # of corrupted detections that carry isotropic noise instead of a drift
+ISOTROPIC_SIGMA = (0.02, 0.3)  # metres, per axis
+
+
+def occlusion_drift(truth_x: np.ndarray, rng, magnitude=None, isotropic=None) -> np.ndarray:
+    """An occluded detection's error. Half are tools/ik_data.py's own (a drift of 5–20 cm
+    toward the body's centre line plus 3 cm of noise per axis); the other half noise of
+    an unknown scale (2–30 cm per axis) in no particular direction: a detector other than
+    the generator's, whose detection says more or less where the elbow is. The network
+    cannot tell the two apart and learns how much a detection is worth on average, down to
+    nothing (then the swivel is unknown and it falls back to what the geometry gives).
+    `magnitude` and `isotropic` fix the drift and the kind for a whole episode."""
     n = truth_x.shape
     m = rng.uniform(0.05, 0.2, n) if magnitude is None else magnitude
-    return -np.sign(truth_x)[..., None] * np.array([1.0, 0.0, 0.0]) * np.asarray(m)[..., None] + rng.normal(0, 0.03, n + (3,))
+    iso = rng.random(n) < ISOTROPIC_SHARE if isotropic is None else np.full(n, isotropic)
+    sigma = rng.uniform(*ISOTROPIC_SIGMA, n) if isotropic is None else np.full(n, rng.uniform(*ISOTROPIC_SIGMA))
+    drift = -np.sign(truth_x)[..., None] * np.array([1.0, 0.0, 0.0]) * np.asarray(m)[..., None] + rng.normal(0, 0.03, n + (3,))
+    return np.where(iso[..., None], rng.normal(0, 1, n + (3,)) * sigma[..., None], drift)
 
 
 def occlude(obs: np.ndarray, vis: np.ndarray, truth: np.ndarray, rng) -> tuple[np.ndarray, np.ndarray]:
@@ -111,7 +136,7 @@ def occlude(obs: np.ndarray, vis: np.ndarray, truth: np.ndarray, rng) -> tuple[n
     obs, vis = obs.copy(), vis.copy()
     for joint in (LE, RE):
         obs[..., joint, :] += occlusion_drift(truth[..., joint, 0], rng)
-        vis[..., joint] = rng.uniform(0.05, 0.4, obs.shape[:-2])
+        vis[..., joint] = rng.uniform(0.0, 0.45, obs.shape[:-2])
     return obs, vis
 
 
@@ -127,7 +152,7 @@ def calibrated_bones(obs: np.ndarray, vis: np.ndarray, side: int, upto: int) -> 
                      np.median(np.linalg.norm(obs[idx, w] - obs[idx, e], axis=-1))])
 
 
-def sequence_dataset(obs, truth, vis, rng) -> tuple[np.ndarray, np.ndarray]:
+def sequence_dataset(obs, truth, vis, bones_true, rng) -> tuple[np.ndarray, np.ndarray]:
     """Occlusion episodes cut into the training sequences where the elbow was visible: each
     has one drift throughout (as the generator's do), starts after a confident frame, and
     lasts 9–45 frames. Every frame of it is a sample with that history."""
@@ -148,13 +173,15 @@ def sequence_dataset(obs, truth, vis, rng) -> tuple[np.ndarray, np.ndarray]:
                 span = np.arange(start, start + length)
                 usable = (vis[n, span, s] >= 0.5) & (vis[n, span, w] >= 0.5) & (vis[n, span, e] >= 0.5)
                 o, v = obs[n, span].copy(), vis[n, span].copy()
-                o[:, e] += occlusion_drift(truth[n, span, e, 0], rng, rng.uniform(0.05, 0.2))
-                v[:, e] = rng.uniform(0.05, 0.4, length)
+                o[:, e] += occlusion_drift(truth[n, span, e, 0], rng, rng.uniform(0.05, 0.2),
+                                           bool(rng.random() < ISOTROPIC_SHARE))
+                v[:, e] = rng.uniform(0.0, 0.45, length)
                 last_e, last_w = relative(obs[n, g], e, side), relative(obs[n, g], w, side)
                 onset = relative(o[0], e, side) - last_e
                 rep = lambda a: np.tile(a, (length, 1))  # noqa: E731
-                x = sequence_features(frame_features(o, v, side), width(o), rep(last_e), rep(last_w), rep(onset),
-                                      rep(bones), (span - g) / FPS)
+                given = rep(given_bones(bones_true[n], (), rng))
+                x = sequence_features(frame_features(o, v, side, given), width(o), rep(last_e), rep(last_w),
+                                      rep(onset), rep(bones), (span - g) / FPS)
                 xs.append(x[usable])
                 ys.append(target(truth[n, span], o, side)[usable])
     x, y = np.concatenate(xs).astype(np.float32), np.concatenate(ys).astype(np.float32)
@@ -162,7 +189,7 @@ def sequence_dataset(obs, truth, vis, rng) -> tuple[np.ndarray, np.ndarray]:
     return x[order], y[order]
 
 
-def frame_dataset(obs, truth, vis, ours: bool, rng) -> tuple[np.ndarray, np.ndarray]:
+def frame_dataset(obs, truth, vis, bones_true, ours: bool, rng) -> tuple[np.ndarray, np.ndarray]:
     """Frames with a visible shoulder and wrist. posebridge's model also gets an
     occlusion-corrupted copy of every frame; the thesis replica gets the frames as they are."""
     views = [(obs, vis)] + ([occlude(obs, vis, truth, rng)] if ours else [])
@@ -172,7 +199,8 @@ def frame_dataset(obs, truth, vis, ours: bool, rng) -> tuple[np.ndarray, np.ndar
             s, e, w = ARM[side][:3]
             ok = (v[..., s] >= 0.5) & (v[..., w] >= 0.5)
             if ours:
-                xs.append(frame_features(o, v, side)[ok])
+                given = given_bones(bones_true[:, None, :], v.shape[:2], rng)
+                xs.append(frame_features(o, v, side, given)[ok])
                 ys.append(target(truth, o, side)[ok])
             else:
                 xs.append(thesis_features(o, side)[ok])
@@ -186,6 +214,24 @@ def softmax(z):
     z = z - z.max(-1, keepdims=True)
     e = np.exp(z)
     return e / e.sum(-1, keepdims=True)
+
+
+ERROR_WEIGHT = 1.0  # of the error head's loss against the elbow's
+
+
+def expected_error_report(net, xv, yv, metres) -> str:
+    """Validation: the elbow's mean error and the error head's mean prediction (mm), and
+    observed over predicted by quintile of the prediction."""
+    out = net.predict(xv)
+    if out.shape[1] < 4:
+        return ""
+    d = np.linalg.norm(out[:, :3] - yv, axis=-1) * np.ravel(metres)
+    pred = out[:, 3] * np.ravel(metres)
+    q = np.quantile(pred, [0.2, 0.4, 0.6, 0.8])
+    bins = np.digitize(pred, q)
+    ratios = [d[bins == k].mean() / max(pred[bins == k].mean(), 1e-6) for k in range(5)]
+    return (f", mean {d.mean() * 1e3:.1f} mm, expected {pred.mean() * 1e3:.1f} mm, observed/expected by quintile "
+            + " ".join(f"{r:.2f}" for r in ratios))
 
 
 class Mlp:
@@ -209,11 +255,16 @@ class Mlp:
 
     def step(self, x, y, lr, loss="mse"):
         hs = self.forward(x)
-        diff = hs[-1] - y
         if loss == "mse":
-            grad = 2.0 * diff / len(x)
+            grad = 2.0 * (hs[-1] - y) / len(x)
         else:  # "distance": the mean Euclidean error, the evaluation's own metric
-            grad = diff / np.maximum(np.linalg.norm(diff, axis=-1, keepdims=True), 1e-3) / len(x)
+            diff = hs[-1][:, :3] - y
+            dist = np.linalg.norm(diff, axis=-1, keepdims=True)
+            grad = diff / np.maximum(dist, 1e-3) / len(x)
+            if hs[-1].shape[1] == 4:
+                # The error head: a squared loss against this row's distance (not
+                # differentiated through), so it learns the expected error given the inputs.
+                grad = np.concatenate([grad, ERROR_WEIGHT * 2.0 * (hs[-1][:, 3:] - dist) / len(x)], -1)
         grads_w, grads_b = [], []
         for i in reversed(range(len(self.w))):
             grads_w.insert(0, hs[i].T @ grad)
@@ -255,13 +306,14 @@ def train(name, x, y, sizes, activation, batch, lr, epochs, rng, scale_column=No
         for i in range(0, len(xt) - batch + 1, batch):
             idx = order[i:i + batch]
             net.step(xt[idx], yt[idx], rate, loss)
-        val = float(np.mean(((net.predict(xv) - yv) * metres) ** 2))
+        val = float(np.mean(((net.predict(xv)[:, :3] - yv) * metres) ** 2))
         print(f"{name} epoch {epoch + 1}/{epochs}: validation MSE {val:.6f} m² "
-              f"(RMS elbow error {np.sqrt(val * 3) * 1e3:.1f} mm), {time.time() - start:.0f} s")
+              f"(RMS elbow error {np.sqrt(val * 3) * 1e3:.1f} mm{expected_error_report(net, xv, yv, metres)}), "
+              f"{time.time() - start:.0f} s", flush=True)
     return net, val
 
 
-def to_onnx(net: Mlp, name: str, n_in: int) -> onnx.ModelProto:
+def to_onnx(net: Mlp, name: str, n_in: int, n_out: int) -> onnx.ModelProto:
     nodes, inits = [], []
     cur = "input"
     for i, (w, b) in enumerate(zip(net.w, net.b)):
@@ -278,7 +330,7 @@ def to_onnx(net: Mlp, name: str, n_in: int) -> onnx.ModelProto:
     graph = helper.make_graph(
         nodes, name,
         [helper.make_tensor_value_info("input", TensorProto.FLOAT, ["batch", n_in])],
-        [helper.make_tensor_value_info("elbow", TensorProto.FLOAT, ["batch", 3])],
+        [helper.make_tensor_value_info("elbow", TensorProto.FLOAT, ["batch", n_out])],
         inits)
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)], producer_name="posebridge tools/train_ik_mlp.py")
     model.ir_version = 8
@@ -286,8 +338,9 @@ def to_onnx(net: Mlp, name: str, n_in: int) -> onnx.ModelProto:
     return model
 
 
-FRAME_INPUTS = 17
+FRAME_INPUTS = 20
 SEQUENCE_INPUTS = FRAME_INPUTS + 12
+WIDTH_COLUMN = 16  # the shoulder width in metres, in both networks' inputs
 
 
 def main() -> None:
@@ -298,6 +351,10 @@ def main() -> None:
     parser.add_argument("--thesis-samples", type=int, default=200_000)
     parser.add_argument("--thesis-epochs", type=int, default=3)
     parser.add_argument("--epochs", type=int, default=12)
+    parser.add_argument("--batch", type=int, default=1024, help="posebridge's networks' batch")
+    parser.add_argument("--lr", type=float, default=2e-3, help="posebridge's networks' first learning rate")
+    parser.add_argument("--max-samples", type=int, default=600_000,
+                        help="rows posebridge's networks train on (a seeded subset), so training takes minutes")
     parser.add_argument("--only", nargs="*", help="train only these models")
     parser.add_argument("--hidden", type=int, default=128, help="width of posebridge's two hidden layers")
     args = parser.parse_args()
@@ -305,17 +362,18 @@ def main() -> None:
     manifest = json.loads(manifest_path.read_text())
     data_sha = hashlib.sha256(args.data.read_bytes()).hexdigest()
     d = np.load(args.data)
-    obs, truth, vis = d["observed"], d["truth"], d["visibility"]
+    obs, truth, vis, bones_true = d["observed"], d["truth"], d["visibility"], d["bones"]
     frame_inputs = ("wrist, other shoulder, own-side hip, other hip, detected elbow, each minus this shoulder, "
                     "mirrored in x for right arms, over the observed shoulder width; the elbow's visibility; "
-                    "the shoulder width (metres)")
-    output = "elbow minus the observed shoulder over the shoulder width (mirrored in x for right arms)"
+                    "the shoulder width (metres); the given upper arm and forearm over the width and 1, or 0, 0, 0")
+    output = ("elbow minus the observed shoulder over the shoulder width (mirrored in x for right arms); "
+              "the expected distance of that elbow from the truth, over the width")
     specs = [
         ("ik_mlp_thesis", "thesis", [6, 12, 24, 12, 3], "softmax", 16, 1.5e-4, args.thesis_epochs,
          "shoulder xyz, wrist xyz (hip-centred world metres)", "elbow xyz (hip-centred world metres)"),
-        ("ik_mlp_posebridge", "frame", [FRAME_INPUTS, args.hidden, args.hidden, 3], "tanh", 256, 1e-3, args.epochs,
+        ("ik_mlp_posebridge", "frame", [FRAME_INPUTS, args.hidden, args.hidden, 4], "tanh", args.batch, args.lr, args.epochs,
          frame_inputs, output),
-        ("ik_mlp_posebridge_seq", "sequence", [SEQUENCE_INPUTS, args.hidden, args.hidden, 3], "tanh", 256, 1e-3, args.epochs,
+        ("ik_mlp_posebridge_seq", "sequence", [SEQUENCE_INPUTS, args.hidden, args.hidden, 4], "tanh", args.batch, args.lr, args.epochs,
          f"the {FRAME_INPUTS} inputs of ik_mlp_posebridge; the last confident elbow and wrist minus their shoulder; "
          "the detected elbow at the occlusion's first frame minus that last confident elbow; the calibrated upper "
          "arm and forearm; all mirrored and over the current shoulder width; the age of the confident frame (s)",
@@ -326,22 +384,27 @@ def main() -> None:
             continue
         rng = np.random.default_rng(args.seed)
         if kind == "sequence":
-            x, y = sequence_dataset(obs, truth, vis, rng)
+            x, y = sequence_dataset(obs, truth, vis, bones_true, rng)
         else:
-            x, y = frame_dataset(obs, truth, vis, kind == "frame", rng)
+            x, y = frame_dataset(obs, truth, vis, bones_true, kind == "frame", rng)
         if kind == "thesis":
             x, y = x[:args.thesis_samples], y[:args.thesis_samples]
+        else:
+            x, y = x[:args.max_samples], y[:args.max_samples]  # already shuffled
         assert x.shape[1] == sizes[0], (name, x.shape)
+        print(f"{name}: {len(x)} rows", flush=True)
         # The thesis kept a fixed learning rate (a scheduler did worse for it) and MSE; ours
         # decay, and minimise the mean distance that docs/ik.md scores (it also lets the
         # generator's rare 10 cm outliers pull less than a squared loss does).
         thesis = kind == "thesis"
         loss = "mse" if thesis else "distance"
         net, val = train(name, x, y, sizes, act, batch, lr, epochs, rng,
-                         scale_column=None if thesis else FRAME_INPUTS - 1, decay=not thesis, loss=loss)
-        model = to_onnx(net, name, sizes[0])
+                         scale_column=None if thesis else WIDTH_COLUMN, decay=not thesis, loss=loss)
+        model = to_onnx(net, name, sizes[0], sizes[-1])
         data = model.SerializeToString()
         (args.out / f"{name}.onnx").write_bytes(data)
+        # Read again: another run (`--only` the other model) may have written it meanwhile.
+        manifest = json.loads(manifest_path.read_text())
         manifest["models"][name] = {
             "file": f"{name}.onnx",
             "sha256": hashlib.sha256(data).hexdigest(),
@@ -361,7 +424,7 @@ def main() -> None:
                 "validation_mse_m2": val,
             },
             "inputs": [{"name": "input", "shape": ["batch", sizes[0]]}],
-            "outputs": [{"name": "elbow", "shape": ["batch", 3], "role": "elbow"}],
+            "outputs": [{"name": "elbow", "shape": ["batch", sizes[-1]], "role": "elbow"}],
             "normalisation": {"inputs": inputs, "output": out},
             "licence": "Apache-2.0",
         }

@@ -8,7 +8,7 @@ use serde::Serialize;
 
 use super::{Admission, Engine, EngineError};
 use crate::ik::bones::ArmBones;
-use crate::ik::fill::{arm_bones, fill, mlp_rows, Frame, Joint, JointSource, MlpInput};
+use crate::ik::fill::{arm_bones, fill, mlp_rows, FillBones, Frame, Joint, JointSource, MlpInput};
 use crate::ik::mlp::History;
 use crate::request::{CommandSpec, InvalidInput, KeypointsRequest};
 use crate::robot::registry::Robot;
@@ -43,8 +43,9 @@ pub struct IkTimings {
 
 impl Engine {
     /// Fills the occluded arm joints of one frame of world keypoints, the networks' rows
-    /// going through their batchers. `history` (streams) selects the sequence model for
-    /// an arm.
+    /// going through their batchers. `given` are the client's bones (streams: the
+    /// calibrated ones), inputs of the networks and the circle of the fill; `history`
+    /// (streams) selects the sequence model for an arm.
     pub async fn fill_frame(
         &self,
         frame: &Frame,
@@ -53,27 +54,27 @@ impl Engine {
         deadline: Instant,
     ) -> Result<Vec<Joint>, EngineError> {
         let ik = &self.config.ik;
-        let rows = mlp_rows(frame, ik.threshold, ik.method, history);
+        let rows = mlp_rows(frame, ik.threshold, ik.method, history, given);
         let runs = rows.into_iter().map(|row| async move {
             let batcher = match row.input {
                 MlpInput::Frame(_) => &self.ik,
                 MlpInput::Sequence(_) => &self.ik_sequence,
             };
             let item = batcher.infer(row.input.values().to_vec(), deadline).await?;
-            let elbow = item
+            let prediction = item
                 .outputs
                 .first()
-                .and_then(|o| row.elbow(o))
+                .and_then(|o| row.prediction(o))
                 .ok_or_else(|| EngineError::internal("elbow model returned a malformed output"))?;
-            Ok::<_, EngineError>((row.arm.side, elbow))
+            Ok::<_, EngineError>((row.arm.side, prediction))
         });
         let predicted = futures::future::join_all(runs)
             .await
             .into_iter()
             .collect::<Result<Vec<_>, _>>()?;
         let bones = [
-            arm_bones(frame, ik.threshold, given[0]),
-            arm_bones(frame, ik.threshold, given[1]),
+            FillBones::of(frame, ik.threshold, given[0]),
+            FillBones::of(frame, ik.threshold, given[1]),
         ];
         let joints = fill(frame, ik.threshold, ik.method, bones, &predicted);
         for j in joints.iter().filter(|j| j.source != JointSource::Detected) {

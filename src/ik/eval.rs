@@ -9,10 +9,10 @@
 use serde::Deserialize;
 
 use super::bones::ArmBones;
-use super::fill::{mlp_rows, FillMethod, Frame, MlpRow, Observed};
+use super::fill::{fill, mlp_rows, FillBones, FillMethod, Frame, MlpRow, Observed};
 use super::geometric::{extend_forearm, solve_elbow};
 use super::history::ArmHistory;
-use super::mlp::{thesis_features, History};
+use super::mlp::{thesis_features, History, Prediction, POSEBRIDGE_OUTPUTS};
 use super::Point;
 use crate::pose::topology::Side;
 
@@ -70,11 +70,55 @@ fn p(v: &[f32; 3]) -> Point {
     Point::new(v[0], v[1], v[2])
 }
 
+/// One decile of a fill's expected error: its mean, and the mean observed error.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
+pub struct Decile {
+    pub frames: usize,
+    pub expected_mm: f64,
+    pub observed_mm: f64,
+}
+
+/// Predicted against observed error, by decile of the prediction.
+pub fn reliability(pairs: &[(f64, f64)]) -> Vec<Decile> {
+    let mut v = pairs.to_vec();
+    v.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let n = v.len();
+    (0..10)
+        .map(|k| &v[k * n / 10..(k + 1) * n / 10])
+        .filter(|d| !d.is_empty())
+        .map(|d| Decile {
+            frames: d.len(),
+            expected_mm: d.iter().map(|p| p.0).sum::<f64>() / d.len() as f64 * 1e3,
+            observed_mm: d.iter().map(|p| p.1).sum::<f64>() / d.len() as f64 * 1e3,
+        })
+        .collect()
+}
+
+/// The served fills' expected errors against their errors (metres), per fill.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Calibration {
+    /// `POST /v1/keypoints` without bones.
+    pub single_default: Vec<(f64, f64)>,
+    /// `POST /v1/keypoints` with the true bones.
+    pub single_default_known_bones: Vec<(f64, f64)>,
+    /// A stream.
+    pub sequence_default: Vec<(f64, f64)>,
+}
+
 /// Every method's elbow error on a data set.
 #[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
 pub struct Report {
     /// The occluded detection passed on as it is (what happens without fill).
     pub single_detected: Score,
+    /// Halfway between the shoulder and the wrist.
+    pub single_midpoint: Score,
+    /// The served fill (`ik.method = "mlp"`): the network drawn toward the circle's
+    /// centre by its doubt ([`super::fill::blend`]), bones from proportions.
+    pub single_default: Score,
+    /// The same with the true bones in the request.
+    pub single_default_known_bones: Score,
+    /// The network alone, given the true bones.
+    pub single_mlp_posebridge_known_bones: Score,
     pub single_geometric_known_bones: Score,
     pub single_geometric_estimated_bones: Score,
     pub single_mlp_thesis: Score,
@@ -94,6 +138,9 @@ pub struct Report {
     pub sequence_mlp_seq: Score,
     /// The sequence model as the swivel hint, bones calibrated over the sequence.
     pub sequence_mlp_seq_on_circle_calibrated_bones: Score,
+    /// What a stream serves: `sequence_mlp_seq` drawn toward the calibrated bones'
+    /// circle by its doubt.
+    pub sequence_default: Score,
     /// Wrist occluded, shoulder and elbow visible: the occluded detection passed on.
     pub wrist_detected: Score,
     /// One forearm (shoulder-width proportions) along the upper arm.
@@ -111,6 +158,8 @@ pub type Regressor<'a> = &'a mut dyn FnMut(&[f32]) -> Vec<f32>;
 
 /// One evaluated frame of one arm.
 struct Case {
+    side: Side,
+    frame: Frame,
     s: Point,
     w: Point,
     truth: Point,
@@ -121,8 +170,11 @@ struct Case {
     thesis: [f32; 6],
     /// The single-frame model's row, as the service builds it.
     single: MlpRow,
-    /// The sequence model's row, when the frame has a usable history.
-    seq: Option<MlpRow>,
+    /// The same, with the true bones given.
+    single_known: MlpRow,
+    /// In a stream: the sequence model's row where the frame has a usable history, else
+    /// the single-frame model's; both given the calibrated bones, as the session does.
+    stream: Option<MlpRow>,
 }
 
 /// A data-set frame as the service sees it: the eight arm and hip joints at their
@@ -147,7 +199,7 @@ pub fn evaluate(
     thesis: Regressor,
     ours: Regressor,
     sequence: Regressor,
-) -> Report {
+) -> (Report, Calibration) {
     let mut e: [Vec<f64>; 6] = Default::default();
     let mut wrists: [Vec<f64>; 5] = Default::default();
     let mut cases = Vec::new();
@@ -172,11 +224,12 @@ pub fn evaluate(
                 let seq_history =
                     history.observe(&frame, side, threshold, f as f64 / data.fps.max(1) as f64);
                 // The network row the service would build for this arm, alone or with the
-                // stream's history.
-                let row = |h: Option<History>| {
-                    let mut both = [None, None];
+                // stream's history, with or without bones.
+                let row = |h: Option<History>, bones: Option<ArmBones>| {
+                    let (mut both, mut given) = ([None, None], [None, None]);
                     both[side as usize] = h;
-                    mlp_rows(&frame, threshold, FillMethod::Mlp, &both)
+                    given[side as usize] = bones;
+                    mlp_rows(&frame, threshold, FillMethod::Mlp, &both, given)
                         .into_iter()
                         .find(|r| r.arm.side == side)
                 };
@@ -227,10 +280,13 @@ pub fn evaluate(
                 e[1].push(err(a.elbow));
                 e[2].push(err(b.elbow));
                 // The hold-outs' shoulder widths are all plausible, so every case has one.
-                let Some(single) = row(None) else {
+                let (Some(single), Some(single_known)) = (row(None, None), row(None, Some(known)))
+                else {
                     continue;
                 };
                 let mut case = Case {
+                    side,
+                    frame,
                     s,
                     w,
                     truth,
@@ -239,7 +295,8 @@ pub fn evaluate(
                     calibrated: None,
                     thesis: thesis_features(&s, &w),
                     single,
-                    seq: None,
+                    single_known,
+                    stream: None,
                 };
                 // Sequence: the previous estimate (relative to the shoulder) is the hint.
                 if let (Some(prev_k), Some(prev_e), Some(held)) =
@@ -256,7 +313,10 @@ pub fn evaluate(
                         last_known = Some(a.elbow - s);
                         last_estimated = Some(b.elbow - s);
                         case.calibrated = Some(estimated);
-                        case.seq = seq_history.and_then(|h| row(Some(h)));
+                        let calibrated = history.bones();
+                        case.stream = seq_history
+                            .and_then(|h| row(Some(h), calibrated))
+                            .or_else(|| row(None, calibrated));
                         cases.push((case, Some(err(b.elbow))));
                         continue;
                     }
@@ -267,64 +327,131 @@ pub fn evaluate(
     }
     // Pass 2: each network runs once over every case, batched.
     let thesis_out = thesis(&cases.iter().flat_map(|(c, _)| c.thesis).collect::<Vec<_>>());
-    let ours_rows: Vec<f32> = cases
-        .iter()
-        .flat_map(|(c, _)| c.single.input.values().to_vec())
-        .collect();
-    let ours_out = ours(&ours_rows);
-    let seq_rows: Vec<f32> = cases
-        .iter()
-        .filter_map(|(c, _)| c.seq)
-        .flat_map(|r| r.input.values().to_vec())
-        .collect();
-    let seq_out = if seq_rows.is_empty() {
-        Vec::new()
-    } else {
-        sequence(&seq_rows)
-    };
-    let mut seq_index = 0;
-    let (mut seq_raw, mut seq_circle) = (Vec::new(), Vec::new());
-    let mut m: [Vec<f64>; 6] = Default::default();
+    let stream_rows = || cases.iter().filter_map(|(c, _)| c.stream);
+    let (frame_rows, seq_rows): (Vec<MlpRow>, Vec<MlpRow>) =
+        stream_rows().partition(|r| matches!(r.input, super::fill::MlpInput::Frame(_)));
+    let run =
+        |net: Regressor, rows: &mut dyn Iterator<Item = &MlpRow>| -> Vec<Option<Prediction>> {
+            let rows: Vec<&MlpRow> = rows.collect();
+            let input: Vec<f32> = rows
+                .iter()
+                .flat_map(|r| r.input.values().to_vec())
+                .collect();
+            let out = if input.is_empty() {
+                Vec::new()
+            } else {
+                net(&input)
+            };
+            let n = POSEBRIDGE_OUTPUTS;
+            rows.iter()
+                .enumerate()
+                .map(|(i, r)| out.get(i * n..(i + 1) * n).and_then(|o| r.prediction(o)))
+                .collect()
+        };
+    let mut ours_out = run(
+        ours,
+        &mut cases
+            .iter()
+            .flat_map(|(c, _)| [&c.single, &c.single_known])
+            .chain(frame_rows.iter()),
+    )
+    .into_iter();
+    let mut seq_out = run(sequence, &mut seq_rows.iter()).into_iter();
+    let (single_out, mut stream_frame_out): (Vec<_>, _) =
+        (ours_out.by_ref().take(cases.len() * 2).collect(), ours_out);
+    let (mut seq_raw, mut seq_circle, mut seq_default) = (Vec::new(), Vec::new(), Vec::new());
+    let mut m: [Vec<f64>; 9] = Default::default();
+    let mut calibration = Calibration::default();
     for (i, (c, seq_geometric_estimated)) in cases.iter().enumerate() {
         let err = |x: Point| (x - c.truth).norm() as f64;
+        // The served fill of this frame, as `Engine::fill_frame` does it.
+        let served = |prediction: Prediction, bones: FillBones| {
+            let joints = fill(
+                &c.frame,
+                threshold,
+                FillMethod::Mlp,
+                [bones; 2],
+                &[(c.side, prediction)],
+            );
+            let name = crate::pose::topology::LANDMARK_NAMES[c.side.arm()[1]];
+            joints
+                .into_iter()
+                .find(|j| j.name == name)
+                .and_then(|j| Some((Point::new(j.x, j.y, j.z), j.expected_error_m? as f64)))
+        };
         let t = &thesis_out[i * 3..i * 3 + 3];
         m[0].push(err(Point::new(t[0], t[1], t[2])));
-        let hint = c.single.elbow(&ours_out[i * 3..i * 3 + 3]).unwrap_or(c.s);
-        m[1].push(err(hint));
+        let fallback = Prediction {
+            elbow: c.s,
+            expected_error_m: 0.0,
+        };
+        let raw = single_out[2 * i].unwrap_or(fallback);
+        let raw_known = single_out[2 * i + 1].unwrap_or(fallback);
+        m[1].push(err(raw.elbow));
+        m[6].push(err(raw_known.elbow));
+        m[8].push(err((c.s + c.w) / 2.0));
+        let estimated = FillBones {
+            bones: c.proportions,
+            given: false,
+        };
+        if let Some((x, e)) = served(raw, estimated) {
+            m[7].push(err(x));
+            calibration.single_default.push((e, err(x)));
+        }
+        if let Some((x, e)) = served(
+            raw_known,
+            FillBones {
+                bones: c.known,
+                given: true,
+            },
+        ) {
+            calibration.single_default_known_bones.push((e, err(x)));
+        }
         if let (Some(a), Some(b)) = (
-            solve_elbow(&c.s, &c.w, &c.proportions, &hint),
-            solve_elbow(&c.s, &c.w, &c.known, &hint),
+            solve_elbow(&c.s, &c.w, &c.proportions, &raw.elbow),
+            solve_elbow(&c.s, &c.w, &c.known, &raw_known.elbow),
         ) {
             m[2].push(err(a.elbow));
             m[3].push(err(b.elbow));
         }
         if let Some(bones) = c.calibrated {
             // As in a stream: the sequence model where the arm has a usable history.
-            let predicted = match c.seq {
-                Some(row) => {
-                    seq_index += 1;
-                    row.elbow(&seq_out[(seq_index - 1) * 3..seq_index * 3])
-                        .unwrap_or(c.s)
-                }
-                None => hint,
-            };
-            seq_raw.push(err(predicted));
-            if let Some(a) = solve_elbow(&c.s, &c.w, &bones, &predicted) {
+            let predicted = match c.stream.map(|r| r.input) {
+                Some(super::fill::MlpInput::Sequence(_)) => seq_out.next().flatten(),
+                Some(super::fill::MlpInput::Frame(_)) => stream_frame_out.next().flatten(),
+                None => None,
+            }
+            .unwrap_or(raw);
+            seq_raw.push(err(predicted.elbow));
+            if let Some(a) = solve_elbow(&c.s, &c.w, &bones, &predicted.elbow) {
                 seq_circle.push(err(a.elbow));
+            }
+            if let Some((x, e)) = served(predicted, FillBones { bones, given: true }) {
+                seq_default.push(err(x));
+                calibration.sequence_default.push((e, err(x)));
             }
         }
         if let (Some(bones), Some(geo)) = (c.calibrated, seq_geometric_estimated) {
             m[4].push(*geo);
-            if let Some(a) = solve_elbow(&c.s, &c.w, &bones, &hint) {
+            if let Some(a) = solve_elbow(&c.s, &c.w, &bones, &raw.elbow) {
                 m[5].push(err(a.elbow));
             }
         }
     }
+    let known_default = calibration
+        .single_default_known_bones
+        .iter()
+        .map(|p| p.1)
+        .collect();
     let [d, gk, ge, sd, hold, sgk] = e;
     let [wd, wu, wh, wl, wp] = wrists;
-    let [mt, mo, moe, mok, sge, smc] = m;
-    Report {
+    let [mt, mo, moe, mok, sge, smc, mkb, def, mid] = m;
+    let report = Report {
         single_detected: score(d),
+        single_midpoint: score(mid),
+        single_default: score(def),
+        single_default_known_bones: score(known_default),
+        single_mlp_posebridge_known_bones: score(mkb),
         single_geometric_known_bones: score(gk),
         single_geometric_estimated_bones: score(ge),
         single_mlp_thesis: score(mt),
@@ -338,10 +465,12 @@ pub fn evaluate(
         sequence_mlp_on_circle_calibrated_bones: score(smc),
         sequence_mlp_seq: score(seq_raw),
         sequence_mlp_seq_on_circle_calibrated_bones: score(seq_circle),
+        sequence_default: score(seq_default),
         wrist_detected: score(wd),
         wrist_single_extend_upper_arm: score(wu),
         wrist_single_project_detection: score(wp),
         wrist_sequence_hold_last: score(wh),
         wrist_sequence_extend_last_forearm: score(wl),
-    }
+    };
+    (report, calibration)
 }

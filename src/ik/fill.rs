@@ -12,9 +12,9 @@
 use serde::{Deserialize, Serialize};
 
 use super::bones::ArmBones;
-use super::geometric::{extend_forearm, solve_elbow};
+use super::geometric::{circle, extend_forearm, solve_elbow, Circle};
 use super::mlp::{
-    posebridge_elbow, posebridge_features, sequence_features, ArmContext, History,
+    posebridge_elbow, posebridge_features, sequence_features, ArmContext, History, Prediction,
     POSEBRIDGE_INPUTS, SEQUENCE_INPUTS,
 };
 use super::Point;
@@ -37,8 +37,8 @@ use crate::pose::topology::{Side, BODY_LANDMARKS, LANDMARK_NAMES};
 pub enum FillMethod {
     /// Two-bone IK, swivel from the low-confidence detection.
     Geometric,
-    /// posebridge's MLPs alone (the sequence model in streams): the most accurate on both
-    /// hold-outs in docs/ik.md.
+    /// posebridge's MLPs (the sequence model in streams), drawn toward the centre of the
+    /// bones' circle as far as the network expects to be wrong ([`blend`]).
     #[default]
     Mlp,
     /// The MLP's elbow as the swivel hint of two-bone IK: the person's bone lengths hold
@@ -97,6 +97,10 @@ pub struct Joint {
     /// For filled joints: the wrist was out of reach of the bones and was clamped.
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub clamped: bool,
+    /// For filled joints: the expected distance from the true position, in metres
+    /// (calibrated on both generators' hold-outs, docs/ik.md).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub expected_error_m: Option<f32>,
 }
 
 /// One observed keypoint.
@@ -108,6 +112,54 @@ pub struct Observed {
 
 /// A frame of keypoints by BlazePose index; `None` where the client sent nothing.
 pub type Frame = [Option<Observed>; BODY_LANDMARKS];
+
+/// How far bone lengths may be off, as a distance of the elbow (metres): bones the client
+/// gave, and bones from proportions of shoulder width (ANSUR's spread of arm length at
+/// a given shoulder width).
+pub const BONE_DOUBT_GIVEN_M: f32 = 0.01;
+/// See [`BONE_DOUBT_GIVEN_M`].
+pub const BONE_DOUBT_ESTIMATED_M: f32 = 0.04;
+
+/// A geometric elbow's expected error per metre of its circle's radius, plus the bones'
+/// doubt: the swivel from an occluded detection is about this good (docs/ik.md).
+pub const GEOMETRIC_ERROR_PER_RADIUS: f32 = 0.6;
+
+/// A filled wrist's expected error per metre of forearm (docs/ik.md).
+pub const WRIST_ERROR_PER_FOREARM: f32 = 0.45;
+
+/// The default fill: the network's elbow drawn toward the centre of the bones' circle,
+/// the point the geometry guarantees when the swivel is unknown, weighted by inverse
+/// variance. The centre is at most the radius (plus `bone_doubt_m`) from the true elbow;
+/// the network expects its own error. Where the network is sure, its elbow stands; where
+/// it doubts more than the circle does, the elbow moves to the centre, and the expected
+/// error is the combination's.
+///
+/// ```
+/// use posebridge::ik::{fill::blend, geometric::Circle, mlp::Prediction, Point};
+/// let c = Circle { centre: Point::zeros(), radius: 0.1, axis: Point::x() };
+/// let sure = blend(&Prediction { elbow: Point::y() * 0.1, expected_error_m: 0.0 }, &c, 0.0);
+/// assert_eq!(sure.elbow, Point::y() * 0.1);
+/// let even = blend(&Prediction { elbow: Point::y() * 0.1, expected_error_m: 0.1 }, &c, 0.0);
+/// assert!((even.elbow - Point::y() * 0.05).norm() < 1e-6);
+/// assert!((even.expected_error_m - 0.1 / 2f32.sqrt()).abs() < 1e-6);
+/// // A straight arm with exact bones: the centre is the elbow.
+/// let straight = Circle { radius: 0.0, ..c };
+/// let p = blend(&Prediction { elbow: Point::y(), expected_error_m: 0.2 }, &straight, 0.0);
+/// assert_eq!((p.elbow, p.expected_error_m), (Point::zeros(), 0.0));
+/// ```
+pub fn blend(prediction: &Prediction, circle: &Circle, bone_doubt_m: f32) -> Prediction {
+    let anchor = circle.radius.hypot(bone_doubt_m);
+    let e = prediction.expected_error_m;
+    let total = anchor * anchor + e * e;
+    if total <= 0.0 {
+        return *prediction;
+    }
+    let w = anchor * anchor / total;
+    Prediction {
+        elbow: circle.centre + (prediction.elbow - circle.centre) * w,
+        expected_error_m: e * anchor / total.sqrt(),
+    }
+}
 
 /// Mean adult bones (ANSUR 1988, pooled), when nothing better is known.
 pub const MEAN_BONES: ArmBones = ArmBones {
@@ -154,15 +206,16 @@ pub struct MlpRow {
 }
 
 impl MlpRow {
-    /// The predicted elbow from the network's output; `None` if the output is malformed
-    /// or not finite.
-    pub fn elbow(&self, output: &[f32]) -> Option<Point> {
+    /// The predicted elbow and its expected error from the network's output; `None` if
+    /// the output is malformed or not finite.
+    pub fn prediction(&self, output: &[f32]) -> Option<Prediction> {
         posebridge_elbow(&self.arm, output)
     }
 }
 
 /// The network input of each arm whose elbow is to be filled by a network: the sequence
-/// model where `history` has the arm's history (streams), the single-frame one otherwise.
+/// model where `history` has the arm's history (streams), the single-frame one otherwise;
+/// `given` the bones a client gave (streams: the calibrated ones), which are inputs.
 /// None for `FillMethod::Geometric`, or for an arm whose shoulder width is implausible
 /// (that arm is filled geometrically).
 pub fn mlp_rows(
@@ -170,6 +223,7 @@ pub fn mlp_rows(
     threshold: f32,
     method: FillMethod,
     history: &[Option<History>; 2],
+    given: [Option<ArmBones>; 2],
 ) -> Vec<MlpRow> {
     if method == FillMethod::Geometric {
         return Vec::new();
@@ -206,6 +260,7 @@ pub fn mlp_rows(
             other_hip,
             elbow: detected.position,
             elbow_visibility: detected.visibility,
+            given: given[k].filter(ArmBones::is_plausible),
         };
         let input = match &history[k] {
             Some(h) => sequence_features(&arm, h).map(MlpInput::Sequence),
@@ -232,14 +287,40 @@ pub fn arm_bones(frame: &Frame, threshold: f32, given: Option<ArmBones>) -> ArmB
     }
 }
 
+/// One arm's bones for the fill, and whether the client (or a stream's calibration) gave
+/// them, which decides how far they are trusted.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FillBones {
+    pub bones: ArmBones,
+    pub given: bool,
+}
+
+impl FillBones {
+    /// [`arm_bones`], remembering whether they were given.
+    pub fn of(frame: &Frame, threshold: f32, given: Option<ArmBones>) -> Self {
+        Self {
+            bones: arm_bones(frame, threshold, given),
+            given: given.is_some_and(|b| b.is_plausible()),
+        }
+    }
+
+    fn doubt_m(&self) -> f32 {
+        if self.given {
+            BONE_DOUBT_GIVEN_M
+        } else {
+            BONE_DOUBT_ESTIMATED_M
+        }
+    }
+}
+
 /// Fills one frame. `bones[0]`/`bones[1]` are the left/right arms' lengths; `mlp` holds
-/// the networks' elbows for the arms [`mlp_rows`] asked for.
+/// the networks' predictions for the arms [`mlp_rows`] asked for.
 pub fn fill(
     frame: &Frame,
     threshold: f32,
     method: FillMethod,
-    bones: [ArmBones; 2],
-    mlp: &[(Side, Point)],
+    bones: [FillBones; 2],
+    mlp: &[(Side, Prediction)],
 ) -> Vec<Joint> {
     let mut out: Vec<Option<Joint>> = frame
         .iter()
@@ -258,24 +339,27 @@ pub fn fill(
                 },
                 confidence: None,
                 clamped: false,
+                expected_error_m: None,
             })
         })
         .collect();
-    let mut set = |i: usize, p: Point, source: JointSource, confidence: f32, clamped: bool| {
-        out[i] = Some(Joint {
-            name: LANDMARK_NAMES[i],
-            x: p.x,
-            y: p.y,
-            z: p.z,
-            visibility: frame[i].map_or(0.0, |o| o.visibility),
-            source,
-            confidence: Some(confidence.clamp(0.0, 1.0)),
-            clamped,
-        });
-    };
+    let mut set =
+        |i: usize, p: Point, source: JointSource, confidence: f32, error: f32, clamped| {
+            out[i] = Some(Joint {
+                name: LANDMARK_NAMES[i],
+                x: p.x,
+                y: p.y,
+                z: p.z,
+                visibility: frame[i].map_or(0.0, |o| o.visibility),
+                source,
+                confidence: Some(confidence.clamp(0.0, 1.0)),
+                clamped,
+                expected_error_m: Some(error),
+            });
+        };
     for (k, side) in Side::BOTH.into_iter().enumerate() {
         let ([s, e, w], _, _) = arm(side);
-        let b = bones[k];
+        let (b, doubt) = (bones[k].bones, bones[k].doubt_m());
         let (cs, ce, cw) = (
             confident(frame, s, threshold),
             confident(frame, e, threshold),
@@ -286,34 +370,41 @@ pub fn fill(
                 let vis = frame[s]
                     .map_or(0.0, |o| o.visibility)
                     .min(frame[w].map_or(0.0, |o| o.visibility));
-                let predicted = mlp
-                    .iter()
-                    .find(|(sd, _)| *sd == side)
-                    .map(|(_, elbow)| *elbow);
+                let predicted = mlp.iter().find(|(sd, _)| *sd == side).map(|(_, p)| *p);
                 let detected = frame[e]
                     .map(|o| o.position)
                     .unwrap_or((shoulder + wrist) / 2.0 + Point::y() * 0.1);
+                let Some(ring) = circle(&shoulder, &wrist, &b) else {
+                    continue; // the wrist on the shoulder: nothing to solve, the elbow is held
+                };
                 match (method, predicted) {
-                    (FillMethod::Mlp, Some(elbow)) => {
-                        set(e, elbow, JointSource::IkMlp, 0.6 * vis, false)
+                    (FillMethod::Mlp, Some(p)) => {
+                        let p = blend(&p, &ring, doubt);
+                        let clamped = ring.radius == 0.0;
+                        let e_m = p.expected_error_m;
+                        set(e, p.elbow, JointSource::IkMlp, 0.6 * vis, e_m, clamped)
                     }
-                    (FillMethod::MlpOnCircle, Some(hint)) => {
-                        if let Some(sol) = solve_elbow(&shoulder, &wrist, &b, &hint) {
+                    (FillMethod::MlpOnCircle, Some(p)) => {
+                        if let Some(sol) = solve_elbow(&shoulder, &wrist, &b, &p.elbow) {
                             let c = if sol.reachable { 0.7 } else { 0.35 };
-                            set(e, sol.elbow, JointSource::IkMlp, c * vis, !sol.reachable);
+                            let e_m = p.expected_error_m.max(doubt);
+                            set(
+                                e,
+                                sol.elbow,
+                                JointSource::IkMlp,
+                                c * vis,
+                                e_m,
+                                !sol.reachable,
+                            );
                         }
                     }
                     // Geometric, or the network had no row for this arm.
                     _ => {
                         if let Some(sol) = solve_elbow(&shoulder, &wrist, &b, &detected) {
                             let c = if sol.reachable { 0.5 } else { 0.25 };
-                            set(
-                                e,
-                                sol.elbow,
-                                JointSource::IkGeometric,
-                                c * vis,
-                                !sol.reachable,
-                            );
+                            let e_m = geometric_error(&ring, doubt);
+                            let source = JointSource::IkGeometric;
+                            set(e, sol.elbow, source, c * vis, e_m, !sol.reachable);
                         }
                     }
                 }
@@ -329,7 +420,8 @@ pub fn fill(
                     if let Some(wrist) =
                         extend_forearm(&elbow, &(detected.position - elbow), b.forearm)
                     {
-                        set(w, wrist, JointSource::IkGeometric, 0.3 * vis, false);
+                        let e_m = WRIST_ERROR_PER_FOREARM * b.forearm;
+                        set(w, wrist, JointSource::IkGeometric, 0.3 * vis, e_m, false);
                     }
                 }
             }
@@ -337,6 +429,11 @@ pub fn fill(
         }
     }
     out.into_iter().flatten().collect()
+}
+
+/// The expected error of a geometric elbow on `ring`.
+pub fn geometric_error(ring: &Circle, bone_doubt_m: f32) -> f32 {
+    GEOMETRIC_ERROR_PER_RADIUS * ring.radius + bone_doubt_m
 }
 
 #[cfg(test)]
@@ -364,7 +461,11 @@ mod tests {
     fn an_occluded_elbow_is_filled_on_the_circle_and_keeps_the_bones() {
         let f = frame(0.1, 0.95);
         let bones = arm_bones(&f, 0.5, None);
-        let joints = fill(&f, 0.5, FillMethod::Geometric, [bones, bones], &[]);
+        let b = FillBones {
+            bones,
+            given: false,
+        };
+        let joints = fill(&f, 0.5, FillMethod::Geometric, [b, b], &[]);
         let elbow = joints.iter().find(|j| j.name == "left_elbow").unwrap();
         assert_eq!(elbow.source, JointSource::IkGeometric);
         let e = Point::new(elbow.x, elbow.y, elbow.z);
@@ -381,20 +482,82 @@ mod tests {
     }
 
     #[test]
+    fn every_filled_joint_carries_its_expected_error_and_the_network_yields_to_doubt() {
+        let f = frame(0.1, 0.95);
+        let b = FillBones {
+            bones: arm_bones(&f, 0.5, None),
+            given: false,
+        };
+        let (shoulder, wrist) = (Point::new(0.2, -0.5, 0.0), Point::new(0.3, 0.05, -0.1));
+        let ring = circle(&shoulder, &wrist, &b.bones).unwrap();
+        let off_circle = ring.centre + Point::new(0.0, 0.0, -0.2);
+        let elbow_for = |expected_error_m: f32| {
+            let p = Prediction {
+                elbow: off_circle,
+                expected_error_m,
+            };
+            let joints = fill(&f, 0.5, FillMethod::Mlp, [b, b], &[(Side::Left, p)]);
+            let j = joints.iter().find(|j| j.name == "left_elbow").unwrap();
+            assert!(joints
+                .iter()
+                .filter(|j| j.source == JointSource::Detected)
+                .all(|j| j.expected_error_m.is_none()));
+            (Point::new(j.x, j.y, j.z), j.expected_error_m.unwrap())
+        };
+        // A sure network keeps (nearly) its elbow; a doubting one falls back to the centre.
+        let (sure, sure_error) = elbow_for(0.001);
+        assert!((sure - off_circle).norm() < 1e-3, "{sure:?}");
+        let (doubt, doubt_error) = elbow_for(10.0);
+        assert!((doubt - ring.centre).norm() < 1e-2, "{doubt:?}");
+        assert!(
+            sure_error < doubt_error
+                && doubt_error <= ring.radius.hypot(BONE_DOUBT_ESTIMATED_M) + 1e-6
+        );
+        // Geometric and wrist fills carry an estimate too.
+        let joints = fill(&f, 0.5, FillMethod::Geometric, [b, b], &[]);
+        let e = joints.iter().find(|j| j.name == "left_elbow").unwrap();
+        assert_eq!(
+            e.expected_error_m,
+            Some(geometric_error(&ring, BONE_DOUBT_ESTIMATED_M))
+        );
+        let joints = fill(&frame(0.9, 0.1), 0.5, FillMethod::Mlp, [b, b], &[]);
+        let w = joints.iter().find(|j| j.name == "left_wrist").unwrap();
+        assert_eq!(
+            w.expected_error_m,
+            Some(WRIST_ERROR_PER_FOREARM * b.bones.forearm)
+        );
+    }
+
+    #[test]
     fn mlp_rows_only_for_fillable_elbows_and_wrist_extension_otherwise() {
         assert_eq!(
             mlp_rows(
                 &frame(0.1, 0.95),
                 0.5,
                 FillMethod::MlpOnCircle,
-                &[None, None]
+                &[None, None],
+                [None, None]
             )
             .len(),
             1
         );
         let none = [None, None];
-        assert!(mlp_rows(&frame(0.9, 0.95), 0.5, FillMethod::MlpOnCircle, &none).is_empty());
-        assert!(mlp_rows(&frame(0.1, 0.95), 0.5, FillMethod::Geometric, &none).is_empty());
+        assert!(mlp_rows(
+            &frame(0.9, 0.95),
+            0.5,
+            FillMethod::MlpOnCircle,
+            &none,
+            [None; 2]
+        )
+        .is_empty());
+        assert!(mlp_rows(
+            &frame(0.1, 0.95),
+            0.5,
+            FillMethod::Geometric,
+            &none,
+            [None; 2]
+        )
+        .is_empty());
         // With history the arm gets the sequence model's row.
         let history = crate::ik::mlp::History {
             last_elbow: Point::new(0.05, 0.3, 0.0),
@@ -408,6 +571,7 @@ mod tests {
             0.5,
             FillMethod::Mlp,
             &[Some(history), None],
+            [None; 2],
         );
         assert!(matches!(
             rows[..],
@@ -419,12 +583,15 @@ mod tests {
         // A shoulder width no body has: no network row, the arm is filled geometrically.
         let mut narrow = frame(0.1, 0.95);
         narrow[12] = narrow[11];
-        assert!(mlp_rows(&narrow, 0.5, FillMethod::Mlp, &none).is_empty());
+        assert!(mlp_rows(&narrow, 0.5, FillMethod::Mlp, &none, [None; 2]).is_empty());
         let joints = fill(
             &frame(0.9, 0.1),
             0.5,
             FillMethod::MlpOnCircle,
-            [MEAN_BONES; 2],
+            [FillBones {
+                bones: MEAN_BONES,
+                given: false,
+            }; 2],
             &[],
         );
         assert_eq!(
@@ -440,7 +607,10 @@ mod tests {
             &frame(0.1, 0.1),
             0.5,
             FillMethod::MlpOnCircle,
-            [MEAN_BONES; 2],
+            [FillBones {
+                bones: MEAN_BONES,
+                given: false,
+            }; 2],
             &[],
         );
         for name in ["left_elbow", "left_wrist"] {

@@ -31,6 +31,59 @@ fn perpendicular(u: &Point) -> Point {
     Point::y()
 }
 
+/// The circle the elbow lies on for a reachable wrist.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Circle {
+    pub centre: Point,
+    pub radius: f32,
+    /// Unit vector from the shoulder to the wrist (the circle's normal).
+    pub axis: Point,
+}
+
+/// The elbow's circle, or for an unreachable wrist the single point of the straight (or
+/// folded) arm toward it, with radius 0: where the elbow is when nothing says where on
+/// the circle (the swivel) it is, and how far from it the elbow can be (`radius`).
+/// `None` for non-finite inputs, implausible bones, or a wrist on the shoulder.
+///
+/// ```
+/// use posebridge::ik::{bones::ArmBones, geometric::circle, Point};
+/// let bones = ArmBones { upper_arm: 0.3, forearm: 0.3 };
+/// let c = circle(&Point::zeros(), &Point::new(0.3, 0.0, 0.0), &bones).unwrap();
+/// assert!((c.centre - Point::new(0.15, 0.0, 0.0)).norm() < 1e-6);
+/// assert!((c.radius - (0.3f32.powi(2) - 0.15f32.powi(2)).sqrt()).abs() < 1e-6);
+/// // Out of reach: the straight arm, radius 0.
+/// let far = circle(&Point::zeros(), &Point::new(0.9, 0.0, 0.0), &bones).unwrap();
+/// assert!((far.centre - Point::new(0.3, 0.0, 0.0)).norm() < 1e-6 && far.radius == 0.0);
+/// assert!(circle(&Point::zeros(), &Point::zeros(), &bones).is_none());
+/// ```
+pub fn circle(shoulder: &Point, wrist: &Point, bones: &ArmBones) -> Option<Circle> {
+    let finite = |p: &Point| p.iter().all(|v| v.is_finite());
+    if !(finite(shoulder) && finite(wrist) && bones.is_plausible()) {
+        return None;
+    }
+    let (l1, l2) = (bones.upper_arm, bones.forearm);
+    let to_wrist = wrist - shoulder;
+    let d = to_wrist.norm();
+    if d <= 1e-6 {
+        return None;
+    }
+    let axis = to_wrist / d;
+    if d > l1 + l2 || d < (l1 - l2).abs() {
+        let sign = if d > l1 + l2 || l1 >= l2 { 1.0 } else { -1.0 };
+        return Some(Circle {
+            centre: shoulder + axis * (sign * l1),
+            radius: 0.0,
+            axis,
+        });
+    }
+    let a = (l1 * l1 - l2 * l2 + d * d) / (2.0 * d);
+    Some(Circle {
+        centre: shoulder + axis * a,
+        radius: (l1 * l1 - a * a).max(0.0).sqrt(),
+        axis,
+    })
+}
+
 /// Solves the elbow for a shoulder, a wrist, bone lengths and a swivel hint. `None` when
 /// any input is non-finite or the bones are not plausible.
 ///

@@ -36,6 +36,8 @@ pub struct ArmContext {
     /// The detected elbow, however unsure.
     pub elbow: Point,
     pub elbow_visibility: f32,
+    /// The bones the client gave (in streams, the calibrated ones).
+    pub given: Option<ArmBones>,
 }
 
 /// Shoulder widths the networks are used for (metres). Every input is divided by the
@@ -55,7 +57,7 @@ impl ArmContext {
     ///     shoulder: Point::new(width, -0.5, 0.0),
     ///     other_shoulder: Point::new(0.0, -0.5, 0.0),
     ///     wrist: Point::zeros(), own_hip: Point::zeros(), other_hip: Point::zeros(),
-    ///     elbow: Point::zeros(), elbow_visibility: 0.1,
+    ///     elbow: Point::zeros(), elbow_visibility: 0.1, given: None,
     /// };
     /// assert_eq!(arm(0.15).scale(), Some(0.15)); // both bounds included
     /// assert_eq!(arm(0.7).scale(), Some(0.7));
@@ -80,17 +82,22 @@ impl ArmContext {
 }
 
 /// Values in posebridge's single-frame MLP input.
-pub const POSEBRIDGE_INPUTS: usize = 17;
+pub const POSEBRIDGE_INPUTS: usize = 20;
+
+/// Values in both posebridge networks' output: the elbow (3), then its expected error.
+pub const POSEBRIDGE_OUTPUTS: usize = 4;
 
 /// posebridge's single-frame input: wrist, other shoulder, own-side hip, other hip and
 /// detected elbow, each relative to this arm's shoulder, mirrored for right arms and over
-/// the shoulder width; then the elbow's visibility and the shoulder width in metres.
-/// `None` when the shoulder width is implausible ([`ArmContext::scale`]).
+/// the shoulder width; then the elbow's visibility and the shoulder width in metres;
+/// then the given upper arm and forearm over the width and a 1, or three zeros when no
+/// bones were given. `None` when the shoulder width is implausible ([`ArmContext::scale`]).
 ///
 /// ```
 /// use posebridge::ik::{mlp::{posebridge_features, ArmContext}, Point};
 /// use posebridge::pose::topology::Side;
-/// let arm = ArmContext {
+/// use posebridge::ik::bones::ArmBones;
+/// let mut arm = ArmContext {
 ///     side: Side::Right,
 ///     shoulder: Point::new(-0.2, -0.5, 0.0),
 ///     wrist: Point::new(-0.3, -0.2, 0.0),
@@ -99,6 +106,7 @@ pub const POSEBRIDGE_INPUTS: usize = 17;
 ///     other_hip: Point::new(0.1, 0.0, 0.0),
 ///     elbow: Point::new(-0.25, -0.35, 0.0),
 ///     elbow_visibility: 0.2,
+///     given: None,
 /// };
 /// let f = posebridge_features(&arm).unwrap();
 /// // The right wrist, 0.1 m further right (−x), reads as +0.1 after mirroring, over the
@@ -106,6 +114,10 @@ pub const POSEBRIDGE_INPUTS: usize = 17;
 /// assert!((f[0] - 0.25).abs() < 1e-6 && (f[1] - 0.75).abs() < 1e-6);
 /// assert_eq!(f[15], 0.2);
 /// assert!((f[16] - 0.4).abs() < 1e-6);
+/// assert_eq!(f[17..], [0.0, 0.0, 0.0]);
+/// arm.given = Some(ArmBones { upper_arm: 0.32, forearm: 0.26 });
+/// let f = posebridge_features(&arm).unwrap();
+/// assert!((f[17] - 0.8).abs() < 1e-6 && (f[18] - 0.65).abs() < 1e-6 && f[19] == 1.0);
 /// ```
 pub fn posebridge_features(arm: &ArmContext) -> Option<[f32; POSEBRIDGE_INPUTS]> {
     let scale = arm.scale()?;
@@ -122,6 +134,9 @@ pub fn posebridge_features(arm: &ArmContext) -> Option<[f32; POSEBRIDGE_INPUTS]>
     }
     out[15] = arm.elbow_visibility;
     out[16] = scale;
+    if let Some(b) = arm.given {
+        out[17..].copy_from_slice(&[b.upper_arm / scale, b.forearm / scale, 1.0]);
+    }
     Some(out)
 }
 
@@ -165,8 +180,18 @@ pub fn sequence_features(arm: &ArmContext, history: &History) -> Option<[f32; SE
     Some(out)
 }
 
-/// The elbow from either posebridge network's output (elbow − observed shoulder, mirrored
-/// for right arms, over the shoulder width); `None` where the inputs were `None`.
+/// A network's elbow and the error it expects of it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Prediction {
+    pub elbow: Point,
+    /// The expected distance from the true elbow (metres, ≥ 0).
+    pub expected_error_m: f32,
+}
+
+/// The elbow and its expected error from either posebridge network's output (elbow −
+/// observed shoulder, mirrored for right arms, over the shoulder width; then the
+/// expected error over the width); `None` where the inputs were `None`, or the output is
+/// short or not finite. A negative expected error (the head is a regression) reads as 0.
 ///
 /// ```
 /// use posebridge::ik::{mlp::{posebridge_elbow, ArmContext}, Point};
@@ -176,14 +201,25 @@ pub fn sequence_features(arm: &ArmContext, history: &History) -> Option<[f32; SE
 ///     shoulder: Point::new(-0.2, -0.5, 0.0),
 ///     other_shoulder: Point::new(0.2, -0.5, 0.0),
 ///     wrist: Point::zeros(), own_hip: Point::zeros(), other_hip: Point::zeros(),
-///     elbow: Point::zeros(), elbow_visibility: 0.1,
+///     elbow: Point::zeros(), elbow_visibility: 0.1, given: None,
 /// };
-/// let e = posebridge_elbow(&arm, &[0.25, 0.75, 0.0]).unwrap();
-/// assert!((e - Point::new(-0.3, -0.2, 0.0)).norm() < 1e-6);
+/// let p = posebridge_elbow(&arm, &[0.25, 0.75, 0.0, 0.1]).unwrap();
+/// assert!((p.elbow - Point::new(-0.3, -0.2, 0.0)).norm() < 1e-6);
+/// assert!((p.expected_error_m - 0.04).abs() < 1e-6);
+/// assert_eq!(posebridge_elbow(&arm, &[0.25, 0.75, 0.0, -0.1]).unwrap().expected_error_m, 0.0);
+/// assert!(posebridge_elbow(&arm, &[0.25, 0.75, 0.0]).is_none());
+/// assert!(posebridge_elbow(&arm, &[0.25, 0.75, 0.0, f32::NAN]).is_none());
 /// ```
-pub fn posebridge_elbow(arm: &ArmContext, output: &[f32]) -> Option<Point> {
+pub fn posebridge_elbow(arm: &ArmContext, output: &[f32]) -> Option<Prediction> {
     let scale = arm.scale()?;
-    let v = Point::new(*output.first()?, *output.get(1)?, *output.get(2)?);
-    let elbow = arm.shoulder + v.component_mul(&arm.side.mirror()) * scale;
-    elbow.iter().all(|c| c.is_finite()).then_some(elbow)
+    let [x, y, z, error] = *output.get(..POSEBRIDGE_OUTPUTS)? else {
+        return None;
+    };
+    let elbow = arm.shoulder + Point::new(x, y, z).component_mul(&arm.side.mirror()) * scale;
+    // Checked before `max`, which would turn a NaN into 0.
+    let finite = elbow.iter().all(|c| c.is_finite()) && error.is_finite();
+    finite.then(|| Prediction {
+        elbow,
+        expected_error_m: error.max(0.0) * scale,
+    })
 }

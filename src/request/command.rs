@@ -73,6 +73,7 @@ impl CommandSpec<'_> {
                 source: JointSource::Detected,
                 confidence: None,
                 clamped: false,
+                expected_error_m: None,
             });
         }
         Ok(Some(joints))

@@ -516,6 +516,7 @@ mod tests {
             source: JointSource::Detected,
             confidence: None,
             clamped: false,
+            expected_error_m: None,
         }
     }
 

@@ -97,6 +97,7 @@ mod tests {
             source: JointSource::Detected,
             confidence: None,
             clamped: false,
+            expected_error_m: None,
         }
     }
 

@@ -92,6 +92,26 @@ async fn the_default_fill_is_the_network_and_stays_near_the_arm() {
         .sum::<f64>()
         .sqrt();
     assert!((0.15..0.45).contains(&d), "a plausible upper arm: {d} m");
+    // Each filled joint says how far off it expects to be; detected ones say nothing.
+    let expected = elbow["expected_error_m"].as_f64().unwrap();
+    assert!((0.0..0.5).contains(&expected), "{expected}");
+    assert!(shoulder.get("expected_error_m").is_none());
+
+    // The request's bones are inputs: other bones, another elbow.
+    let mut longer = with_arm(0.1);
+    longer["bones"]["left"] = json!({"upper_arm": 0.36, "forearm": 0.30});
+    let body: Value = post(&client, &server, longer.to_string())
+        .await
+        .json()
+        .await
+        .unwrap();
+    let other = joint(&body, "left_elbow");
+    let moved = ["x", "y", "z"]
+        .iter()
+        .map(|k| (other[k].as_f64().unwrap() - elbow[k].as_f64().unwrap()).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    assert!(moved > 1e-3, "the bones changed nothing ({moved} m)");
 
     // Shoulders 1 cm apart (a side view, a glitch): the network's inputs, divided by the
     // shoulder width, would be noise, so the elbow is filled geometrically instead.

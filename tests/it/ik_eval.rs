@@ -37,6 +37,7 @@ fn report(set: &str) -> Report {
         &mut |x| ours.run(x).unwrap().remove(0).data,
         &mut |x| seq.run(x).unwrap().remove(0).data,
     )
+    .0
 }
 
 #[test]

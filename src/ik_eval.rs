@@ -1,0 +1,200 @@
+//! `posebridge ik-eval`: every occlusion-fill method on each generator's hold-outs, the
+//! served fills' reliability tables, and throughput (the tables in docs/ik.md).
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use posebridge::config::Config;
+use posebridge::ik::eval::{evaluate, reliability, Calibration, Dataset};
+use posebridge::runtime::session::{Model, SessionOptions};
+use posebridge::runtime::{library, manifest::Manifest};
+
+/// The hold-out sets of one generator: every `*.json` in `dir`, by name.
+fn sets_in(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
+    if dir.is_file() {
+        return Ok(vec![dir.to_path_buf()]);
+    }
+    let mut sets: Vec<PathBuf> = std::fs::read_dir(dir)
+        .with_context(|| format!("reading {}", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            // `*.tags.json` are a generator's sidecars (what it did to each case), not sets.
+            let name = p.file_name().unwrap_or_default().to_string_lossy();
+            name.ends_with(".json") && !name.ends_with(".tags.json")
+        })
+        .collect();
+    sets.sort();
+    Ok(sets)
+}
+
+/// Runs the evaluation on each directory (one table per generator), then throughput.
+pub fn run(dirs: &[PathBuf], threshold: f32, config: &Config) -> anyhow::Result<()> {
+    let (_, env) = library::init(config.runtime.ort_library.as_deref(), config.global_pool())?;
+    let dir = config.models_dir();
+    let manifest = Manifest::load(&dir)?;
+    let options = SessionOptions::default();
+    let load = |name| Model::load(&env, &dir, &manifest, name, &["elbow"], &options);
+    let (mut thesis, mut ours, mut seq) = (
+        load("ik_mlp_thesis")?,
+        load("ik_mlp_posebridge")?,
+        load("ik_mlp_posebridge_seq")?,
+    );
+    for generator in dirs {
+        let sets = sets_in(generator)?;
+        if sets.is_empty() {
+            println!("\n{}: no hold-out sets\n", generator.display());
+            continue;
+        }
+        let mut reports = Vec::new();
+        let mut pooled = Calibration::default();
+        for path in &sets {
+            let data: Dataset = serde_json::from_slice(
+                &std::fs::read(path).with_context(|| format!("reading {}", path.display()))?,
+            )
+            .with_context(|| format!("parsing {}", path.display()))?;
+            let run = |m: &mut Model, x: &[f32]| {
+                m.run(x).map(|mut o| o.remove(0).data).unwrap_or_default()
+            };
+            let (report, calibration) = evaluate(
+                &data,
+                threshold,
+                &mut |x| run(&mut thesis, x),
+                &mut |x| run(&mut ours, x),
+                &mut |x| run(&mut seq, x),
+            );
+            pooled.single_default.extend(calibration.single_default);
+            pooled
+                .single_default_known_bones
+                .extend(calibration.single_default_known_bones);
+            pooled.sequence_default.extend(calibration.sequence_default);
+            let name = path.file_stem().unwrap_or_default().to_string_lossy();
+            reports.push((name.into_owned(), serde_json::to_value(report)?));
+        }
+        println!("\n## {}\n", generator.display());
+        print_scores(&reports)?;
+        print_reliability(&pooled);
+    }
+    throughput(&mut thesis, &mut ours, &mut seq);
+    Ok(())
+}
+
+fn print_scores(reports: &[(String, serde_json::Value)]) -> anyhow::Result<()> {
+    println!(
+        "| method | {} |",
+        reports
+            .iter()
+            .map(|(n, _)| format!("{n} mean / p95 mm (frames)"))
+            .collect::<Vec<_>>()
+            .join(" | ")
+    );
+    println!("|---|{}", "---|".repeat(reports.len()));
+    let first = reports[0].1.as_object().context("report")?.clone();
+    for key in first.keys() {
+        let cells: Vec<String> = reports
+            .iter()
+            .map(|(_, r)| {
+                let s = &r[key];
+                format!(
+                    "{:.1} / {:.1} ({})",
+                    s["mean_mm"].as_f64().unwrap_or(0.0),
+                    s["p95_mm"].as_f64().unwrap_or(0.0),
+                    s["frames"]
+                )
+            })
+            .collect();
+        println!("| {key} | {} |", cells.join(" | "));
+    }
+    Ok(())
+}
+
+/// Expected against observed error by decile of `expected_error_m`, all sets pooled.
+fn print_reliability(c: &Calibration) {
+    let fills = [
+        ("single_default", &c.single_default),
+        ("single_default_known_bones", &c.single_default_known_bones),
+        ("sequence_default", &c.sequence_default),
+    ];
+    let tables: Vec<_> = fills.iter().map(|(_, p)| reliability(p)).collect();
+    println!("\nreliability: expected / observed elbow error (mm) by decile of expected_error_m");
+    println!("| decile | {} |", fills.map(|(n, _)| n).join(" | "));
+    println!("|---|{}", "---|".repeat(fills.len()));
+    for k in 0..10 {
+        let cells: Vec<String> = tables
+            .iter()
+            .map(|t| {
+                t.get(k).map_or("–".into(), |d| {
+                    format!("{:.0} / {:.0}", d.expected_mm, d.observed_mm)
+                })
+            })
+            .collect();
+        println!("| {} | {} |", k + 1, cells.join(" | "));
+    }
+    let worst: Vec<String> = tables
+        .iter()
+        .map(|t| {
+            let w = t
+                .iter()
+                .map(|d| (d.observed_mm / d.expected_mm.max(1e-9) - 1.0).abs())
+                .fold(0.0, f64::max);
+            format!("{:.0} %", w * 100.0)
+        })
+        .collect();
+    println!(
+        "| worst \\|observed / expected − 1\\| | {} |",
+        worst.join(" | ")
+    );
+}
+
+/// Frames per second of each fill method, in process, on one thread, side by side.
+fn throughput(thesis: &mut Model, ours: &mut Model, seq: &mut Model) {
+    use posebridge::ik::{bones::ArmBones, geometric::solve_elbow, Point};
+    use std::time::Instant;
+    let bones = ArmBones {
+        upper_arm: 0.31,
+        forearm: 0.26,
+    };
+    let n = 1_000_000;
+    let started = Instant::now();
+    let mut sink = 0.0f32;
+    for i in 0..n {
+        let t = i as f32 * 1e-6;
+        let w = Point::new(0.3 + t * 0.1, -0.2 + t * 0.05, -0.1);
+        if let Some(sol) = solve_elbow(
+            &Point::new(0.2, -0.5, 0.0),
+            &w,
+            &bones,
+            &Point::new(0.35, -0.3, t),
+        ) {
+            sink += sol.elbow.x;
+        }
+    }
+    let geometric = n as f64 / started.elapsed().as_secs_f64();
+    let batch = 4096;
+    let mut rate = |m: &mut Model, width: usize| {
+        let input: Vec<f32> = (0..batch * width)
+            .map(|i| (i % 97) as f32 * 0.003)
+            .collect();
+        let _ = m.run(&input);
+        let started = Instant::now();
+        let rounds = 50;
+        for _ in 0..rounds {
+            if let Ok(out) = m.run(&input) {
+                sink += out[0].data[0];
+            }
+        }
+        (rounds * batch) as f64 / started.elapsed().as_secs_f64()
+    };
+    let (t, o, q) = (
+        rate(thesis, 6),
+        rate(ours, posebridge::ik::mlp::POSEBRIDGE_INPUTS),
+        rate(seq, posebridge::ik::mlp::SEQUENCE_INPUTS),
+    );
+    println!("\nthroughput, one thread (frames/s; MLPs batched {batch} rows a run)");
+    println!("| method | frames/s |");
+    println!("|---|---|");
+    println!("| geometric two-bone IK | {geometric:.0} |");
+    println!("| thesis replica MLP | {t:.0} |");
+    println!("| posebridge MLP | {o:.0} |");
+    println!("| posebridge sequence MLP | {q:.0} |");
+    std::hint::black_box(sink);
+}
