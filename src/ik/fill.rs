@@ -120,6 +120,9 @@ pub const BONE_DOUBT_GIVEN_M: f32 = 0.01;
 /// See [`BONE_DOUBT_GIVEN_M`].
 pub const BONE_DOUBT_ESTIMATED_M: f32 = 0.04;
 
+/// Added (in quadrature) to the expected error of a blended elbow (metres).
+pub const ERROR_FLOOR_M: f32 = 0.03;
+
 /// A geometric elbow's expected error per metre of its circle's radius, plus the bones'
 /// doubt: the swivel from an occluded detection is about this good (docs/ik.md).
 pub const GEOMETRIC_ERROR_PER_RADIUS: f32 = 0.6;
@@ -127,37 +130,72 @@ pub const GEOMETRIC_ERROR_PER_RADIUS: f32 = 0.6;
 /// A filled wrist's expected error per metre of forearm (docs/ik.md).
 pub const WRIST_ERROR_PER_FOREARM: f32 = 0.45;
 
-/// The default fill: the network's elbow drawn toward the centre of the bones' circle,
-/// the point the geometry guarantees when the swivel is unknown, weighted by inverse
-/// variance. The centre is at most the radius (plus `bone_doubt_m`) from the true elbow;
-/// the network expects its own error. Where the network is sure, its elbow stands; where
-/// it doubts more than the circle does, the elbow moves to the centre, and the expected
-/// error is the combination's.
+/// What the geometry guarantees for an elbow: a point and how far from the truth it is
+/// expected to be.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Anchor {
+    pub elbow: Point,
+    pub expected_error_m: f32,
+}
+
+impl Anchor {
+    /// The two-bone solution with the occluded detection as the swivel hint (on the
+    /// bones' circle); without a detection, the circle's centre (the swivel unknown), at
+    /// most a radius off. `None` for a wrist on the shoulder or implausible bones.
+    pub fn of(
+        shoulder: &Point,
+        wrist: &Point,
+        bones: &ArmBones,
+        detected: Option<&Point>,
+        bone_doubt_m: f32,
+    ) -> Option<Self> {
+        let ring = circle(shoulder, wrist, bones)?;
+        Some(
+            match detected.and_then(|d| solve_elbow(shoulder, wrist, bones, d)) {
+                Some(sol) => Anchor {
+                    elbow: sol.elbow,
+                    expected_error_m: geometric_error(&ring, bone_doubt_m),
+                },
+                None => Anchor {
+                    elbow: ring.centre,
+                    expected_error_m: ring.radius.hypot(bone_doubt_m),
+                },
+            },
+        )
+    }
+}
+
+/// The default fill: the network's elbow drawn toward what the geometry guarantees
+/// ([`Anchor`]), weighted by inverse variance. Where the network is sure, its elbow
+/// stands; where it doubts more than the geometry does, the elbow moves to the anchor,
+/// and the expected error is the combination's.
 ///
 /// ```
-/// use posebridge::ik::{fill::blend, geometric::Circle, mlp::Prediction, Point};
-/// let c = Circle { centre: Point::zeros(), radius: 0.1, axis: Point::x() };
-/// let sure = blend(&Prediction { elbow: Point::y() * 0.1, expected_error_m: 0.0 }, &c, 0.0);
+/// use posebridge::ik::{fill::{blend, Anchor, ERROR_FLOOR_M}, mlp::Prediction, Point};
+/// let anchor = Anchor { elbow: Point::zeros(), expected_error_m: 0.1 };
+/// let sure = blend(&Prediction { elbow: Point::y() * 0.1, expected_error_m: 0.0 }, &anchor);
 /// assert_eq!(sure.elbow, Point::y() * 0.1);
-/// let even = blend(&Prediction { elbow: Point::y() * 0.1, expected_error_m: 0.1 }, &c, 0.0);
+/// let even = blend(&Prediction { elbow: Point::y() * 0.1, expected_error_m: 0.1 }, &anchor);
 /// assert!((even.elbow - Point::y() * 0.05).norm() < 1e-6);
-/// assert!((even.expected_error_m - 0.1 / 2f32.sqrt()).abs() < 1e-6);
-/// // A straight arm with exact bones: the centre is the elbow.
-/// let straight = Circle { radius: 0.0, ..c };
-/// let p = blend(&Prediction { elbow: Point::y(), expected_error_m: 0.2 }, &straight, 0.0);
-/// assert_eq!((p.elbow, p.expected_error_m), (Point::zeros(), 0.0));
+/// let combined = (0.1 / 2f32.sqrt()).hypot(ERROR_FLOOR_M);
+/// assert!((even.expected_error_m - combined).abs() < 1e-6);
+/// // A straight arm with exact bones: the anchor is the elbow.
+/// let exact = Anchor { expected_error_m: 0.0, ..anchor };
+/// let p = blend(&Prediction { elbow: Point::y(), expected_error_m: 0.2 }, &exact);
+/// assert_eq!((p.elbow, p.expected_error_m), (Point::zeros(), ERROR_FLOOR_M));
 /// ```
-pub fn blend(prediction: &Prediction, circle: &Circle, bone_doubt_m: f32) -> Prediction {
-    let anchor = circle.radius.hypot(bone_doubt_m);
-    let e = prediction.expected_error_m;
-    let total = anchor * anchor + e * e;
+pub fn blend(prediction: &Prediction, anchor: &Anchor) -> Prediction {
+    let (a, e) = (anchor.expected_error_m, prediction.expected_error_m);
+    let total = a * a + e * e;
     if total <= 0.0 {
         return *prediction;
     }
-    let w = anchor * anchor / total;
+    let w = a * a / total;
+    // Nothing removes the observed shoulder's own noise: the smallest errors are larger
+    // than both estimates say (docs/ik.md, the reliability tables' first deciles).
     Prediction {
-        elbow: circle.centre + (prediction.elbow - circle.centre) * w,
-        expected_error_m: e * anchor / total.sqrt(),
+        elbow: anchor.elbow + (prediction.elbow - anchor.elbow) * w,
+        expected_error_m: (e * a / total.sqrt()).hypot(ERROR_FLOOR_M),
     }
 }
 
@@ -371,20 +409,20 @@ pub fn fill(
                     .map_or(0.0, |o| o.visibility)
                     .min(frame[w].map_or(0.0, |o| o.visibility));
                 let predicted = mlp.iter().find(|(sd, _)| *sd == side).map(|(_, p)| *p);
-                let detected = frame[e]
-                    .map(|o| o.position)
-                    .unwrap_or((shoulder + wrist) / 2.0 + Point::y() * 0.1);
+                let detection = frame[e].map(|o| o.position);
+                let detected = detection.unwrap_or((shoulder + wrist) / 2.0 + Point::y() * 0.1);
                 let Some(ring) = circle(&shoulder, &wrist, &b) else {
                     continue; // the wrist on the shoulder: nothing to solve, the elbow is held
                 };
-                match (method, predicted) {
-                    (FillMethod::Mlp, Some(p)) => {
-                        let p = blend(&p, &ring, doubt);
+                let anchor = Anchor::of(&shoulder, &wrist, &b, detection.as_ref(), doubt);
+                match (method, predicted, anchor) {
+                    (FillMethod::Mlp, Some(p), Some(anchor)) => {
+                        let p = blend(&p, &anchor);
                         let clamped = ring.radius == 0.0;
                         let e_m = p.expected_error_m;
                         set(e, p.elbow, JointSource::IkMlp, 0.6 * vis, e_m, clamped)
                     }
-                    (FillMethod::MlpOnCircle, Some(p)) => {
+                    (FillMethod::MlpOnCircle, Some(p), _) => {
                         if let Some(sol) = solve_elbow(&shoulder, &wrist, &b, &p.elbow) {
                             let c = if sol.reachable { 0.7 } else { 0.35 };
                             let e_m = p.expected_error_m.max(doubt);
@@ -504,14 +542,28 @@ mod tests {
                 .all(|j| j.expected_error_m.is_none()));
             (Point::new(j.x, j.y, j.z), j.expected_error_m.unwrap())
         };
-        // A sure network keeps (nearly) its elbow; a doubting one falls back to the centre.
+        // A sure network keeps (nearly) its elbow; a doubting one falls back to the
+        // geometric solution (the circle, the swivel from the detection).
         let (sure, sure_error) = elbow_for(0.001);
         assert!((sure - off_circle).norm() < 1e-3, "{sure:?}");
         let (doubt, doubt_error) = elbow_for(10.0);
-        assert!((doubt - ring.centre).norm() < 1e-2, "{doubt:?}");
-        assert!(
-            sure_error < doubt_error
-                && doubt_error <= ring.radius.hypot(BONE_DOUBT_ESTIMATED_M) + 1e-6
+        let detection = Point::new(0.25, -0.2, -0.05);
+        let anchor = Anchor::of(
+            &shoulder,
+            &wrist,
+            &b.bones,
+            Some(&detection),
+            BONE_DOUBT_ESTIMATED_M,
+        );
+        let anchor = anchor.unwrap();
+        assert!((doubt - anchor.elbow).norm() < 1e-2, "{doubt:?}");
+        assert!(sure_error < doubt_error);
+        assert!(doubt_error <= anchor.expected_error_m.hypot(ERROR_FLOOR_M) + 1e-6);
+        // Without a detection the swivel is unknown: the anchor is the circle's centre.
+        let centre = Anchor::of(&shoulder, &wrist, &b.bones, None, 0.0).unwrap();
+        assert_eq!(
+            (centre.elbow, centre.expected_error_m),
+            (ring.centre, ring.radius)
         );
         // Geometric and wrist fills carry an estimate too.
         let joints = fill(&f, 0.5, FillMethod::Geometric, [b, b], &[]);
