@@ -117,7 +117,7 @@ fn streams_keep_their_history_advantage_on_both_hold_outs() {
         assert!(s.frames > 1000, "{set}: scored on the occluded frames");
         assert_eq!(s.frames, r.sequence_hold_last.frames, "{set}: same frames");
         // Issue 4's 30 mm held before issue 17's broader training (docs/ik.md): now the
-        // served stream fill is at 27.3 / 37.5 mm.
+        // served stream fill is at 26.8 / 35.6 mm.
         assert!(s.mean_mm <= 40.0, "{set}: {:.1} mm", s.mean_mm);
         // History helps: better than the same frames filled one at a time.
         assert!(
@@ -165,11 +165,11 @@ fn out_of_distribution_the_default_fill_yields_to_the_geometry_and_uses_the_bone
 
 #[test]
 fn in_distribution_the_served_fills_stay_within_their_measured_errors() {
-    // docs/ik.md: 32.0 / 47.8 mm single frame, 27.3 / 37.5 mm in streams (before issue 17,
+    // docs/ik.md: 30.1 / 43.3 mm single frame, 26.8 / 35.6 mm in streams (before issue 17,
     // the networks alone: 25.4 / 34.4 and 21.6 / 27.5).
     for (set, single, stream) in [
-        ("holdout_subject", 33.0, 28.5),
-        ("holdout_motion", 49.0, 38.5),
+        ("holdout_subject", 31.0, 27.5),
+        ("holdout_motion", 44.5, 36.5),
     ] {
         let r = report(set);
         assert!(
