@@ -91,7 +91,9 @@ impl Engine {
     ) -> Result<(), EngineError> {
         let robot = self.robot_hand(spec.robot)?;
         let label = Handedness::of(spec.side);
-        let mut governor = robot.governor(spec.previous);
+        let mut governor = robot.resume(spec.previous).map_err(|e| {
+            crate::request::InvalidInput::new(format!("hand_previous.{}", e.field()), e.to_string())
+        })?;
         let chosen = found.iter().zip(hands.iter_mut());
         if let Some((seen, hand)) = chosen.into_iter().find(|(h, _)| h.handedness == label) {
             let command = hand_command(

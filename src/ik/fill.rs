@@ -97,8 +97,8 @@ pub struct Joint {
     /// For filled joints: the wrist was out of reach of the bones and was clamped.
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub clamped: bool,
-    /// For filled joints: the expected distance from the true position, in metres
-    /// (calibrated on both generators' hold-outs, docs/ik.md).
+    /// For filled joints: the expected distance from the true position, in metres (its
+    /// reliability on both generators' hold-outs is in docs/ik.md).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub expected_error_m: Option<f32>,
 }

@@ -16,3 +16,4 @@ mod http_pose;
 mod http_robots;
 mod ik_eval;
 mod labels;
+mod retarget_cases;
