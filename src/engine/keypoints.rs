@@ -110,6 +110,7 @@ impl Engine {
             previous_joints,
             dt: spec.dt(),
             reference: &reference,
+            max_expected_error_m: self.config.ik.max_expected_error_m,
         };
         let command = retarget(robot, spec.mode, &mut governor, &inputs).ok_or_else(|| {
             InvalidInput::new(

@@ -5,7 +5,7 @@ use serde::{Deserialize, Serialize};
 use super::mapping::{arm_names, human_state, mapped_targets, HumanState};
 use super::registry::Robot;
 use crate::ik::bones::ArmBones;
-use crate::ik::fill::Joint;
+use crate::ik::fill::{Joint, JointSource};
 use crate::safety::governor::{
     check_state, Governed, Governor, GovernorOptions, Intervention, JointLimits, JointState,
     StateError, StopKind,
@@ -57,11 +57,14 @@ pub enum Flag {
     TrackingError,
     /// Converging on the operator after a start or resume.
     Engaging,
+    /// The driving elbow was filled with an expected error above `ik.max_expected_error_m`:
+    /// the joints it drives hold (decelerating) as for low confidence.
+    UncertainFill,
 }
 
 impl Flag {
     /// Every flag, for metrics labels.
-    pub const ALL: [Flag; 12] = [
+    pub const ALL: [Flag; 13] = [
         Flag::Held,
         Flag::Implausible,
         Flag::ImplausibleSpeed,
@@ -74,6 +77,7 @@ impl Flag {
         Flag::KeepOut,
         Flag::TrackingError,
         Flag::Engaging,
+        Flag::UncertainFill,
     ];
 
     /// The label used in responses and metrics.
@@ -91,6 +95,7 @@ impl Flag {
             Flag::KeepOut => "keep_out",
             Flag::TrackingError => "tracking_error",
             Flag::Engaging => "engaging",
+            Flag::UncertainFill => "uncertain_fill",
         }
     }
 }
@@ -145,6 +150,33 @@ pub struct Inputs<'a> {
     pub dt: Option<f64>,
     /// The person's bones, for the bone-length check.
     pub reference: &'a ArmBones,
+    /// `ik.max_expected_error_m`: a filled driving elbow expected further off than this
+    /// (metres) drives nothing ([`Flag::UncertainFill`]).
+    pub max_expected_error_m: f32,
+}
+
+/// The driving elbow's index in `joints` when it is a fill whose expected error exceeds
+/// `bound`.
+///
+/// ```
+/// use posebridge::ik::fill::{Joint, JointSource};
+/// use posebridge::robot::retarget::uncertain_fill;
+/// let elbow = |source, expected_error_m| Joint {
+///     name: "right_elbow", x: 0.0, y: 0.0, z: 0.0, visibility: 0.1, source,
+///     confidence: Some(0.5), clamped: false, expected_error_m,
+/// };
+/// let at = |j: Joint| uncertain_fill(&[j], "right_elbow", 0.1);
+/// assert_eq!(at(elbow(JointSource::IkMlp, Some(0.11))), Some(0));
+/// assert_eq!(at(elbow(JointSource::IkMlp, Some(0.1))), None); // the bound itself is fine
+/// assert_eq!(at(elbow(JointSource::IkGeometric, Some(0.2))), Some(0));
+/// assert_eq!(at(elbow(JointSource::Detected, None)), None);
+/// ```
+pub fn uncertain_fill(joints: &[Joint], elbow: &str, bound: f32) -> Option<usize> {
+    joints.iter().position(|j| {
+        j.name == elbow
+            && matches!(j.source, JointSource::IkMlp | JointSource::IkGeometric)
+            && j.expected_error_m.is_some_and(|e| e > bound)
+    })
 }
 
 /// Every joint's limits for `robot`, velocity and acceleration scaled by `speed_scale`
@@ -330,11 +362,34 @@ pub fn command(
             ));
         }
     }
+    // An uncertain fill drives nothing: a copy of the frame in which that elbow has no
+    // confidence, so the joints it drives hold exactly as for a lost joint.
+    let gated;
+    let uncertain = uncertain_fill(inputs.joints, arm.1, inputs.max_expected_error_m);
+    let inputs = match uncertain {
+        Some(i) => {
+            let mut joints = inputs.joints.to_vec();
+            joints[i].confidence = Some(0.0);
+            gated = joints;
+            &Inputs {
+                joints: &gated,
+                ..*inputs
+            }
+        }
+        None => inputs,
+    };
     let human = human_state(robot, inputs.joints);
-    Some(match mode {
+    let mut command = match mode {
         RetargetMode::Joint => joint_command(robot, governor, &human, inputs.dt),
         RetargetMode::Cartesian => super::cartesian::command(robot, governor, inputs, &human),
-    })
+    };
+    if uncertain.is_some() {
+        command.status.retain(|s| s != "ok");
+        command
+            .status
+            .push(Flag::UncertainFill.as_str().to_string());
+    }
+    Some(command)
 }
 
 fn joint_command(
@@ -458,6 +513,7 @@ mod tests {
                 previous_joints: Some(&joints),
                 dt: Some(1.0 / 30.0),
                 reference: &MEAN_BONES,
+                max_expected_error_m: 0.1,
             };
             last = command(robot, RetargetMode::Cartesian, &mut governor, &inputs);
         }
@@ -499,6 +555,7 @@ mod tests {
             previous_joints: Some(&before),
             dt: Some(1.0 / 30.0),
             reference: &MEAN_BONES,
+            max_expected_error_m: 0.1,
         };
         let cmd = command(robot, RetargetMode::Joint, &mut governor, &inputs).unwrap();
         assert!(cmd.status.contains(&"implausible_speed".to_string()));
@@ -506,6 +563,61 @@ mod tests {
         assert_eq!(
             cmd.positions, robot.config.home,
             "at rest at home, it stays"
+        );
+    }
+
+    #[test]
+    fn an_uncertain_filled_elbow_holds_the_joints_it_drives_and_is_flagged() {
+        let reg = registry();
+        let robot = reg.get("so101").unwrap();
+        let filled = |expected: f32| -> Vec<Joint> {
+            person(Vector3::new(-0.25, -0.35, -0.4), 0.05)
+                .into_iter()
+                .map(|mut j| {
+                    if j.name == "right_elbow" {
+                        (j.source, j.visibility) = (JointSource::IkMlp, 0.1);
+                        (j.confidence, j.expected_error_m) = (Some(0.6), Some(expected));
+                    }
+                    j
+                })
+                .collect()
+        };
+        let run = |joints: &[Joint]| {
+            let mut g = governor(robot, &home(robot), 1.0);
+            let mut last = None;
+            for _ in 0..30 {
+                let inputs = Inputs {
+                    joints,
+                    previous_joints: Some(joints),
+                    dt: Some(1.0 / 30.0),
+                    reference: &MEAN_BONES,
+                    max_expected_error_m: 0.1,
+                };
+                last = command(robot, RetargetMode::Joint, &mut g, &inputs);
+            }
+            last.unwrap()
+        };
+        let sure = run(&filled(0.05));
+        assert!(
+            !sure.status.iter().any(|s| s == "uncertain_fill"),
+            "{:?}",
+            sure.status
+        );
+        assert_ne!(
+            sure.positions[..3],
+            robot.config.home[..3],
+            "a sure fill drives"
+        );
+        let unsure = run(&filled(0.2));
+        assert!(
+            unsure.status.iter().any(|s| s == "uncertain_fill"),
+            "{:?}",
+            unsure.status
+        );
+        assert_eq!(
+            unsure.positions[..3],
+            robot.config.home[..3],
+            "held at rest"
         );
     }
 

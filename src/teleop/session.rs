@@ -652,6 +652,7 @@ impl Session {
                     previous_joints: self.previous_joints.as_deref(),
                     dt: Some(dt),
                     reference: &reference,
+                    max_expected_error_m: self.engine.config().ik.max_expected_error_m,
                 };
                 retarget(robot, self.settings.mode, &mut self.governor, &inputs)
                     .unwrap_or_else(|| hold_all(robot, &mut self.governor, Some(dt), &[]))
