@@ -5,6 +5,9 @@
 //! limits and nothing is NaN. The checker recomputes everything from the sent positions
 //! and times; it trusts nothing the governor reports.
 
+// The UR5e-like limits are the robot file's rounded figures, not π and 2π.
+#![allow(clippy::approx_constant)]
+
 use posebridge::safety::envelope::excursion;
 use posebridge::safety::governor::{Governor, GovernorOptions, JointLimits, JointState, StopKind};
 use proptest::prelude::*;

@@ -4,7 +4,7 @@
 /// above metrics, so the list is checked here rather than imported).
 #[test]
 fn teleop_event_labels_are_the_session_event_kinds() {
-    use posebridge::teleop::session::SessionEvent as E;
+    use posebridge::teleop::types::SessionEvent as E;
     let every = [
         E::TrackingLost,
         E::TrackingFound,
@@ -17,6 +17,12 @@ fn teleop_event_labels_are_the_session_event_kinds() {
         E::InputRejected {
             message: String::new(),
         },
+        E::TakenOver { by: String::new() },
+        E::TrackingError {
+            detail: String::new(),
+        },
+        E::IdleTimeout,
+        E::Engaged,
     ];
     // A new variant fails to compile here until it is listed.
     for e in &every {
@@ -27,7 +33,11 @@ fn teleop_event_labels_are_the_session_event_kinds() {
             | E::EStop { .. }
             | E::Resumed
             | E::Shutdown
-            | E::InputRejected { .. } => {}
+            | E::InputRejected { .. }
+            | E::TakenOver { .. }
+            | E::TrackingError { .. }
+            | E::IdleTimeout
+            | E::Engaged => {}
         }
     }
     let kinds: Vec<&str> = every.iter().map(E::kind).collect();
