@@ -203,6 +203,7 @@ impl Driver for Controller {
                     previous_joints: None,
                     dt,
                     reference: &arm.reference,
+                    max_expected_error_m: self.engine.config().ik.max_expected_error_m,
                 };
                 retarget(robot, self.settings.mode, &mut self.governor, &inputs)
                     .unwrap_or_else(|| hold_all(robot, &mut self.governor, dt, &flags))
