@@ -23,6 +23,8 @@ pub struct Config {
     pub teleop: TeleopConfig,
     pub hands: HandsConfig,
     pub logging: LoggingConfig,
+    pub auth: AuthConfig,
+    pub tls: TlsConfig,
 }
 
 /// Hands in `/v1/frames` responses.
@@ -109,6 +111,20 @@ pub struct ServerConfig {
     /// Frames admitted into the pipeline at once; beyond it requests are refused (429)
     /// before their body is read, so refusals stay fast under overload.
     pub max_in_flight: usize,
+    /// A separate listener for `/metrics` (plain HTTP, no key needed); without it
+    /// `/metrics` is served on the REST port to `admin` keys only.
+    pub metrics_addr: Option<SocketAddr>,
+    /// A connection must send a request's headers (and its TLS handshake) within this
+    /// long; it is also how long an idle keep-alive connection stays open.
+    pub header_read_timeout_ms: u64,
+    /// A request body must arrive at `body_min_bytes_per_s` on average after this grace.
+    pub body_grace_ms: u64,
+    /// The slowest average body upload rate accepted (after the grace).
+    pub body_min_bytes_per_s: u64,
+    /// Requests of one client address in progress at once (REST and unary gRPC).
+    pub max_requests_per_client: usize,
+    /// Open connections of one client address.
+    pub max_connections_per_client: usize,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -185,12 +201,18 @@ pub struct LoggingConfig {
 impl Default for ServerConfig {
     fn default() -> Self {
         Self {
-            http_addr: SocketAddr::from(([0, 0, 0, 0], 8080)),
-            grpc_addr: SocketAddr::from(([0, 0, 0, 0], 50051)),
-            teleop_addr: SocketAddr::from(([0, 0, 0, 0], 50052)),
+            http_addr: SocketAddr::from(([127, 0, 0, 1], 8080)),
+            grpc_addr: SocketAddr::from(([127, 0, 0, 1], 50051)),
+            teleop_addr: SocketAddr::from(([127, 0, 0, 1], 50052)),
             max_body_bytes: 16 << 20,
             request_timeout_ms: 2_000,
             max_in_flight: 16,
+            metrics_addr: None,
+            header_read_timeout_ms: 5_000,
+            body_grace_ms: 2_000,
+            body_min_bytes_per_s: 16 << 10,
+            max_requests_per_client: 32,
+            max_connections_per_client: 64,
         }
     }
 }
@@ -251,6 +273,8 @@ pub enum ConfigError {
         value: String,
         reason: &'static str,
     },
+    #[error("refusing to serve {field} = {addr} without API keys: create one with `posebridge keys create --file keys.toml --id NAME --scopes infer` and set auth.keys_file, or set auth.mode = \"none\" to serve without authentication")]
+    Unauthenticated { field: &'static str, addr: SocketAddr },
 }
 
 fn check<T: std::fmt::Display>(
@@ -289,7 +313,7 @@ impl Config {
     ///
     /// ```
     /// let c = posebridge::config::Config::default();
-    /// assert_eq!(c.redacted()["server"]["grpc_addr"], "0.0.0.0:50051");
+    /// assert_eq!(c.redacted()["server"]["grpc_addr"], "127.0.0.1:50051");
     /// let v = serde_json::json!({"a": {"api_token": "s3cret", "port": 1}});
     /// assert_eq!(posebridge::config::redact(v)["a"]["api_token"], "<redacted>");
     /// ```
@@ -417,7 +441,75 @@ impl Config {
             p.max_pixels,
             "must be 1..=200000000",
         )?;
-        Ok(())
+        self.validate_security()
+    }
+
+    /// The `[auth]` and `[tls]` rules: no non-loopback listener without keys (unless
+    /// `auth.mode = "none"`), TLS files in pairs, timeouts and limits in range.
+    fn validate_security(&self) -> Result<(), ConfigError> {
+        let s = &self.server;
+        if self.auth.mode == AuthMode::Keys && self.auth.keys_file.is_none() {
+            let listeners = [
+                ("server.http_addr", Some(s.http_addr)),
+                ("server.grpc_addr", Some(s.grpc_addr)),
+                ("server.teleop_addr", Some(s.teleop_addr)),
+                ("server.metrics_addr", s.metrics_addr),
+            ];
+            for (field, addr) in listeners {
+                if let Some(addr) = addr.filter(|a| !a.ip().is_loopback()) {
+                    return Err(ConfigError::Unauthenticated { field, addr });
+                }
+            }
+        }
+        let t = &self.tls;
+        check(
+            t.cert_file.is_some() == t.key_file.is_some(),
+            "tls.cert_file",
+            format!("{:?}", t.cert_file),
+            "tls.cert_file and tls.key_file go together",
+        )?;
+        check(
+            t.client_ca_file.is_none() || t.cert_file.is_some(),
+            "tls.client_ca_file",
+            format!("{:?}", t.client_ca_file),
+            "mutual TLS needs tls.cert_file and tls.key_file",
+        )?;
+        check(
+            (100..=60_000).contains(&t.reload_interval_ms),
+            "tls.reload_interval_ms",
+            t.reload_interval_ms,
+            "must be 100..=60000",
+        )?;
+        check(
+            (100..=300_000).contains(&s.header_read_timeout_ms),
+            "server.header_read_timeout_ms",
+            s.header_read_timeout_ms,
+            "must be 100..=300000",
+        )?;
+        check(
+            s.body_grace_ms <= 300_000,
+            "server.body_grace_ms",
+            s.body_grace_ms,
+            "must be at most 300000",
+        )?;
+        check(
+            s.body_min_bytes_per_s >= 1,
+            "server.body_min_bytes_per_s",
+            s.body_min_bytes_per_s,
+            "must be at least 1",
+        )?;
+        check(
+            s.max_requests_per_client >= 1,
+            "server.max_requests_per_client",
+            s.max_requests_per_client,
+            "must be at least 1",
+        )?;
+        check(
+            s.max_connections_per_client >= 1,
+            "server.max_connections_per_client",
+            s.max_connections_per_client,
+            "must be at least 1",
+        )
     }
 
     /// The global pool to create, if the config asks for one.
@@ -495,6 +587,51 @@ fn find_dir(configured: Option<&Path>, name: &str, ok: impl Fn(&Path) -> bool) -
         .unwrap_or_else(|| candidates.remove(0))
 }
 
+/// How requests are authenticated (`[auth]`).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AuthConfig {
+    /// `keys` (default): every request needs a key from `keys_file`; without a keys file
+    /// the service only listens on loopback. `none`: no authentication anywhere.
+    pub mode: AuthMode,
+    /// The keys file written by `posebridge keys create` (reloaded when it changes).
+    pub keys_file: Option<PathBuf>,
+}
+
+/// See [`AuthConfig::mode`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AuthMode {
+    #[default]
+    Keys,
+    None,
+}
+
+/// TLS on every listener (`[tls]`); plain text when `cert_file` is unset.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TlsConfig {
+    /// PEM certificate chain.
+    pub cert_file: Option<PathBuf>,
+    /// PEM private key (PKCS#8, PKCS#1 or SEC1).
+    pub key_file: Option<PathBuf>,
+    /// PEM CA bundle: when set, clients must present a certificate it signed (mTLS).
+    pub client_ca_file: Option<PathBuf>,
+    /// How often the files are checked for changes (certificates reload without restart).
+    pub reload_interval_ms: u64,
+}
+
+impl Default for TlsConfig {
+    fn default() -> Self {
+        Self {
+            cert_file: None,
+            key_file: None,
+            client_ca_file: None,
+            reload_interval_ms: 2_000,
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -522,3 +659,4 @@ mod tests {
         );
     }
 }
+

@@ -8,6 +8,7 @@
 //! [`config`], [`metrics`].
 
 pub mod api;
+pub mod auth;
 pub mod batch;
 pub mod config;
 pub mod engine;
