@@ -243,21 +243,21 @@ mod tests {
         let k = limits(Some(2.0), Some(3), None);
         let t0 = Instant::now();
         for _ in 0..3 {
-            l.request_at("a", &k, t0).unwrap();
+            let _ = l.request_at("a", &k, t0).unwrap();
         }
         let e = l.request_at("a", &k, t0).unwrap_err();
         assert_eq!(e.retry_after_s(), 1);
         assert!(e.to_string().contains("2 requests per second"), "{e}");
         // Another key has its own bucket.
-        l.request_at("b", &k, t0).unwrap();
+        let _ = l.request_at("b", &k, t0).unwrap();
         // 0.5 s at 2/s is one token, not two.
         let t1 = t0 + Duration::from_millis(500);
-        l.request_at("a", &k, t1).unwrap();
+        let _ = l.request_at("a", &k, t1).unwrap();
         assert!(l.request_at("a", &k, t1).is_err());
         // A long pause refills only up to the burst.
         let t2 = t1 + Duration::from_secs(60);
         for _ in 0..3 {
-            l.request_at("a", &k, t2).unwrap();
+            let _ = l.request_at("a", &k, t2).unwrap();
         }
         assert!(l.request_at("a", &k, t2).is_err());
     }
@@ -267,7 +267,7 @@ mod tests {
         let l = KeyLimiter::default();
         let k = limits(Some(0.1), None, None);
         let t0 = Instant::now();
-        l.request_at("a", &k, t0).unwrap();
+        let _ = l.request_at("a", &k, t0).unwrap();
         assert_eq!(l.request_at("a", &k, t0).unwrap_err().retry_after_s(), 10);
     }
 

@@ -2,6 +2,7 @@
 //! on another, each with `grpc.health.v1` (NOT_SERVING until the models are warm) and
 //! server reflection.
 
+pub mod auth;
 pub mod convert;
 pub mod error;
 pub mod inference;
@@ -10,8 +11,7 @@ pub mod teleop;
 use std::future::Future;
 use std::sync::Arc;
 
-use tokio::net::TcpListener;
-use tokio_stream::wrappers::TcpListenerStream;
+use tokio_stream::wrappers::ReceiverStream;
 use tokio_util::sync::CancellationToken;
 use tonic_health::server::HealthReporter;
 use tonic_health::ServingStatus;
@@ -101,7 +101,8 @@ pub async fn health(
 
 /// Serves `posebridge.v1.Inference` (plus health and reflection) until `shutdown`.
 pub async fn serve_inference(
-    listener: TcpListener,
+    incoming: ReceiverStream<std::io::Result<crate::server::conn::Conn>>,
+    auth: auth::AuthLayer,
     engine: Arc<Engine>,
     health: tonic_health::pb::health_server::HealthServer<
         impl tonic_health::pb::health_server::Health,
@@ -112,16 +113,20 @@ pub async fn serve_inference(
     let service =
         pb::inference_server::InferenceServer::new(inference::InferenceService { engine })
             .max_decoding_message_size(limit);
-    builder(health)
+    builder()
+        .layer(auth)
+        .add_service(health)
+        .add_service(reflection())
         .add_service(service)
-        .serve_with_incoming_shutdown(TcpListenerStream::new(listener), shutdown.cancelled_owned())
+        .serve_with_incoming_shutdown(incoming, shutdown.cancelled_owned())
         .await
 }
 
 /// Serves `posebridge.v1.Teleop` (plus health and reflection) until `shutdown`; open
 /// streams get a final HOLD and end first.
 pub async fn serve_teleop(
-    listener: TcpListener,
+    incoming: ReceiverStream<std::io::Result<crate::server::conn::Conn>>,
+    auth: auth::AuthLayer,
     engine: Arc<Engine>,
     health: tonic_health::pb::health_server::HealthServer<
         impl tonic_health::pb::health_server::Health,
@@ -132,20 +137,16 @@ pub async fn serve_teleop(
     let service =
         pb::teleop_server::TeleopServer::new(teleop::TeleopService::new(engine, shutdown.clone()))
             .max_decoding_message_size(limit);
-    builder(health)
+    builder()
+        .layer(auth)
+        .add_service(health)
+        .add_service(reflection())
         .add_service(service)
-        .serve_with_incoming_shutdown(TcpListenerStream::new(listener), shutdown.cancelled_owned())
+        .serve_with_incoming_shutdown(incoming, shutdown.cancelled_owned())
         .await
 }
 
-/// A server with what every gRPC port has: request spans, health and reflection.
-fn builder(
-    health: tonic_health::pb::health_server::HealthServer<
-        impl tonic_health::pb::health_server::Health,
-    >,
-) -> tonic::transport::server::Router {
-    tonic::transport::Server::builder()
-        .trace_fn(request_span)
-        .add_service(health)
-        .add_service(reflection())
+/// A server with what every gRPC port has: request spans.
+fn builder() -> tonic::transport::Server {
+    tonic::transport::Server::builder().trace_fn(request_span)
 }

@@ -1,5 +1,6 @@
 //! The REST API: a thin translation from HTTP to [`Engine`] calls.
 
+pub mod auth;
 pub mod error;
 pub mod frames;
 pub mod keypoints;
@@ -46,9 +47,26 @@ pub struct AppState {
 )]
 pub struct ApiDoc;
 
-/// The router with every route and the metrics middleware.
+/// The router with every route and the metrics middleware, without authentication
+/// (tests of the handlers).
 pub fn app(state: AppState) -> Router {
+    routes(state.clone(), None)
+}
+
+/// The router behind authentication (what the server serves).
+pub fn secured_app(state: AppState, auth: auth::HttpAuth) -> Router {
+    routes(state, Some(auth))
+}
+
+/// `/metrics` alone, for `server.metrics_addr` (a port only the scraper can reach).
+pub fn metrics_app(state: AppState) -> Router {
     Router::new()
+        .route("/metrics", get(metrics))
+        .with_state(state)
+}
+
+fn routes(state: AppState, auth: Option<auth::HttpAuth>) -> Router {
+    let router = Router::new()
         .route("/v1/frames", post(frames::post_frames))
         .route("/v1/keypoints", post(keypoints::post_keypoints))
         .route("/v1/models", get(list_models))
@@ -57,7 +75,13 @@ pub fn app(state: AppState) -> Router {
         .route("/readyz", get(readyz))
         .route("/metrics", get(metrics))
         // Serves the document at /openapi.json and the UI at /docs.
-        .merge(utoipa_swagger_ui::SwaggerUi::new("/docs").url("/openapi.json", ApiDoc::openapi()))
+        .merge(utoipa_swagger_ui::SwaggerUi::new("/docs").url("/openapi.json", ApiDoc::openapi()));
+    // Inside `track`, so refusals are counted and carry a request id like any answer.
+    let router = match auth {
+        Some(a) => router.layer(middleware::from_fn_with_state(a, auth::authorize)),
+        None => router,
+    };
+    router
         .layer(middleware::from_fn_with_state(state.clone(), track))
         // The frames handler enforces its own, configurable limit with a JSON 413.
         .layer(axum::extract::DefaultBodyLimit::disable())

@@ -1,0 +1,157 @@
+//! REST authentication and authorization: a middleware that, per matched route, checks
+//! the client address's concurrency, the `Authorization: Bearer` token and the route's
+//! scope and the key's limits, and puts the [`Principal`] in the request's extensions.
+//! Refusals happen before the body is read, so they say `Connection: close`: the unread
+//! body must not be parsed as the next request, and a flood cannot keep the socket.
+
+use std::sync::Arc;
+
+use axum::extract::{MatchedPath, Request, State};
+use axum::http::{header, HeaderValue, StatusCode};
+use axum::middleware::Next;
+use axum::response::{IntoResponse, Response};
+use axum::Json;
+
+use super::error::ErrorBody;
+use crate::auth::limits::{ClientLimiter, LimitError};
+use crate::auth::{Auth, AuthError, Principal, Scope, Transport};
+use crate::server::conn::PeerInfo;
+
+/// What the middleware needs.
+#[derive(Clone, Debug)]
+pub struct HttpAuth {
+    pub auth: Arc<Auth>,
+    pub per_client: Arc<ClientLimiter>,
+}
+
+/// What a route needs.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Needs {
+    /// Nothing: probes.
+    Nothing,
+    /// Any valid key (the handler checks more).
+    Key,
+    Scope(Scope),
+}
+
+/// The requirement of a matched route (`None`: no route matched) and its path parameters.
+///
+/// ```
+/// use posebridge::api::http::auth::{needs, Needs};
+/// use posebridge::auth::Scope;
+/// assert_eq!(needs(Some("/healthz"), &[]), Needs::Nothing);
+/// assert_eq!(needs(Some("/v1/frames"), &[]), Needs::Scope(Scope::Infer));
+/// assert_eq!(needs(Some("/metrics"), &[]), Needs::Scope(Scope::Admin));
+/// assert_eq!(needs(None, &[]), Needs::Key);
+/// ```
+pub fn needs(route: Option<&str>, _params: &[(&str, &str)]) -> Needs {
+    match route {
+        Some("/healthz" | "/readyz") => Needs::Nothing,
+        Some("/v1/frames" | "/v1/keypoints" | "/v1/robots" | "/v1/models") => {
+            Needs::Scope(Scope::Infer)
+        }
+        Some("/docs" | "/docs/" | "/docs/{*rest}" | "/openapi.json") => Needs::Scope(Scope::Infer),
+        Some("/metrics") => Needs::Scope(Scope::Admin),
+        // Anything else (new routes, 404s) needs at least a valid key.
+        Some(_) | None => Needs::Key,
+    }
+}
+
+/// The middleware (`middleware::from_fn_with_state(http_auth, auth::authorize)`).
+pub async fn authorize(
+    State(state): State<HttpAuth>,
+    mut request: Request,
+    next: Next,
+) -> Response {
+    let route = request
+        .extensions()
+        .get::<MatchedPath>()
+        .map(|p| p.as_str().to_string());
+    let needs = needs(route.as_deref(), &[]);
+    if needs == Needs::Nothing {
+        return next.run(request).await;
+    }
+    let peer = request.extensions().get::<PeerInfo>().cloned();
+    let _client_slot = match &peer {
+        Some(p) => match state.per_client.acquire(p.addr.ip()) {
+            Ok(slot) => Some(slot),
+            Err(e) => return refuse(AuthError::Limited(e)),
+        },
+        None => None,
+    };
+    let principal = match state.auth.authenticate(
+        request
+            .headers()
+            .get(header::AUTHORIZATION)
+            .map(HeaderValue::as_bytes),
+        peer.as_ref().and_then(|p| p.cert_cn.as_deref()),
+        peer.as_ref().map(|p| p.addr),
+        Transport::Http,
+    ) {
+        Ok(p) => p,
+        Err(e) => return refuse(e),
+    };
+    if let Needs::Scope(scope) = &needs {
+        if let Err(e) = principal.require(scope) {
+            return refuse(e);
+        }
+    }
+    let _key_slot = match principal.admit_request() {
+        Ok(slot) => slot,
+        Err(e) => return refuse(e),
+    };
+    request.extensions_mut().insert::<Principal>(principal);
+    next.run(request).await
+}
+
+/// The status and `kind` of each refusal (the REST half of the one map; the gRPC half
+/// is `api::grpc::auth::status`).
+pub fn status(e: &AuthError) -> StatusCode {
+    match e {
+        AuthError::Missing | AuthError::Malformed | AuthError::Invalid { .. } => {
+            StatusCode::UNAUTHORIZED
+        }
+        AuthError::Forbidden { .. } => StatusCode::FORBIDDEN,
+        AuthError::Limited(
+            LimitError::Rate { .. }
+            | LimitError::KeyConcurrency { .. }
+            | LimitError::KeySessions { .. }
+            | LimitError::ClientConcurrency { .. },
+        ) => StatusCode::TOO_MANY_REQUESTS,
+    }
+}
+
+/// The error response of a refusal: JSON body, `WWW-Authenticate` on 401, `Retry-After`
+/// on 429.
+pub fn response(e: &AuthError) -> Response {
+    let status = status(e);
+    let field = match e {
+        AuthError::Missing | AuthError::Malformed | AuthError::Invalid { .. } => {
+            Some("authorization".to_string())
+        }
+        AuthError::Forbidden { .. } | AuthError::Limited(_) => None,
+    };
+    let body = ErrorBody {
+        error: e.to_string(),
+        kind: e.kind(),
+        field,
+    };
+    let mut response = (status, Json(body)).into_response();
+    let headers = response.headers_mut();
+    if status == StatusCode::UNAUTHORIZED {
+        headers.insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
+    }
+    if let AuthError::Limited(l) = e {
+        headers.insert(header::RETRY_AFTER, HeaderValue::from(l.retry_after_s()));
+    }
+    response
+}
+
+/// A refusal before the body was read: the response, and the connection closed after it.
+fn refuse(e: AuthError) -> Response {
+    let mut response = response(&e);
+    response
+        .headers_mut()
+        .insert(header::CONNECTION, HeaderValue::from_static("close"));
+    response
+}
