@@ -615,8 +615,12 @@ pub struct TlsConfig {
     pub cert_file: Option<PathBuf>,
     /// PEM private key (PKCS#8, PKCS#1 or SEC1).
     pub key_file: Option<PathBuf>,
-    /// PEM CA bundle: when set, clients must present a certificate it signed (mTLS).
+    /// PEM CA bundle: when set, client certificates are verified against it (mTLS).
     pub client_ca_file: Option<PathBuf>,
+    /// With `client_ca_file`: also accept clients without a certificate (they then need
+    /// a token; probes that cannot present one still reach `/healthz` and `/readyz`).
+    /// A certificate that is presented must still verify.
+    pub client_cert_optional: bool,
     /// How often the files are checked for changes (certificates reload without restart).
     pub reload_interval_ms: u64,
 }
@@ -627,6 +631,7 @@ impl Default for TlsConfig {
             cert_file: None,
             key_file: None,
             client_ca_file: None,
+            client_cert_optional: false,
             reload_interval_ms: 2_000,
         }
     }

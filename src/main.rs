@@ -50,6 +50,9 @@ enum Command {
         #[arg(long, default_value_t = 2000)]
         timeout_ms: u64,
     },
+    /// Manage API keys (`keys create`).
+    #[command(subcommand)]
+    Keys(posebridge::auth::cli::KeysCommand),
     /// Print the keypoints of one image as JSON.
     Pose {
         image: PathBuf,
@@ -272,6 +275,9 @@ async fn serve(args: ServeArgs) -> anyhow::Result<()> {
     set(&mut config.server.http_addr, args.http_addr);
     set(&mut config.server.grpc_addr, args.grpc_addr);
     set(&mut config.server.teleop_addr, args.teleop_addr);
+    // Again with the flags applied: e.g. a non-loopback address without keys is refused
+    // here, before the models load.
+    config.validate()?;
     init_logging(&config);
     tracing::info!(config = %serde_json::to_string(&config.redacted())?, "starting posebridge {}", env!("CARGO_PKG_VERSION"));
     let (engine, metrics) = load_engine(&config)?;
@@ -548,6 +554,7 @@ fn main() {
                 println!("{}", serde_json::to_string_pretty(&c.redacted())?);
                 Ok(())
             }),
+            Command::Keys(keys) => keys.run().map_err(anyhow::Error::from),
             Command::Probe { url, timeout_ms } => {
                 probe(&url, std::time::Duration::from_millis(timeout_ms))
             }

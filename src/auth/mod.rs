@@ -5,6 +5,7 @@
 //! RESOURCE_EXHAUSTED (gRPC) in their error maps.
 
 pub mod audit;
+pub mod cli;
 pub mod keys;
 pub mod limits;
 pub mod scope;

@@ -37,6 +37,7 @@ struct Files {
     cert: PathBuf,
     key: PathBuf,
     client_ca: Option<PathBuf>,
+    client_cert_optional: bool,
 }
 
 impl Files {
@@ -77,6 +78,7 @@ impl Tls {
             cert: cert.clone(),
             key: key.clone(),
             client_ca: config.client_ca_file.clone(),
+            client_cert_optional: config.client_cert_optional,
         };
         let stamps = files.stamps();
         let current = build(&files, alpn)?;
@@ -147,8 +149,12 @@ fn build(files: &Files, alpn: Alpn) -> Result<ServerConfig, TlsError> {
             for cert in read_certs(ca)? {
                 roots.add(cert)?;
             }
-            let verifier =
-                WebPkiClientVerifier::builder_with_provider(Arc::new(roots), provider()).build()?;
+            let verifier = WebPkiClientVerifier::builder_with_provider(Arc::new(roots), provider());
+            let verifier = if files.client_cert_optional {
+                verifier.allow_unauthenticated().build()?
+            } else {
+                verifier.build()?
+            };
             builder.with_client_cert_verifier(verifier)
         }
     };

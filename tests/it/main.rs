@@ -1,6 +1,7 @@
 //! The integration tests, one crate so that the suite links once: real servers on
 //! loopback port-0 sockets, the real models, real clients.
 
+mod auth;
 mod batching;
 mod binary;
 #[allow(dead_code)]
@@ -15,3 +16,5 @@ mod http_keypoints;
 mod http_pose;
 mod http_robots;
 mod ik_eval;
+mod slow_clients;
+mod tls;

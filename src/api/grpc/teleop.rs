@@ -44,10 +44,16 @@ impl TeleopService {
 struct SessionGuard {
     engine: Arc<Engine>,
     open: Arc<AtomicUsize>,
+    // Who holds the session (for the audit log) and its slot of the key's session limit.
+    principal: crate::auth::Principal,
+    robot: String,
+    _permit: crate::auth::limits::Permit,
 }
 
 impl Drop for SessionGuard {
     fn drop(&mut self) {
+        use crate::auth::audit::Event;
+        self.principal.audit(Event::SessionEnd, Some(&self.robot), "");
         self.open.fetch_sub(1, Ordering::AcqRel);
         self.engine.metrics().teleop_sessions.dec();
     }
@@ -142,6 +148,13 @@ impl TeleopService {
             return Err(status(&EngineError::NotReady));
         }
         let bounds = self.engine.config().teleop.clone();
+        // Put there by the port's auth layer; `teleop:ROBOT_ID` is checked below, once the
+        // robot is known.
+        let principal = request
+            .extensions()
+            .get::<crate::auth::Principal>()
+            .cloned()
+            .ok_or_else(|| super::auth::status(&crate::auth::AuthError::Missing))?;
         let mut inbound = request.into_inner();
         let first = tokio::time::timeout(
             Duration::from_millis(bounds.config_timeout_ms),
@@ -167,12 +180,21 @@ impl TeleopService {
         let settings = session_request(config)?
             .settings(&bounds)
             .map_err(|e| status(&EngineError::InvalidInput(e)))?;
+        principal
+            .require_teleop(&settings.robot)
+            .map_err(|e| super::auth::status(&e))?;
+        let permit = principal
+            .admit_session()
+            .map_err(|e| super::auth::status(&e))?;
         let session = Session::new(self.engine.clone(), settings).map_err(|e| status(&e))?;
         let open = self.open.fetch_add(1, Ordering::AcqRel);
         self.engine.metrics().teleop_sessions.inc();
         let guard = SessionGuard {
             engine: self.engine.clone(),
             open: self.open.clone(),
+            robot: session.settings().robot.clone(),
+            principal: principal.clone(),
+            _permit: permit,
         };
         if open >= bounds.max_sessions {
             return Err(status(&EngineError::InFlightFull {
@@ -189,6 +211,11 @@ impl TeleopService {
             })),
         };
         tx.try_send(Ok(started)).expect("a new channel has room");
+        principal.audit(
+            crate::auth::audit::Event::SessionStart,
+            Some(&session.settings().robot),
+            &session.settings().client_id,
+        );
         tracing::info!(
             robot = %session.settings().robot,
             client_id = %session.settings().client_id,
