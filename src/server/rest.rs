@@ -5,6 +5,8 @@
 
 use std::future::Future;
 use std::pin::Pin;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::task::{Context, Poll};
 use std::time::Duration;
 
@@ -70,24 +72,28 @@ pub struct BodyTooSlow {
     pub elapsed_ms: u128,
 }
 
-/// A request body that fails with [`BodyTooSlow`] when it falls below the rate.
+/// A request body that fails with [`BodyTooSlow`] when it falls below the rate, and
+/// records in `done` whether it was read to the end.
 pub struct RateBody<B> {
     inner: B,
     rate: BodyRate,
     started: Instant,
     received: u64,
     timer: Pin<Box<Sleep>>,
+    done: Arc<AtomicBool>,
 }
 
-impl<B> RateBody<B> {
-    pub fn new(inner: B, rate: BodyRate) -> Self {
+impl<B: Body> RateBody<B> {
+    pub fn new(inner: B, rate: BodyRate, done: Arc<AtomicBool>) -> Self {
         let started = Instant::now();
+        done.store(inner.is_end_stream(), Ordering::Relaxed);
         Self {
             inner,
             rate,
             started,
             received: 0,
             timer: Box::pin(tokio::time::sleep_until(deadline(started, rate.allowed(0)))),
+            done,
         }
     }
 }
@@ -122,7 +128,10 @@ where
                 Poll::Ready(Some(Ok(frame)))
             }
             Poll::Ready(Some(Err(e))) => Poll::Ready(Some(Err(e.into()))),
-            Poll::Ready(None) => Poll::Ready(None),
+            Poll::Ready(None) => {
+                this.done.store(true, Ordering::Relaxed);
+                Poll::Ready(None)
+            }
             Poll::Pending => match this.timer.as_mut().poll(cx) {
                 Poll::Ready(()) => Poll::Ready(Some(Err(Box::new(BodyTooSlow {
                     min_bytes_per_s: this.rate.min_bytes_per_s,
@@ -178,8 +187,22 @@ pub async fn serve(
         let rate = timeouts.body;
         let service = hyper::service::service_fn(move |mut request: hyper::Request<hyper::body::Incoming>| {
             request.extensions_mut().insert(info.clone());
-            let request = request.map(|b| axum::body::Body::new(RateBody::new(b, rate)));
-            router.clone().oneshot(request)
+            let http1 = request.version() <= hyper::Version::HTTP_11;
+            let done = Arc::new(AtomicBool::new(false));
+            let request = request.map(|b| axum::body::Body::new(RateBody::new(b, rate, done.clone())));
+            let response = router.clone().oneshot(request);
+            async move {
+                let mut response = response.await?;
+                // Answered before the body was read (a refusal): the rest of the body must
+                // not be taken for the next request, so the connection closes, and says so.
+                if http1 && !done.load(Ordering::Relaxed) {
+                    response.headers_mut().insert(
+                        hyper::header::CONNECTION,
+                        hyper::header::HeaderValue::from_static("close"),
+                    );
+                }
+                Ok::<_, std::convert::Infallible>(response)
+            }
         });
         let connection = builder
             .serve_connection_with_upgrades(TokioIo::new(conn), service)

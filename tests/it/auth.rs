@@ -182,7 +182,12 @@ async fn every_route_and_rpc_needs_its_scope() {
         assert_eq!(status, 401, "{path} without a token: {body}");
         assert_eq!(body["kind"], "unauthenticated", "{path}");
         assert_eq!(headers["www-authenticate"], "Bearer");
-        assert_eq!(headers["connection"], "close", "{path}: refused before the body");
+        if method == "POST" {
+            // Refused before the body was read: the connection closes, and says so.
+            assert_eq!(headers["connection"], "close", "{path}");
+        } else {
+            assert!(headers.get("connection").is_none(), "{path}: nothing unread, kept");
+        }
         let (status, _, body) = rest(&k, method, path, Some("pb.operator.nonsense")).await;
         assert_eq!((status, body["kind"].as_str()), (401, Some("unauthenticated")));
         let (status, _, body) = rest(&k, method, path, k.token(bad)).await;

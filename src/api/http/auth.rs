@@ -1,8 +1,8 @@
 //! REST authentication and authorization: a middleware that, per matched route, checks
 //! the client address's concurrency, the `Authorization: Bearer` token and the route's
 //! scope and the key's limits, and puts the [`Principal`] in the request's extensions.
-//! Refusals happen before the body is read, so they say `Connection: close`: the unread
-//! body must not be parsed as the next request, and a flood cannot keep the socket.
+//! Refusals happen before the body is read; the server's connection loop then closes the
+//! connection and says `Connection: close` (`server::rest`).
 
 use std::sync::Arc;
 
@@ -147,11 +147,6 @@ pub fn response(e: &AuthError) -> Response {
     response
 }
 
-/// A refusal before the body was read: the response, and the connection closed after it.
 fn refuse(e: AuthError) -> Response {
-    let mut response = response(&e);
-    response
-        .headers_mut()
-        .insert(header::CONNECTION, HeaderValue::from_static("close"));
-    response
+    response(&e)
 }

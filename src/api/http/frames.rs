@@ -251,11 +251,13 @@ pub async fn post_frames(
     State(state): State<AppState>,
     request: Request,
 ) -> Result<Response, ApiError> {
-    // Refuse before reading the body: under overload a 429 costs next to nothing.
-    let admission = state.engine.admit()?;
+    // Refuse before reading the body when already full (a 429 then costs next to
+    // nothing), but admit only once the body is in: a slow uploader holds no slot.
+    state.engine.admit()?;
     let query = parse_query(request.uri().query().unwrap_or(""))?;
     let limit = state.engine.config().server.max_body_bytes;
     let frame = extract_image(request, limit).await?;
+    let admission = state.engine.admit()?;
     let spec = query.robot.as_deref().map(|robot| CommandSpec {
         robot,
         mode: query.mode.unwrap_or_default(),

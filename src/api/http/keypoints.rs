@@ -54,7 +54,6 @@ pub async fn post_keypoints(
     State(state): State<AppState>,
     request: Request,
 ) -> Result<Json<KeypointsResult>, ApiError> {
-    let admission = state.engine.admit()?;
     let content_type = request
         .headers()
         .get(header::CONTENT_TYPE)
@@ -77,6 +76,8 @@ pub async fn post_keypoints(
     )
     .await?;
     let parsed = parse(&bytes)?;
+    // Admitted only once the body is in: a slow uploader holds no inference slot.
+    let admission = state.engine.admit()?;
     Ok(Json(
         state.engine.fill_keypoints(&admission, &parsed).await?,
     ))
