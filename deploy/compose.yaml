@@ -1,5 +1,9 @@
-# posebridge beside Prometheus and Grafana: `docker compose -f deploy/compose.yaml up --build`.
-# Grafana at http://localhost:3000 (anonymous viewer), Prometheus at http://localhost:9090.
+# posebridge beside Prometheus and Grafana: `deploy/local-ca.sh` (once: a local CA,
+# certificates, keys and config in deploy/local/), then
+# `docker compose -f deploy/compose.yaml up --build`.
+# Every port is published on the host's loopback only; posebridge speaks TLS with keys
+# (docs/security.md). Grafana at http://localhost:3000 (anonymous viewer), Prometheus at
+# http://localhost:9090.
 services:
   posebridge:
     build:
@@ -9,9 +13,19 @@ services:
     read_only: true
     security_opt: ["no-new-privileges:true"]
     cap_drop: [ALL]
-    ports: ["8080:8080", "50051:50051", "50052:50052"]
+    ports: ["127.0.0.1:8080:8080", "127.0.0.1:50051:50051", "127.0.0.1:50052:50052"]
     environment:
       POSEBRIDGE_LOG_FORMAT: json
+      POSEBRIDGE_CONFIG: /etc/posebridge/config.toml
+    volumes:
+      - ./local:/etc/posebridge:ro
+    # The operations port (9102: metrics and probes, plain HTTP) is not published.
+    healthcheck:
+      test: ["CMD", "/opt/posebridge/bin/posebridge", "probe", "--url", "http://127.0.0.1:9102/readyz"]
+      interval: 10s
+      timeout: 3s
+      start_period: 30s
+      retries: 3
     stop_grace_period: 30s
     restart: unless-stopped
 
@@ -23,7 +37,7 @@ services:
     volumes:
       - ./prometheus/prometheus.yml:/etc/prometheus/prometheus.yml:ro
       - ./prometheus/alerts.yml:/etc/prometheus/alerts.yml:ro
-    ports: ["9090:9090"]
+    ports: ["127.0.0.1:9090:9090"]
     depends_on: [posebridge]
 
   grafana:
@@ -35,5 +49,5 @@ services:
     volumes:
       - ./grafana/provisioning:/etc/grafana/provisioning:ro
       - ./grafana/dashboards:/var/lib/grafana/dashboards:ro
-    ports: ["3000:3000"]
+    ports: ["127.0.0.1:3000:3000"]
     depends_on: [prometheus]

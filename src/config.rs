@@ -111,8 +111,9 @@ pub struct ServerConfig {
     /// Frames admitted into the pipeline at once; beyond it requests are refused (429)
     /// before their body is read, so refusals stay fast under overload.
     pub max_in_flight: usize,
-    /// A separate listener for `/metrics` (plain HTTP, no key needed); without it
-    /// `/metrics` is served on the REST port to `admin` keys only.
+    /// The operations port: `/metrics`, `/healthz`, `/readyz` in plain HTTP without keys
+    /// (for scrapers and probes; keep it private). Without it `/metrics` is served on the
+    /// REST port to `admin` keys only.
     pub metrics_addr: Option<SocketAddr>,
     /// A connection must send a request's headers (and its TLS handshake) within this
     /// long; it is also how long an idle keep-alive connection stays open.
@@ -274,7 +275,10 @@ pub enum ConfigError {
         reason: &'static str,
     },
     #[error("refusing to serve {field} = {addr} without API keys: create one with `posebridge keys create --file keys.toml --id NAME --scopes infer` and set auth.keys_file, or set auth.mode = \"none\" to serve without authentication")]
-    Unauthenticated { field: &'static str, addr: SocketAddr },
+    Unauthenticated {
+        field: &'static str,
+        addr: SocketAddr,
+    },
 }
 
 fn check<T: std::fmt::Display>(
@@ -664,4 +668,3 @@ mod tests {
         );
     }
 }
-

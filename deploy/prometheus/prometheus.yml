@@ -11,4 +11,5 @@ scrape_configs:
     scrape_interval: 5s
     metrics_path: /metrics
     static_configs:
-      - targets: ["posebridge:8080"]
+      # The operations port (server.metrics_addr): plain HTTP, no key, not published.
+      - targets: ["posebridge:9102"]

@@ -2,30 +2,23 @@
 //! kept if it is sane, otherwise one is made. It is echoed in the response and recorded
 //! on the request's tracing span, so every log line of the request carries it.
 
-use std::sync::atomic::{AtomicU64, Ordering};
-
 use axum::http::HeaderMap;
 
 /// The header.
 pub const HEADER: &str = "x-request-id";
 
-static NEXT: AtomicU64 = AtomicU64::new(1);
-
-/// A new id: 8 hex digits of the process start time, then a sequence number, so ids are
-/// unique within and (almost surely) across process lifetimes.
+/// A new id: a UUID v7 (a millisecond timestamp, then 74 random bits), so ids sort by time
+/// and reveal nothing of the request volume, unlike a counter.
+///
+/// ```
+/// let (a, b) = (posebridge::api::request_id::new_id(), posebridge::api::request_id::new_id());
+/// assert_ne!(a, b);
+/// assert_eq!(a.len(), 36);
+/// assert_eq!(&a[14..15], "7"); // the version digit
+/// assert!(posebridge::api::request_id::acceptable(&a));
+/// ```
 pub fn new_id() -> String {
-    static START: std::sync::OnceLock<u64> = std::sync::OnceLock::new();
-    let start = *START.get_or_init(|| {
-        std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map(|d| d.as_micros() as u64)
-            .unwrap_or(0)
-    });
-    format!(
-        "{:08x}-{:x}",
-        start as u32,
-        NEXT.fetch_add(1, Ordering::Relaxed)
-    )
+    uuid::Uuid::now_v7().to_string()
 }
 
 /// Whether a client-supplied id is kept: 1–128 visible ASCII characters.

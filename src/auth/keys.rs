@@ -335,7 +335,10 @@ mod tests {
         append(&path, &a).unwrap();
         append(&path, &b).unwrap();
         let text = std::fs::read_to_string(&path).unwrap();
-        assert!(!text.contains(token_a.rsplit('.').next().unwrap()), "no secret stored");
+        assert!(
+            !text.contains(token_a.rsplit('.').next().unwrap()),
+            "no secret stored"
+        );
         #[cfg(unix)]
         {
             use std::os::unix::fs::PermissionsExt;
@@ -370,11 +373,26 @@ mod tests {
         let p = Path::new("keys.toml");
         let hash = "a".repeat(64);
         let cases = [
-            (format!("[[key]]\nid='x'\nscopes=['root']\nsecret_sha256='{hash}'"), "unknown scope"),
-            ("[[key]]\nid='x'\nscopes=[]\nsecret_sha256='abc'".to_string(), "64 hex"),
-            (format!("[[key]]\nid='a b'\nscopes=[]\nsecret_sha256='{hash}'"), "id"),
-            (format!("[[key]]\nid='x'\nscopes=[]\nsecret_sha256='{hash}'\nrate_per_s=0"), "rate_per_s"),
-            (format!("[[key]]\nid='x'\nscopes=[]\nsecret_sha256='{hash}'\nsecret='s'"), "unknown field"),
+            (
+                format!("[[key]]\nid='x'\nscopes=['root']\nsecret_sha256='{hash}'"),
+                "unknown scope",
+            ),
+            (
+                "[[key]]\nid='x'\nscopes=[]\nsecret_sha256='abc'".to_string(),
+                "64 hex",
+            ),
+            (
+                format!("[[key]]\nid='a b'\nscopes=[]\nsecret_sha256='{hash}'"),
+                "id",
+            ),
+            (
+                format!("[[key]]\nid='x'\nscopes=[]\nsecret_sha256='{hash}'\nrate_per_s=0"),
+                "rate_per_s",
+            ),
+            (
+                format!("[[key]]\nid='x'\nscopes=[]\nsecret_sha256='{hash}'\nsecret='s'"),
+                "unknown field",
+            ),
         ];
         for (text, needle) in cases {
             let e = KeyStore::parse(p, &text).unwrap_err().to_string();

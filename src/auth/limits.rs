@@ -12,7 +12,9 @@ use super::keys::KeyLimits;
 /// Why a limit refused a request.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
 pub enum LimitError {
-    #[error("key {key_id:?} is limited to {rate_per_s} requests per second; retry in {retry_after_s} s")]
+    #[error(
+        "key {key_id:?} is limited to {rate_per_s} requests per second; retry in {retry_after_s} s"
+    )]
     Rate {
         key_id: String,
         rate_per_s: f64,

@@ -140,9 +140,7 @@ impl Auth {
     /// The authenticator for `config`, counting refusals in `registry`.
     pub fn new(config: &AuthConfig, registry: &Registry) -> Result<Self, KeysError> {
         let (mode, store, file) = match (config.mode, &config.keys_file) {
-            (AuthMode::None, _) | (AuthMode::Keys, None) => {
-                (Mode::Open, KeyStore::default(), None)
-            }
+            (AuthMode::None, _) | (AuthMode::Keys, None) => (Mode::Open, KeyStore::default(), None),
             (AuthMode::Keys, Some(path)) => (Mode::Keys, KeyStore::load(path)?, Some(path.clone())),
         };
         let refusals = IntCounterVec::new(
@@ -232,14 +230,12 @@ impl Auth {
         }
         let store = self.keys.read().unwrap_or_else(|e| e.into_inner()).clone();
         let result = match (authorization, cert_cn) {
-            (Some(value), _) => bearer(value)
-                .ok_or(AuthError::Malformed)
-                .and_then(|token| {
-                    store
-                        .verify(token)
-                        .cloned()
-                        .map_err(|reason| AuthError::Invalid { reason })
-                }),
+            (Some(value), _) => bearer(value).ok_or(AuthError::Malformed).and_then(|token| {
+                store
+                    .verify(token)
+                    .cloned()
+                    .map_err(|reason| AuthError::Invalid { reason })
+            }),
             (None, Some(cn)) => store.by_cert_cn(cn).cloned().ok_or(AuthError::Missing),
             (None, None) => Err(AuthError::Missing),
         };
@@ -413,7 +409,6 @@ mod tests {
         let config = AuthConfig {
             mode: AuthMode::Keys,
             keys_file: Some(path),
-            ..AuthConfig::default()
         };
         (Auth::new(&config, &Registry::new()).unwrap(), tokens, dir)
     }
@@ -443,7 +438,10 @@ mod tests {
     #[test]
     fn tokens_map_to_their_keys_scopes() {
         let so101 = Scope::Teleop(Some("so101".into()));
-        let (auth, tokens, _dir) = keyed(&[("op", &[Scope::Infer]), ("rc", &[so101.clone()])]);
+        let (auth, tokens, _dir) = keyed(&[
+            ("op", &[Scope::Infer]),
+            ("rc", std::slice::from_ref(&so101)),
+        ]);
         let header = |t: &str| format!("Bearer {t}").into_bytes();
         let op = auth
             .authenticate(Some(&header(&tokens[0])), None, None, Transport::Http)
@@ -493,7 +491,9 @@ mod tests {
     #[test]
     fn open_mode_allows_everything_without_a_credential() {
         let auth = Auth::open().unwrap();
-        let p = auth.authenticate(None, None, None, Transport::Http).unwrap();
+        let p = auth
+            .authenticate(None, None, None, Transport::Http)
+            .unwrap();
         assert_eq!(p.key_id(), None);
         assert!(p.allows(&Scope::Admin) && p.require_teleop("any").is_ok());
     }

@@ -166,7 +166,8 @@ pub async fn serve(
         if let Some(listener) = listeners.metrics {
             let router = crate::api::http::metrics_app(state.clone());
             rest::serve(
-                conn::incoming(listener, accept(&http_tls), metrics_shutdown.clone()),
+                // Plain text by design: see `metrics_app`.
+                conn::incoming(listener, accept(&None), metrics_shutdown.clone()),
                 router,
                 timeouts,
                 metrics_shutdown,

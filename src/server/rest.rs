@@ -185,25 +185,28 @@ pub async fn serve(
         let info: PeerInfo = conn.info().clone();
         let router = router.clone();
         let rate = timeouts.body;
-        let service = hyper::service::service_fn(move |mut request: hyper::Request<hyper::body::Incoming>| {
-            request.extensions_mut().insert(info.clone());
-            let http1 = request.version() <= hyper::Version::HTTP_11;
-            let done = Arc::new(AtomicBool::new(false));
-            let request = request.map(|b| axum::body::Body::new(RateBody::new(b, rate, done.clone())));
-            let response = router.clone().oneshot(request);
-            async move {
-                let mut response = response.await?;
-                // Answered before the body was read (a refusal): the rest of the body must
-                // not be taken for the next request, so the connection closes, and says so.
-                if http1 && !done.load(Ordering::Relaxed) {
-                    response.headers_mut().insert(
-                        hyper::header::CONNECTION,
-                        hyper::header::HeaderValue::from_static("close"),
-                    );
+        let service = hyper::service::service_fn(
+            move |mut request: hyper::Request<hyper::body::Incoming>| {
+                request.extensions_mut().insert(info.clone());
+                let http1 = request.version() <= hyper::Version::HTTP_11;
+                let done = Arc::new(AtomicBool::new(false));
+                let request =
+                    request.map(|b| axum::body::Body::new(RateBody::new(b, rate, done.clone())));
+                let response = router.clone().oneshot(request);
+                async move {
+                    let mut response = response.await?;
+                    // Answered before the body was read (a refusal): the rest of the body must
+                    // not be taken for the next request, so the connection closes, and says so.
+                    if http1 && !done.load(Ordering::Relaxed) {
+                        response.headers_mut().insert(
+                            hyper::header::CONNECTION,
+                            hyper::header::HeaderValue::from_static("close"),
+                        );
+                    }
+                    Ok::<_, std::convert::Infallible>(response)
                 }
-                Ok::<_, std::convert::Infallible>(response)
-            }
-        });
+            },
+        );
         let connection = builder
             .serve_connection_with_upgrades(TokioIo::new(conn), service)
             .into_owned();
@@ -214,7 +217,10 @@ pub async fn serve(
             }
         });
     }
-    if tokio::time::timeout(drain, graceful.shutdown()).await.is_err() {
+    if tokio::time::timeout(drain, graceful.shutdown())
+        .await
+        .is_err()
+    {
         tracing::warn!("HTTP connections still open after the drain period; closing them");
     }
 }

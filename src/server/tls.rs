@@ -92,7 +92,11 @@ impl Tls {
 
     /// The acceptor for the next handshake (the newest configuration).
     pub fn acceptor(&self) -> tokio_rustls::TlsAcceptor {
-        let config = self.current.read().unwrap_or_else(|e| e.into_inner()).clone();
+        let config = self
+            .current
+            .read()
+            .unwrap_or_else(|e| e.into_inner())
+            .clone();
         tokio_rustls::TlsAcceptor::from(config)
     }
 
@@ -140,8 +144,8 @@ fn provider() -> Arc<rustls::crypto::CryptoProvider> {
 fn build(files: &Files, alpn: Alpn) -> Result<ServerConfig, TlsError> {
     let certs = read_certs(&files.cert)?;
     let key = read_key(&files.key)?;
-    let builder = ServerConfig::builder_with_provider(provider())
-        .with_safe_default_protocol_versions()?;
+    let builder =
+        ServerConfig::builder_with_provider(provider()).with_safe_default_protocol_versions()?;
     let builder = match &files.client_ca {
         None => builder.with_no_client_auth(),
         Some(ca) => {
@@ -243,7 +247,9 @@ fn tlv(b: &[u8]) -> Option<(u8, &[u8], &[u8])> {
         if n == 0 || n > 4 || b.len() < n {
             return None;
         }
-        let len = b[..n].iter().fold(0usize, |acc, &x| (acc << 8) | usize::from(x));
+        let len = b[..n]
+            .iter()
+            .fold(0usize, |acc, &x| (acc << 8) | usize::from(x));
         b = &b[n..];
         len
     };
@@ -259,6 +265,9 @@ mod tests {
         assert_eq!(subject_cn(&[]), None);
         assert_eq!(subject_cn(&[0x30, 0x84, 0xff, 0xff, 0xff, 0xff]), None);
         assert_eq!(subject_cn(&[0x30, 0x03, 0x30, 0x01]), None);
-        assert_eq!(tlv(&[0x04, 0x02, 0xaa, 0xbb, 0xcc]), Some((0x04, &[0xaa, 0xbb][..], &[0xcc][..])));
+        assert_eq!(
+            tlv(&[0x04, 0x02, 0xaa, 0xbb, 0xcc]),
+            Some((0x04, &[0xaa, 0xbb][..], &[0xcc][..]))
+        );
     }
 }

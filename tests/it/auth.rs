@@ -38,11 +38,11 @@ impl Drop for TempDir {
     }
 }
 
-/// Writes a keys file with one key per (id, scopes, edit) and returns the tokens by id.
-pub fn keys_file(
-    path: &Path,
-    keys: &[(&str, &[Scope], fn(&mut KeyRecord))],
-) -> std::collections::HashMap<String, String> {
+/// A key to write: id, scopes, and an edit of its record (limits, certificate name).
+pub type KeySpec<'a> = (&'a str, &'a [Scope], fn(&mut KeyRecord));
+
+/// Writes a keys file with one key per spec and returns the tokens by id.
+pub fn keys_file(path: &Path, keys: &[KeySpec]) -> std::collections::HashMap<String, String> {
     keys.iter()
         .map(|(id, scopes, edit)| {
             let (mut record, token) = new_key(id, scopes).unwrap();
@@ -173,7 +173,6 @@ async fn every_route_and_rpc_needs_its_scope() {
         ("POST", "/v1/frames", "operator", "so101-rc", "infer"),
         ("POST", "/v1/keypoints", "operator", "ops", "infer"),
         ("GET", "/v1/robots", "operator", "safety", "infer"),
-        ("GET", "/v1/models", "operator", "so101-rc", "infer"),
         ("GET", "/openapi.json", "operator", "safety", "infer"),
         ("GET", "/metrics", "ops", "operator", "admin"),
     ];
@@ -186,20 +185,51 @@ async fn every_route_and_rpc_needs_its_scope() {
             // Refused before the body was read: the connection closes, and says so.
             assert_eq!(headers["connection"], "close", "{path}");
         } else {
-            assert!(headers.get("connection").is_none(), "{path}: nothing unread, kept");
+            assert!(
+                headers.get("connection").is_none(),
+                "{path}: nothing unread, kept"
+            );
         }
         let (status, _, body) = rest(&k, method, path, Some("pb.operator.nonsense")).await;
-        assert_eq!((status, body["kind"].as_str()), (401, Some("unauthenticated")));
+        assert_eq!(
+            (status, body["kind"].as_str()),
+            (401, Some("unauthenticated"))
+        );
         let (status, _, body) = rest(&k, method, path, k.token(bad)).await;
         assert_eq!(status, 403, "{path} with {bad}: {body}");
         assert_eq!(body["kind"], "forbidden");
         let message = body["error"].as_str().unwrap();
-        assert!(message.contains(scope) && message.contains(bad), "{message}");
+        assert!(
+            message.contains(scope) && message.contains(bad),
+            "{message}"
+        );
         let (status, _, body) = rest(&k, method, path, k.token(good)).await;
         // /v1/keypoints with `{}` is a 422 from the handler: past authorization.
         let expected = if path == "/v1/keypoints" { 422 } else { 200 };
         assert_eq!(status, expected, "{path} with {good}: {body}");
     }
+    // Any key sees the models' names; only `admin` their paths and checksums.
+    let (status, _, body) = rest(&k, "GET", "/v1/models", None).await;
+    assert_eq!(status, 401, "{body}");
+    let (status, _, body) = rest(&k, "GET", "/v1/models", k.token("so101-rc")).await;
+    assert_eq!(status, 200, "{body}");
+    let model = &body["models"][0];
+    assert!(
+        model["name"].as_str().is_some_and(|n| !n.is_empty()),
+        "{model}"
+    );
+    assert_eq!(
+        (model["path"].as_str(), model["sha256"].as_str()),
+        (Some(""), Some("")),
+        "{model}"
+    );
+    let (_, _, body) = rest(&k, "GET", "/v1/models", k.token("ops")).await;
+    let model = &body["models"][0];
+    assert!(
+        model["path"].as_str().unwrap().ends_with(".onnx"),
+        "{model}"
+    );
+    assert_eq!(model["sha256"].as_str().unwrap().len(), 64, "{model}");
     // Probes stay open.
     for path in ["/healthz", "/readyz"] {
         assert_eq!(rest(&k, "GET", path, None).await.0, 200, "{path}");
@@ -208,9 +238,8 @@ async fn every_route_and_rpc_needs_its_scope() {
     let (_, _, metrics) = rest(&k, "GET", "/metrics", k.token("ops")).await;
     let metrics = metrics.as_str().unwrap();
     for reason in ["missing", "malformed", "forbidden"] {
-        let series = format!(
-            "posebridge_auth_refusals_total{{reason=\"{reason}\",transport=\"http\"}}"
-        );
+        let series =
+            format!("posebridge_auth_refusals_total{{reason=\"{reason}\",transport=\"http\"}}");
         let n = common::metric_value(metrics, &series).unwrap_or(0.0);
         assert!(n >= 1.0, "{series} = {n}");
     }
@@ -223,7 +252,10 @@ async fn every_route_and_rpc_needs_its_scope() {
         .await
         .unwrap_err();
     assert_eq!(e.code(), tonic::Code::Unauthenticated, "{e:?}");
-    assert_eq!(e.metadata().get("posebridge-kind").unwrap(), "unauthenticated");
+    assert_eq!(
+        e.metadata().get("posebridge-kind").unwrap(),
+        "unauthenticated"
+    );
     let e = grpc
         .list_robots(with_token(pb::ListRobotsRequest {}, k.token("so101-rc")))
         .await
@@ -238,10 +270,29 @@ async fn every_route_and_rpc_needs_its_scope() {
         .into_inner();
     assert_eq!(robots.robots.len(), 2);
     let e = grpc
-        .fill_keypoints(with_token(pb::FillKeypointsRequest::default(), k.token("ops")))
+        .fill_keypoints(with_token(
+            pb::FillKeypointsRequest::default(),
+            k.token("ops"),
+        ))
         .await
         .unwrap_err();
     assert_eq!(e.code(), tonic::Code::PermissionDenied);
+    let models = |token| {
+        let mut grpc = grpc.clone();
+        async move {
+            grpc.list_models(with_token(pb::ListModelsRequest {}, token))
+                .await
+                .unwrap()
+                .into_inner()
+                .models
+        }
+    };
+    let plain = models(k.token("safety")).await;
+    assert!(plain
+        .iter()
+        .all(|m| m.file.is_empty() && m.sha256.is_empty()));
+    let detailed = models(k.token("ops")).await;
+    assert!(detailed.iter().all(|m| m.sha256.len() == 64));
     // Health needs no key (probes).
     let channel = tonic::transport::Channel::from_shared(k.server.grpc_url())
         .unwrap()
@@ -275,7 +326,9 @@ async fn every_route_and_rpc_needs_its_scope() {
         .unwrap();
     assert!(matches!(first.msg, Some(pb::teleop_reply::Msg::Started(_))));
     for key in ["operator", "safety", "ops"] {
-        let e = open_teleop(url.clone(), "ur5e", k.token(key)).await.unwrap_err();
+        let e = open_teleop(url.clone(), "ur5e", k.token(key))
+            .await
+            .unwrap_err();
         assert_eq!(e.code(), tonic::Code::PermissionDenied, "{key}");
     }
 }
@@ -285,15 +338,27 @@ async fn per_key_rate_limits_answer_429_with_retry_after() {
     let k = keyed_server().await;
     // Burst 2 at 1/s: two pass, the third is refused with the key's limit named.
     for _ in 0..2 {
-        assert_eq!(rest(&k, "GET", "/v1/robots", k.token("limited")).await.0, 200);
+        assert_eq!(
+            rest(&k, "GET", "/v1/robots", k.token("limited")).await.0,
+            200
+        );
     }
     let (status, headers, body) = rest(&k, "GET", "/v1/robots", k.token("limited")).await;
     assert_eq!(status, 429, "{body}");
     assert_eq!(body["kind"], "rate_limited");
-    assert!(body["error"].as_str().unwrap().contains("1 requests per second"), "{body}");
+    assert!(
+        body["error"]
+            .as_str()
+            .unwrap()
+            .contains("1 requests per second"),
+        "{body}"
+    );
     assert_eq!(headers["retry-after"], "1");
     // Another key is unaffected.
-    assert_eq!(rest(&k, "GET", "/v1/robots", k.token("operator")).await.0, 200);
+    assert_eq!(
+        rest(&k, "GET", "/v1/robots", k.token("operator")).await.0,
+        200
+    );
     // The same bucket limits gRPC.
     let mut grpc = InferenceClient::connect(k.server.grpc_url()).await.unwrap();
     let e = grpc
@@ -304,7 +369,10 @@ async fn per_key_rate_limits_answer_429_with_retry_after() {
     assert_eq!(e.metadata().get("posebridge-kind").unwrap(), "rate_limited");
     // After the refill, it passes again.
     tokio::time::sleep(std::time::Duration::from_millis(1100)).await;
-    assert_eq!(rest(&k, "GET", "/v1/robots", k.token("limited")).await.0, 200);
+    assert_eq!(
+        rest(&k, "GET", "/v1/robots", k.token("limited")).await.0,
+        200
+    );
 }
 
 #[test]
@@ -318,7 +386,10 @@ fn without_keys_only_loopback_is_served() {
     c.server.teleop_addr = "0.0.0.0:50052".parse().unwrap();
     let e = c.validate().unwrap_err().to_string();
     assert!(e.contains("server.teleop_addr = 0.0.0.0:50052"), "{e}");
-    assert!(e.contains("posebridge keys create") && e.contains("auth.mode = \"none\""), "{e}");
+    assert!(
+        e.contains("posebridge keys create") && e.contains("auth.mode = \"none\""),
+        "{e}"
+    );
     // An explicit opt-out, or a keys file, allows it.
     c.auth.mode = AuthMode::None;
     assert!(c.validate().is_ok());
@@ -353,7 +424,11 @@ fn keys_create_prints_the_token_once_and_stores_only_its_hash() {
         .args(["--id", "rc-1", "--scopes", "teleop:so101,estop"])
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let token = String::from_utf8(out.stdout).unwrap();
     let token = token.trim();
     assert!(token.starts_with("pb.rc-1."), "{token}");

@@ -50,14 +50,24 @@ async fn slow_headers_slow_bodies_and_idle_connections_are_closed() {
 
     // An idle keep-alive connection is closed after the same timeout.
     let mut s = TcpStream::connect(server.http).await.unwrap();
-    s.write_all(b"GET /healthz HTTP/1.1\r\nHost: x\r\n\r\n").await.unwrap();
+    s.write_all(b"GET /healthz HTTP/1.1\r\nHost: x\r\n\r\n")
+        .await
+        .unwrap();
     let mut buf = [0u8; 1024];
     let n = s.read(&mut buf).await.unwrap();
-    assert!(buf[..n].starts_with(b"HTTP/1.1 200"), "{:?}", String::from_utf8_lossy(&buf[..n]));
+    assert!(
+        buf[..n].starts_with(b"HTTP/1.1 200"),
+        "{:?}",
+        String::from_utf8_lossy(&buf[..n])
+    );
     let idle = Instant::now();
     let (_, closed) = read_until_closed(&mut s, Duration::from_secs(5)).await;
     assert!(closed, "idle keep-alive not closed");
-    assert!(idle.elapsed() >= Duration::from_millis(900), "{:?}", idle.elapsed());
+    assert!(
+        idle.elapsed() >= Duration::from_millis(900),
+        "{:?}",
+        idle.elapsed()
+    );
 
     // A body at one byte per 200 ms: answered with an error and closed soon after the
     // grace, not held for the body's 100 kB.
@@ -80,7 +90,11 @@ async fn slow_headers_slow_bodies_and_idle_connections_are_closed() {
         }
     };
     trickle.await;
-    assert!(started.elapsed() < Duration::from_secs(5), "slow body not cut: {:?}", started.elapsed());
+    assert!(
+        started.elapsed() < Duration::from_secs(5),
+        "slow body not cut: {:?}",
+        started.elapsed()
+    );
     let (answer, _) = read_until_closed(&mut s, Duration::from_secs(2)).await;
     let answer = String::from_utf8_lossy(&answer);
     assert!(answer.contains("too slow"), "{answer}");

@@ -11,9 +11,7 @@ use posebridge::api::grpc::pb::inference_client::InferenceClient;
 use posebridge::api::grpc::pb::teleop_client::TeleopClient;
 use posebridge::auth::keys::KeyRecord;
 use posebridge::auth::Scope;
-use rcgen::{
-    BasicConstraints, CertificateParams, DnType, ExtendedKeyUsagePurpose, IsCa, KeyPair,
-};
+use rcgen::{BasicConstraints, CertificateParams, DnType, ExtendedKeyUsagePurpose, IsCa, KeyPair};
 use tokio::sync::mpsc;
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::transport::{Certificate, Channel, ClientTlsConfig, Identity};
@@ -171,7 +169,11 @@ async fn every_port_speaks_tls_and_refuses_plain_text() {
     assert_eq!(robots.into_inner().robots.len(), 2);
     // A client trusting another CA refuses the server.
     let other = Ca::new("other CA");
-    assert!(https(&other, server.http, None).get(&url).send().await.is_err());
+    assert!(https(&other, server.http, None)
+        .get(&url)
+        .send()
+        .await
+        .is_err());
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -185,9 +187,11 @@ async fn mutual_tls_needs_a_client_certificate_which_can_stand_for_a_key() {
     let tokens = keys_file(
         &keys,
         &[
-            ("robot-7", &[Scope::Teleop(Some("so101".into()))], |r: &mut KeyRecord| {
-                r.cert_cn = Some("robot-7.example".into())
-            }),
+            (
+                "robot-7",
+                &[Scope::Teleop(Some("so101".into()))],
+                |r: &mut KeyRecord| r.cert_cn = Some("robot-7.example".into()),
+            ),
             ("operator", &[Scope::Infer], |_: &mut KeyRecord| {}),
         ],
     );
@@ -199,9 +203,20 @@ async fn mutual_tls_needs_a_client_certificate_which_can_stand_for_a_key() {
     let url = format!("https://localhost:{}/v1/robots", server.http.port());
 
     // Without a client certificate: no handshake, on every port.
-    assert!(https(&ca, server.http, None).get(&url).send().await.is_err());
+    assert!(https(&ca, server.http, None)
+        .get(&url)
+        .send()
+        .await
+        .is_err());
     for port in [server.grpc, server.teleop] {
-        let r = async { health(grpc_tls(&ca, port, None).await.map_err(|e| tonic::Status::unavailable(e.to_string()))?).await };
+        let r = async {
+            health(
+                grpc_tls(&ca, port, None)
+                    .await
+                    .map_err(|e| tonic::Status::unavailable(e.to_string()))?,
+            )
+            .await
+        };
         assert!(r.await.is_err(), "{port}");
     }
     // A certificate from another CA is refused too.
@@ -219,7 +234,11 @@ async fn mutual_tls_needs_a_client_certificate_which_can_stand_for_a_key() {
         .send()
         .await
         .unwrap();
-    assert_eq!(r.status(), 200, "a token takes precedence over the certificate");
+    assert_eq!(
+        r.status(),
+        200,
+        "a token takes precedence over the certificate"
+    );
 
     let channel = grpc_tls(&ca, server.teleop, identity).await.unwrap();
     let open = |robot: &'static str| {
@@ -260,7 +279,12 @@ async fn certificates_reload_without_a_restart() {
     let server = common::serve_all(tls_config(&dir.0, None), false).await;
     let url = format!("https://localhost:{}/healthz", server.http.port());
     assert_eq!(
-        https(&first, server.http, None).get(&url).send().await.unwrap().status(),
+        https(&first, server.http, None)
+            .get(&url)
+            .send()
+            .await
+            .unwrap()
+            .status(),
         200
     );
     // Rotate: a certificate from a new CA, written in place.
@@ -273,17 +297,29 @@ async fn certificates_reload_without_a_restart() {
         if r.is_ok() {
             break;
         }
-        assert!(tokio::time::Instant::now() < deadline, "not reloaded: {r:?}");
+        assert!(
+            tokio::time::Instant::now() < deadline,
+            "not reloaded: {r:?}"
+        );
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
-    assert!(https(&first, server.http, None).get(&url).send().await.is_err());
+    assert!(https(&first, server.http, None)
+        .get(&url)
+        .send()
+        .await
+        .is_err());
     let channel = grpc_tls(&second, server.grpc, None).await.unwrap();
     health(channel).await.unwrap();
     // A broken file keeps the working certificate.
     std::fs::write(dir.0.join("server.crt"), "not a certificate").unwrap();
     tokio::time::sleep(Duration::from_millis(400)).await;
     assert_eq!(
-        https(&second, server.http, None).get(&url).send().await.unwrap().status(),
+        https(&second, server.http, None)
+            .get(&url)
+            .send()
+            .await
+            .unwrap()
+            .status(),
         200
     );
 }

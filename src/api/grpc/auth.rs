@@ -35,6 +35,9 @@ pub enum Needs {
 pub fn needs(path: &str) -> Needs {
     if path.starts_with("/grpc.health.v1.Health/") || path.starts_with("/grpc.reflection.") {
         Needs::Nothing
+    } else if path == "/posebridge.v1.Inference/ListModels" {
+        // Any key sees the names; file names and checksums only `admin` (the handler).
+        Needs::Key
     } else if path.starts_with("/posebridge.v1.Inference/") {
         Needs::Scope(Scope::Infer)
     } else {

@@ -126,8 +126,13 @@ impl pb::inference_server::Inference for InferenceService {
 
     async fn list_models(
         &self,
-        _request: Request<pb::ListModelsRequest>,
+        request: Request<pb::ListModelsRequest>,
     ) -> Result<Response<pb::ListModelsResponse>, Status> {
+        // File names and checksums for `admin` keys only (as on REST).
+        let details = request
+            .extensions()
+            .get::<crate::auth::Principal>()
+            .is_none_or(|p| p.allows(&crate::auth::Scope::Admin));
         observe(self.engine.metrics(), "ListModels", async {
             let models = self
                 .engine
@@ -135,8 +140,16 @@ impl pb::inference_server::Inference for InferenceService {
                 .iter()
                 .map(|m| pb::Model {
                     name: m.name.clone(),
-                    file: m.entry.file.clone(),
-                    sha256: m.entry.sha256.clone(),
+                    file: if details {
+                        m.entry.file.clone()
+                    } else {
+                        String::new()
+                    },
+                    sha256: if details {
+                        m.entry.sha256.clone()
+                    } else {
+                        String::new()
+                    },
                     workers: m.workers as u32,
                 })
                 .collect();

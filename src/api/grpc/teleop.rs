@@ -53,7 +53,8 @@ struct SessionGuard {
 impl Drop for SessionGuard {
     fn drop(&mut self) {
         use crate::auth::audit::Event;
-        self.principal.audit(Event::SessionEnd, Some(&self.robot), "");
+        self.principal
+            .audit(Event::SessionEnd, Some(&self.robot), "");
         self.open.fetch_sub(1, Ordering::AcqRel);
         self.engine.metrics().teleop_sessions.dec();
     }

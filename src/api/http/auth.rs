@@ -42,14 +42,15 @@ pub enum Needs {
 /// assert_eq!(needs(Some("/healthz"), &[]), Needs::Nothing);
 /// assert_eq!(needs(Some("/v1/frames"), &[]), Needs::Scope(Scope::Infer));
 /// assert_eq!(needs(Some("/metrics"), &[]), Needs::Scope(Scope::Admin));
+/// assert_eq!(needs(Some("/v1/models"), &[]), Needs::Key);
 /// assert_eq!(needs(None, &[]), Needs::Key);
 /// ```
 pub fn needs(route: Option<&str>, _params: &[(&str, &str)]) -> Needs {
     match route {
         Some("/healthz" | "/readyz") => Needs::Nothing,
-        Some("/v1/frames" | "/v1/keypoints" | "/v1/robots" | "/v1/models") => {
-            Needs::Scope(Scope::Infer)
-        }
+        Some("/v1/frames" | "/v1/keypoints" | "/v1/robots") => Needs::Scope(Scope::Infer),
+        // Any key sees the model names; paths and checksums only `admin` (the handler).
+        Some("/v1/models") => Needs::Key,
         Some("/docs" | "/docs/" | "/docs/{*rest}" | "/openapi.json") => Needs::Scope(Scope::Infer),
         Some("/metrics") => Needs::Scope(Scope::Admin),
         // Anything else (new routes, 404s) needs at least a valid key.

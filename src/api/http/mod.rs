@@ -58,10 +58,14 @@ pub fn secured_app(state: AppState, auth: auth::HttpAuth) -> Router {
     routes(state, Some(auth))
 }
 
-/// `/metrics` alone, for `server.metrics_addr` (a port only the scraper can reach).
+/// The operations port (`server.metrics_addr`): `/metrics`, `/healthz` and `/readyz`,
+/// without keys or TLS, for scrapers and probes (kubelet gRPC probes speak no TLS). Bind
+/// it where only they can reach it.
 pub fn metrics_app(state: AppState) -> Router {
     Router::new()
         .route("/metrics", get(metrics))
+        .route("/healthz", get(healthz))
+        .route("/readyz", get(readyz))
         .with_state(state)
 }
 
@@ -161,10 +165,32 @@ pub struct ModelsResponse {
 
 /// The models served, with their provenance and checksums.
 #[utoipa::path(get, path = "/v1/models", responses((status = 200, body = ModelsResponse)), tag = "models")]
-pub async fn list_models(State(state): State<AppState>) -> Json<ModelsResponse> {
+///
+/// File paths, checksums and sources are shown to `admin` keys only (empty otherwise):
+/// they tell an attacker which files to go for.
+pub async fn list_models(
+    State(state): State<AppState>,
+    principal: Option<axum::Extension<crate::auth::Principal>>,
+) -> Json<ModelsResponse> {
+    let details = principal.is_none_or(|p| p.allows(&crate::auth::Scope::Admin));
+    let models = state.engine.models().iter();
     Json(ModelsResponse {
-        models: state.engine.models().to_vec(),
+        models: if details {
+            models.cloned().collect()
+        } else {
+            models.map(without_details).collect()
+        },
     })
+}
+
+/// A model's name, workers and tensors, without where it lives or its checksum.
+pub fn without_details(m: &ModelInfo) -> ModelInfo {
+    let mut m = m.clone();
+    m.path = std::path::PathBuf::new();
+    m.entry.file = String::new();
+    m.entry.sha256 = String::new();
+    m.entry.source = serde_json::Value::Null;
+    m
 }
 
 async fn metrics(State(state): State<AppState>) -> impl IntoResponse {
