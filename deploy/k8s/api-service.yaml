@@ -7,4 +7,6 @@ spec:
   selector: {app.kubernetes.io/name: posebridge, app.kubernetes.io/component: api}
   ports:
     - {name: http, port: 8080, targetPort: http}
-    - {name: grpc, port: 50051, targetPort: grpc, appProtocol: kubernetes.io/h2c}
+    # TLS (HTTP/2 by ALPN) on both.
+    - {name: grpc, port: 50051, targetPort: grpc}
+    - {name: metrics, port: 9102, targetPort: metrics}

@@ -9,6 +9,9 @@ data:
     http_addr = "0.0.0.0:8080"
     grpc_addr = "0.0.0.0:50051"
     teleop_addr = "0.0.0.0:50052"
+    # Metrics and probes, plain HTTP without keys: reachable only from the monitoring
+    # namespace and the kubelet (networkpolicy.yaml).
+    metrics_addr = "0.0.0.0:9102"
     max_in_flight = 16
     request_timeout_ms = 2000
 
@@ -19,6 +22,19 @@ data:
     [teleop]
     hold_timeout_ms = 100
     max_sessions = 4
+
+    # Keys (Secret posebridge-keys) and certificates (Secret posebridge-tls, written by
+    # cert-manager: certificate.example.yaml) are reloaded when the Secrets change.
+    [auth]
+    keys_file = "/etc/posebridge/keys/keys.toml"
+
+    [tls]
+    cert_file = "/etc/posebridge/tls/tls.crt"
+    key_file = "/etc/posebridge/tls/tls.key"
+    # Robot controllers may authenticate with a client certificate (keys' cert_cn);
+    # other clients present a token.
+    client_ca_file = "/etc/posebridge/tls/ca.crt"
+    client_cert_optional = true
 
     [logging]
     format = "json"

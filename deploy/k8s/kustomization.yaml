@@ -9,6 +9,8 @@ labels:
 resources:
   - namespace.yaml
   - configmap.yaml
+  - keys-secret.yaml
+  - networkpolicy.yaml
   - api-deployment.yaml
   - api-service.yaml
   - api-hpa.yaml

@@ -8,6 +8,7 @@ spec:
   selector:
     matchLabels: {app.kubernetes.io/name: posebridge}
   endpoints:
-    - port: http
+    # The operations port: plain HTTP, no key (server.metrics_addr).
+    - port: metrics
       path: /metrics
       interval: 15s

@@ -29,18 +29,20 @@ spec:
             - {name: http, containerPort: 8080}
             - {name: grpc, containerPort: 50051}
             - {name: teleop, containerPort: 50052}
+            - {name: metrics, containerPort: 9102}
           # Liveness: the process answers HTTP (never depends on the models, so a slow
           # warm-up is not a restart loop). Readiness: the models are loaded and warm.
+          # Both on the operations port: plain HTTP, no key (the service ports speak TLS).
           livenessProbe:
-            httpGet: {path: /healthz, port: http}
+            httpGet: {path: /healthz, port: metrics}
             periodSeconds: 10
             failureThreshold: 3
           startupProbe:
-            httpGet: {path: /healthz, port: http}
+            httpGet: {path: /healthz, port: metrics}
             periodSeconds: 2
             failureThreshold: 30
           readinessProbe:
-            grpc: {port: 50052, service: posebridge.v1.Teleop}
+            httpGet: {path: /readyz, port: metrics}
             periodSeconds: 5
             failureThreshold: 2
           resources:
@@ -55,8 +57,17 @@ spec:
             capabilities: {drop: [ALL]}
           volumeMounts:
             - {name: config, mountPath: /etc/posebridge, readOnly: true}
+            - {name: keys, mountPath: /etc/posebridge/keys, readOnly: true}
+            - {name: tls, mountPath: /etc/posebridge/tls, readOnly: true}
       securityContext:
         seccompProfile: {type: RuntimeDefault}
+        # The Secrets' files are group-readable by the service's group.
+        fsGroup: 10001
       volumes:
         - name: config
           configMap: {name: posebridge-config}
+        # Mounted whole (no subPath), so updated Secrets reach the files and are reloaded.
+        - name: keys
+          secret: {secretName: posebridge-keys, defaultMode: 0440}
+        - name: tls
+          secret: {secretName: posebridge-tls, defaultMode: 0440}

@@ -6,6 +6,6 @@ metadata:
 spec:
   selector: {app.kubernetes.io/name: posebridge, app.kubernetes.io/component: teleop}
   ports:
-    - {name: teleop, port: 50052, targetPort: teleop, appProtocol: kubernetes.io/h2c}
-    # Metrics are scraped from every pod, teleop ones included.
-    - {name: http, port: 8080, targetPort: http}
+    - {name: teleop, port: 50052, targetPort: teleop}
+    # Metrics are scraped from every pod, teleop ones included (the operations port).
+    - {name: metrics, port: 9102, targetPort: metrics}
