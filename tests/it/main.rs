@@ -16,5 +16,6 @@ mod http_keypoints;
 mod http_pose;
 mod http_robots;
 mod ik_eval;
+mod security_cost;
 mod slow_clients;
 mod tls;
