@@ -5,6 +5,9 @@
 //! ```sh
 //! cargo run --release --example teleop_client -- --addr http://127.0.0.1:50052 --robot so101
 //! cargo run --release --example teleop_client -- --frames my_frames/ --fps 30 --streams 4 --quiet
+//! # over TLS with a key (docs/security.md):
+//! cargo run --release --example teleop_client -- --addr https://localhost:50052 \
+//!     --ca deploy/local/ca.crt --token "$TOKEN"
 //! ```
 
 use std::path::PathBuf;
@@ -52,6 +55,12 @@ struct Args {
     /// Print the summary as JSON.
     #[arg(long)]
     json: bool,
+    /// A PEM CA to verify the server with (TLS; use an https:// address).
+    #[arg(long)]
+    ca: Option<PathBuf>,
+    /// An API key token with `teleop:ROBOT` (sent as `authorization: Bearer`).
+    #[arg(long, env = "POSEBRIDGE_TOKEN")]
+    token: Option<String>,
 }
 
 /// Generated frames: the fixture panned left and right across a wider view.
@@ -140,8 +149,13 @@ fn percentile(sorted: &[f64], p: f64) -> f64 {
 }
 
 async fn run_stream(k: usize, args: Args, frames: Vec<pb::Image>) -> anyhow::Result<StreamSummary> {
-    let mut client = TeleopClient::connect(args.addr.clone())
-        .await?
+    let mut endpoint = tonic::transport::Endpoint::from_shared(args.addr.clone())?;
+    if let Some(ca) = &args.ca {
+        let ca = tonic::transport::Certificate::from_pem(std::fs::read(ca)?);
+        endpoint =
+            endpoint.tls_config(tonic::transport::ClientTlsConfig::new().ca_certificate(ca))?;
+    }
+    let mut client = TeleopClient::new(endpoint.connect().await?)
         .max_decoding_message_size(64 << 20)
         .max_encoding_message_size(64 << 20);
     let (tx, rx) = mpsc::channel(8);
@@ -155,7 +169,13 @@ async fn run_stream(k: usize, args: Args, frames: Vec<pb::Image>) -> anyhow::Res
         })),
     })
     .await?;
-    let mut replies = client.stream(ReceiverStream::new(rx)).await?.into_inner();
+    let mut request = tonic::Request::new(ReceiverStream::new(rx));
+    if let Some(token) = &args.token {
+        request
+            .metadata_mut()
+            .insert("authorization", format!("Bearer {token}").parse()?);
+    }
+    let mut replies = client.stream(request).await?.into_inner();
     let epoch = Instant::now();
     let n = (args.seconds * args.fps).round() as usize;
     let period = Duration::from_secs_f64(1.0 / args.fps);

@@ -43,7 +43,10 @@ async fn variant(name: &'static str, tls: bool, keys: bool, ca: &Ca, dir: &TempD
     let mut token = None;
     if keys {
         let path = dir.0.join(format!("{name}-keys.toml"));
-        let tokens = keys_file(&path, &[("bench", &[Scope::Infer, Scope::Teleop(None)], |_| {})]);
+        let tokens = keys_file(
+            &path,
+            &[("bench", &[Scope::Infer, Scope::Teleop(None)], |_| {})],
+        );
         token = Some(tokens["bench"].clone());
         config.auth.keys_file = Some(path);
     }
@@ -64,7 +67,11 @@ async fn variant(name: &'static str, tls: bool, keys: bool, ca: &Ca, dir: &TempD
             .connect()
             .await
             .unwrap();
-        (reqwest::Client::new(), format!("http://{}", server.http), channel)
+        (
+            reqwest::Client::new(),
+            format!("http://{}", server.http),
+            channel,
+        )
     };
     Variant {
         name,
@@ -193,7 +200,10 @@ async fn security_cost() {
         percentile(&mut connect_ms[0], 0.5),
     );
     for (i, v) in variants.iter().enumerate() {
-        let (r50, r99) = (percentile(&mut rest_ms[i], 0.5), percentile(&mut rest_ms[i], 0.99));
+        let (r50, r99) = (
+            percentile(&mut rest_ms[i], 0.5),
+            percentile(&mut rest_ms[i], 0.99),
+        );
         let (t50, t99) = (
             percentile(&mut teleop_ms[i], 0.5),
             percentile(&mut teleop_ms[i], 0.99),

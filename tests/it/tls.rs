@@ -323,3 +323,64 @@ async fn certificates_reload_without_a_restart() {
         200
     );
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_grpcio_client_connects_over_tls_with_a_token() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let python = root.join("tools/.venv-grpc/bin/python");
+    assert!(
+        python.exists(),
+        "{}: run `make grpc-venv`",
+        python.display()
+    );
+    let dir = TempDir::new("pytls");
+    let ca = Ca::new("test CA");
+    write_server_cert(&dir.0, &ca);
+    std::fs::write(dir.0.join("ca.pem"), &ca.pem).unwrap();
+    let keys = dir.0.join("keys.toml");
+    let tokens = keys_file(
+        &keys,
+        &[(
+            "py",
+            &[Scope::Infer, Scope::Teleop(Some("so101".into()))],
+            |_: &mut KeyRecord| {},
+        )],
+    );
+    let mut config = tls_config(&dir.0, None);
+    config.auth.keys_file = Some(keys);
+    let server = common::serve_all(config, true).await;
+    let run = |token: Option<&str>| {
+        let mut c = tokio::process::Command::new(&python);
+        c.arg(root.join("tests/python/grpc_client.py"))
+            .args(["--grpc", &server.grpc.to_string()])
+            .args(["--teleop", &server.teleop.to_string()])
+            .arg("--frame")
+            .arg(common::fixtures().join("astronaut.jpg"))
+            .arg("--ca")
+            .arg(dir.0.join("ca.pem"));
+        if let Some(t) = token {
+            c.args(["--token", t]);
+        }
+        c.output()
+    };
+    let out = run(Some(&tokens["py"])).await.unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "python client failed:\n{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let summary: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
+    assert_eq!(
+        summary["stream"]["seqs"],
+        serde_json::json!([1, 2, 3, 4, 5])
+    );
+    // Without the token the first call is refused.
+    let out = run(None).await.unwrap();
+    assert!(!out.status.success());
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("UNAUTHENTICATED"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}

@@ -1,7 +1,10 @@
 """A client this project did not write: Python grpcio stubs generated from proto/ at run
 time, making the unary calls and holding a teleop stream against a running server.
 
-    grpc_client.py --grpc HOST:PORT --teleop HOST:PORT --frame IMAGE.jpg
+    grpc_client.py --grpc HOST:PORT --teleop HOST:PORT --frame IMAGE.jpg [--ca CA.pem --token TOKEN]
+
+With --ca the channels are TLS (the server's name checked as `localhost`); with --token
+every call sends `authorization: Bearer TOKEN`.
 
 Exits non-zero (with the failed check) if anything is off; prints a JSON summary.
 """
@@ -54,7 +57,17 @@ def main() -> None:
     ap.add_argument("--grpc", required=True)
     ap.add_argument("--teleop", required=True)
     ap.add_argument("--frame", required=True)
+    ap.add_argument("--ca", help="PEM CA: connect over TLS")
+    ap.add_argument("--token", help="an API key token (posebridge keys create)")
     args = ap.parse_args()
+    md = [("authorization", f"Bearer {args.token}")] if args.token else None
+
+    def channel_to(addr):
+        if not args.ca:
+            return grpc.insecure_channel(addr)
+        creds = grpc.ssl_channel_credentials(root_certificates=pathlib.Path(args.ca).read_bytes())
+        return grpc.secure_channel(addr, creds, options=[("grpc.ssl_target_name_override", "localhost")])
+
     summary = {}
     with tempfile.TemporaryDirectory() as tmp:
         generate(pathlib.Path(tmp))
@@ -64,37 +77,39 @@ def main() -> None:
         from posebridge.v1 import teleop_pb2 as tel
         from posebridge.v1 import teleop_pb2_grpc as tel_grpc
 
-        with grpc.insecure_channel(args.grpc) as channel:
+        with channel_to(args.grpc) as channel:
             health = health_pb2_grpc.HealthStub(channel).Check(health_pb2.HealthCheckRequest(service=""))
             check(health.status == health_pb2.HealthCheckResponse.SERVING, "health SERVING")
             stub = inf_grpc.InferenceStub(channel)
-            robots = stub.ListRobots(inf.ListRobotsRequest())
+            robots = stub.ListRobots(inf.ListRobotsRequest(), metadata=md)
             summary["robots"] = [r.name for r in robots.robots]
             check("ur5e" in summary["robots"], "ur5e listed")
             filled = stub.FillKeypoints(
-                inf.FillKeypointsRequest(keypoints=arm(pb), command=pb.CommandRequest(robot="ur5e"))
+                inf.FillKeypointsRequest(keypoints=arm(pb), command=pb.CommandRequest(robot="ur5e")), metadata=md
             )
             check(len(filled.command.positions) == 6, "a six-joint command")
             frame = pathlib.Path(args.frame).read_bytes()
-            analysed = stub.AnalyzeFrame(inf.AnalyzeFrameRequest(image=pb.Image(encoded=frame)))
+            analysed = stub.AnalyzeFrame(inf.AnalyzeFrameRequest(image=pb.Image(encoded=frame)), metadata=md)
             check(len(analysed.people) == 1 and len(analysed.people[0].keypoints) == 33, "one person, 33 keypoints")
             summary["nose"] = [analysed.people[0].keypoints[0].x, analysed.people[0].keypoints[0].y]
             bad = arm(pb)
             bad[4].x = float("nan")
             try:
-                stub.FillKeypoints(inf.FillKeypointsRequest(keypoints=bad))
+                stub.FillKeypoints(inf.FillKeypointsRequest(keypoints=bad), metadata=md)
                 check(False, "NaN refused")
             except grpc.RpcError as e:
                 check(e.code() == grpc.StatusCode.INVALID_ARGUMENT, f"INVALID_ARGUMENT, got {e.code()}")
                 field = dict(e.trailing_metadata()).get("posebridge-field")
                 check(field == "keypoints[4].x", f"the field named, got {field}")
             try:
-                stub.FillKeypoints(inf.FillKeypointsRequest(keypoints=arm(pb), command=pb.CommandRequest(robot="nope")))
+                stub.FillKeypoints(
+                    inf.FillKeypointsRequest(keypoints=arm(pb), command=pb.CommandRequest(robot="nope")), metadata=md
+                )
                 check(False, "unknown robot refused")
             except grpc.RpcError as e:
                 check(e.code() == grpc.StatusCode.NOT_FOUND, f"NOT_FOUND, got {e.code()}")
 
-        with grpc.insecure_channel(args.teleop) as channel:
+        with channel_to(args.teleop) as channel:
             outbox = queue.Queue()
             # A patient watchdog (the server allows up to 1 s): only frame replies are expected here.
             outbox.put(tel.TeleopRequest(config=tel.SessionConfig(robot="so101", client_id="python", hold_timeout_ms=1000)))
@@ -106,7 +121,7 @@ def main() -> None:
                         return
                     yield m
 
-            replies = tel_grpc.TeleopStub(channel).Stream(requests())
+            replies = tel_grpc.TeleopStub(channel).Stream(requests(), metadata=md)
             first = next(replies)
             check(first.WhichOneof("msg") == "started", "SessionStarted first")
             check(list(first.started.joint_names)[-1] == "gripper", "so101 joints")
