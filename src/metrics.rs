@@ -274,8 +274,8 @@ impl Metrics {
         for kind in TELEOP_EVENTS {
             m.teleop_events.with_label_values(&[kind]);
         }
-        for source in ["ik_geometric", "ik_mlp", "held"] {
-            m.ik_fills.with_label_values(&[source]);
+        for source in crate::ik::fill::JointSource::FILLED {
+            m.ik_fills.with_label_values(&[source.as_str()]);
         }
         for stage in STAGES {
             m.stage_duration.with_label_values(&[stage]);

@@ -16,6 +16,7 @@ mod http_keypoints;
 mod http_pose;
 mod http_robots;
 mod ik_eval;
+mod labels;
 mod security_cost;
 mod slow_clients;
 mod tls;

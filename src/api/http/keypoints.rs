@@ -8,7 +8,7 @@ use super::error::{ApiError, ErrorBody};
 use super::frames::read_limited;
 use super::AppState;
 use crate::engine::KeypointsResult;
-use crate::ik::request::KeypointsRequest;
+use crate::request::KeypointsRequest;
 
 /// Parses JSON keeping the path of a shape error (e.g. `keypoints[2].x`) for the reply.
 fn parse(bytes: &[u8]) -> Result<KeypointsRequest, ApiError> {
@@ -42,6 +42,7 @@ fn parse(bytes: &[u8]) -> Result<KeypointsRequest, ApiError> {
     responses(
         (status = 200, description = "Joints; filled ones carry `source` and `confidence`.", body = KeypointsResult),
         (status = 400, description = "Malformed JSON.", body = ErrorBody),
+        (status = 404, description = "Unknown robot.", body = ErrorBody),
         (status = 413, description = "Body over the size limit.", body = ErrorBody),
         (status = 415, description = "Not application/json.", body = ErrorBody),
         (status = 422, description = "A field breaks a rule; `field` names it.", body = ErrorBody),
