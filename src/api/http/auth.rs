@@ -151,3 +151,67 @@ pub fn response(e: &AuthError) -> Response {
 fn refuse(e: AuthError) -> Response {
     response(&e)
 }
+
+/// Documents the bearer scheme, and 401/403/429 on every route that needs a key, in the
+/// OpenAPI document (`#[openapi(modifiers(&SecurityDoc))]`).
+pub struct SecurityDoc;
+
+impl utoipa::Modify for SecurityDoc {
+    fn modify(&self, openapi: &mut utoipa::openapi::OpenApi) {
+        use utoipa::openapi::security::{
+            HttpAuthScheme, HttpBuilder, SecurityRequirement, SecurityScheme,
+        };
+        use utoipa::openapi::{ContentBuilder, Ref, ResponseBuilder};
+        let components = openapi.components.get_or_insert_with(Default::default);
+        components.add_security_scheme(
+            "bearer",
+            SecurityScheme::Http(
+                HttpBuilder::new()
+                    .scheme(HttpAuthScheme::Bearer)
+                    .bearer_format("pb.<key id>.<secret> (posebridge keys create)")
+                    .build(),
+            ),
+        );
+        let refusal = |description: &str| {
+            ResponseBuilder::new()
+                .description(description)
+                .content(
+                    "application/json",
+                    ContentBuilder::new()
+                        .schema(Some(Ref::from_schema_name("ErrorBody")))
+                        .build(),
+                )
+                .build()
+        };
+        for (path, item) in openapi.paths.paths.iter_mut() {
+            if needs(Some(path), &[]) == Needs::Nothing {
+                continue;
+            }
+            let operations = [
+                &mut item.get,
+                &mut item.put,
+                &mut item.post,
+                &mut item.delete,
+                &mut item.patch,
+            ];
+            for op in operations.into_iter().flatten() {
+                op.security = Some(vec![SecurityRequirement::new(
+                    "bearer",
+                    Vec::<String>::new(),
+                )]);
+                let r = &mut op.responses.responses;
+                r.entry("401".into()).or_insert_with(|| {
+                    refusal("Missing, malformed or unknown credential (kind unauthenticated).")
+                        .into()
+                });
+                r.entry("403".into()).or_insert_with(|| {
+                    refusal("The key lacks the route's scope, named in `error` (kind forbidden).")
+                        .into()
+                });
+                r.entry("429".into()).or_insert_with(|| {
+                    refusal("Overloaded, or a per-key or per-client limit; see Retry-After.").into()
+                });
+            }
+        }
+    }
+}

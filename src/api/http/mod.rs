@@ -20,6 +20,7 @@ use utoipa::OpenApi;
 
 use crate::engine::{Engine, EngineError, ModelInfo};
 use crate::metrics::Metrics;
+use auth::SecurityDoc;
 use error::{ApiError, ErrorBody};
 
 /// What every handler shares.
@@ -43,7 +44,8 @@ pub struct AppState {
         readyz,
         list_models
     ),
-    components(schemas(ErrorBody, Status, ModelsResponse))
+    components(schemas(ErrorBody, Status, ModelsResponse)),
+    modifiers(&SecurityDoc)
 )]
 pub struct ApiDoc;
 
