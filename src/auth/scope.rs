@@ -62,6 +62,7 @@ impl FromStr for Scope {
     /// use posebridge::auth::Scope;
     /// assert_eq!("teleop:*".parse(), Ok(Scope::Teleop(None)));
     /// assert_eq!("teleop:so101".parse(), Ok(Scope::Teleop(Some("so101".into()))));
+    /// assert_eq!("teleop:cell-3.arm".parse(), Ok(Scope::Teleop(Some("cell-3.arm".into()))));
     /// assert!("teleop:".parse::<Scope>().is_err());
     /// assert!("root".parse::<Scope>().is_err());
     /// ```
@@ -72,7 +73,7 @@ impl FromStr for Scope {
             "admin" => Ok(Scope::Admin),
             "teleop:*" => Ok(Scope::Teleop(None)),
             _ => match s.strip_prefix("teleop:") {
-                Some(robot) if valid_name(robot) => Ok(Scope::Teleop(Some(robot.to_string()))),
+                Some(robot) if valid_robot_id(robot) => Ok(Scope::Teleop(Some(robot.to_string()))),
                 _ => Err(UnknownScope(crate::auth::truncated(s))),
             },
         }
@@ -90,6 +91,20 @@ pub fn valid_name(s: &str) -> bool {
     (1..=64).contains(&s.len())
         && s.bytes()
             .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
+}
+
+/// Robot ids in `teleop:ROBOT_ID` (the teleop stream's `robot_id`): 1–64 of
+/// `[A-Za-z0-9_.-]`.
+///
+/// ```
+/// use posebridge::auth::scope::valid_robot_id;
+/// assert!(valid_robot_id("so101") && valid_robot_id("cell-3.arm_1"));
+/// assert!(!valid_robot_id("") && !valid_robot_id("a/b") && !valid_robot_id("*"));
+/// ```
+pub fn valid_robot_id(s: &str) -> bool {
+    (1..=64).contains(&s.len())
+        && s.bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-' || b == b'.')
 }
 
 /// Parses a comma-separated list (`infer,teleop:so101`).

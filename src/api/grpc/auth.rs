@@ -31,10 +31,14 @@ pub enum Needs {
 /// assert_eq!(needs("/grpc.health.v1.Health/Check"), Needs::Nothing);
 /// assert_eq!(needs("/posebridge.v1.Inference/AnalyzeFrame"), Needs::Scope(Scope::Infer));
 /// assert_eq!(needs("/posebridge.v1.Teleop/Stream"), Needs::Key);
+/// assert_eq!(needs("/posebridge.v1.Inference/StopAll"), Needs::Scope(Scope::Estop));
 /// ```
 pub fn needs(path: &str) -> Needs {
     if path.starts_with("/grpc.health.v1.Health/") || path.starts_with("/grpc.reflection.") {
         Needs::Nothing
+    } else if path == "/posebridge.v1.Inference/StopAll" {
+        // Stopping every robot is the e-stop authority, not inference.
+        Needs::Scope(Scope::Estop)
     } else if path == "/posebridge.v1.Inference/ListModels" {
         // Any key sees the names; file names and checksums only `admin` (the handler).
         Needs::Key
