@@ -112,6 +112,9 @@ async fn keyed_server() -> Keyed {
                 r.rate_per_s = Some(1.0);
                 r.burst = Some(2);
             }),
+            ("one-session", &[Scope::Teleop(None)], |r| {
+                r.max_sessions = Some(1);
+            }),
         ],
     );
     let mut config = common::test_config();
@@ -367,6 +370,32 @@ async fn per_key_rate_limits_answer_429_with_retry_after() {
         .unwrap_err();
     assert_eq!(e.code(), tonic::Code::ResourceExhausted);
     assert_eq!(e.metadata().get("posebridge-kind").unwrap(), "rate_limited");
+    // Teleop sessions per key: the second at once is refused, naming the limit.
+    let url = k.server.teleop_url();
+    let first = open_teleop(url.clone(), "so101", k.token("one-session"))
+        .await
+        .unwrap();
+    let e = open_teleop(url.clone(), "ur5e", k.token("one-session"))
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), tonic::Code::ResourceExhausted, "{e:?}");
+    assert!(
+        e.message().contains("1 open teleop sessions"),
+        "{}",
+        e.message()
+    );
+    drop(first);
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(5);
+    loop {
+        match open_teleop(url.clone(), "ur5e", k.token("one-session")).await {
+            Ok(_) => break,
+            Err(e) if std::time::Instant::now() < deadline => {
+                assert_eq!(e.code(), tonic::Code::ResourceExhausted);
+                tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+            }
+            Err(e) => panic!("the session slot never came back: {e:?}"),
+        }
+    }
     // After the refill, it passes again.
     tokio::time::sleep(std::time::Duration::from_millis(1100)).await;
     assert_eq!(

@@ -171,3 +171,56 @@ async fn legitimate_clients_keep_succeeding_while_16_slow_uploaders_run() {
     // And the attackers were cut and had to reconnect.
     assert!(reconnects > 16, "{reconnects}");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn one_client_address_is_held_to_its_share() {
+    let mut c = config();
+    c.server.max_requests_per_client = 2;
+    c.server.max_connections_per_client = 4;
+    c.server.body_grace_ms = 5_000;
+    let server = common::serve_all(c, true).await;
+    // Two uploads in progress from 127.0.0.1 take its two request slots.
+    let mut holders = Vec::new();
+    for _ in 0..2 {
+        let mut s = TcpStream::connect(server.http).await.unwrap();
+        s.write_all(b"POST /v1/frames HTTP/1.1\r\nHost: x\r\nContent-Type: image/jpeg\r\nContent-Length: 1000\r\n\r\nxx")
+            .await
+            .unwrap();
+        holders.push(s);
+    }
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let r = reqwest::Client::new()
+        .get(format!("http://{}/v1/robots", server.http))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 429);
+    assert_eq!(r.headers()["retry-after"], "1");
+    let body: serde_json::Value = r.json().await.unwrap();
+    assert_eq!(body["kind"], "concurrency_limited", "{body}");
+    assert!(
+        body["error"].as_str().unwrap().contains("127.0.0.1"),
+        "{body}"
+    );
+    // Probes are never refused.
+    let r = reqwest::get(format!("http://{}/healthz", server.http))
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 200);
+    // Connections beyond four from one address are closed at once.
+    let mut extra = Vec::new();
+    for _ in 0..2 {
+        extra.push(TcpStream::connect(server.http).await.unwrap());
+    }
+    let mut fifth = TcpStream::connect(server.http).await.unwrap();
+    let (_, closed) = read_until_closed(&mut fifth, Duration::from_secs(2)).await;
+    assert!(closed, "a fifth connection is refused");
+    // Slots come back when the holders leave.
+    drop(holders);
+    drop(extra);
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let r = reqwest::get(format!("http://{}/v1/robots", server.http))
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 200);
+}
