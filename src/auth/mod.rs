@@ -109,6 +109,17 @@ impl Transport {
     }
 }
 
+/// Who is on the other end of a connection (the listeners put it in every request's
+/// extensions; the transports authenticate with it).
+#[derive(Clone, Debug)]
+pub struct PeerInfo {
+    pub addr: SocketAddr,
+    /// The subject CN of the client certificate, verified against `tls.client_ca_file`.
+    pub cert_cn: Option<String>,
+    /// Whether the connection is TLS.
+    pub tls: bool,
+}
+
 /// What every principal shares: limits and counters.
 #[derive(Debug)]
 struct Shared {

@@ -4,7 +4,6 @@
 //! deadline, so a client that stalls its handshake delays nobody else.
 
 use std::io;
-use std::net::SocketAddr;
 use std::pin::Pin;
 use std::sync::Arc;
 use std::task::{Context, Poll};
@@ -18,16 +17,7 @@ use tokio_util::sync::CancellationToken;
 
 use super::tls::{subject_cn, Tls};
 use crate::auth::limits::{ClientLimiter, Permit};
-
-/// Who is on the other end of a connection.
-#[derive(Clone, Debug)]
-pub struct PeerInfo {
-    pub addr: SocketAddr,
-    /// The subject CN of the client certificate, verified against `tls.client_ca_file`.
-    pub cert_cn: Option<String>,
-    /// Whether the connection is TLS.
-    pub tls: bool,
-}
+pub use crate::auth::PeerInfo;
 
 enum Io {
     Plain(TcpStream),

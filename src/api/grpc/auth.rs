@@ -12,8 +12,7 @@ use std::task::{Context, Poll};
 use tonic::{Code, Status};
 
 use crate::auth::limits::{ClientLimiter, LimitError};
-use crate::auth::{Auth, AuthError, Principal, Scope, Transport};
-use crate::server::conn::PeerInfo;
+use crate::auth::{Auth, AuthError, PeerInfo, Principal, Scope, Transport};
 
 /// What a method needs.
 #[derive(Clone, Debug, PartialEq)]

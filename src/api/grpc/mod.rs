@@ -11,7 +11,6 @@ pub mod teleop;
 use std::future::Future;
 use std::sync::Arc;
 
-use tokio_stream::wrappers::ReceiverStream;
 use tokio_util::sync::CancellationToken;
 use tonic_health::server::HealthReporter;
 use tonic_health::ServingStatus;
@@ -99,9 +98,33 @@ pub async fn health(
     (health, server)
 }
 
+/// Accepted connections for a gRPC server (the listeners' TLS or plain connections,
+/// with their peer as connect info).
+pub trait Incoming: futures::Stream<Item = std::io::Result<Self::Io>> + Send + 'static {
+    type Io: tokio::io::AsyncRead
+        + tokio::io::AsyncWrite
+        + tonic::transport::server::Connected
+        + Unpin
+        + Send
+        + 'static;
+}
+
+impl<S, Io> Incoming for S
+where
+    S: futures::Stream<Item = std::io::Result<Io>> + Send + 'static,
+    Io: tokio::io::AsyncRead
+        + tokio::io::AsyncWrite
+        + tonic::transport::server::Connected
+        + Unpin
+        + Send
+        + 'static,
+{
+    type Io = Io;
+}
+
 /// Serves `posebridge.v1.Inference` (plus health and reflection) until `shutdown`.
 pub async fn serve_inference(
-    incoming: ReceiverStream<std::io::Result<crate::server::conn::Conn>>,
+    incoming: impl Incoming,
     auth: auth::AuthLayer,
     engine: Arc<Engine>,
     health: tonic_health::pb::health_server::HealthServer<
@@ -125,7 +148,7 @@ pub async fn serve_inference(
 /// Serves `posebridge.v1.Teleop` (plus health and reflection) until `shutdown`; open
 /// streams get a final HOLD and end first.
 pub async fn serve_teleop(
-    incoming: ReceiverStream<std::io::Result<crate::server::conn::Conn>>,
+    incoming: impl Incoming,
     auth: auth::AuthLayer,
     engine: Arc<Engine>,
     health: tonic_health::pb::health_server::HealthServer<

@@ -14,8 +14,7 @@ use axum::Json;
 
 use super::error::ErrorBody;
 use crate::auth::limits::{ClientLimiter, LimitError};
-use crate::auth::{Auth, AuthError, Principal, Scope, Transport};
-use crate::server::conn::PeerInfo;
+use crate::auth::{Auth, AuthError, PeerInfo, Principal, Scope, Transport};
 
 /// What the middleware needs.
 #[derive(Clone, Debug)]
