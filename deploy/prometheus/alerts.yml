@@ -22,6 +22,15 @@ groups:
         annotations:
           summary: "more than 5% of requests fail on {{ $labels.instance }}"
 
+      # Someone is trying credentials (docs/security.md): refusals by reason, never by key.
+      - alert: PosebridgeCredentialRefusals
+        expr: |
+          sum by (instance, reason) (rate(posebridge_auth_refusals_total{reason=~"missing|malformed|unknown_key|bad_secret|forbidden"}[5m])) > 1
+        for: 5m
+        labels: {severity: warning}
+        annotations:
+          summary: "{{ $labels.instance }} refuses {{ $labels.reason }} credentials at more than 1/s"
+
       - alert: PosebridgeFramesP99OverSLO
         expr: |
           histogram_quantile(0.99, sum by (le, instance) (
