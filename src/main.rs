@@ -164,10 +164,10 @@ overrides! {
     /// REST listen address.
     #[arg(long, env = "POSEBRIDGE_HTTP_ADDR")]
     http_addr: SocketAddr => server.http_addr,
-    /// Unary gRPC listen address (default 0.0.0.0:50051).
+    /// Unary gRPC listen address (default 127.0.0.1:50051).
     #[arg(long, env = "POSEBRIDGE_GRPC_ADDR")]
     grpc_addr: SocketAddr => server.grpc_addr,
-    /// Teleop stream listen address (default 0.0.0.0:50052).
+    /// Teleop stream listen address (default 127.0.0.1:50052).
     #[arg(long, env = "POSEBRIDGE_TELEOP_ADDR")]
     teleop_addr: SocketAddr => server.teleop_addr,
 }
