@@ -480,3 +480,119 @@ fn keys_create_prints_the_token_once_and_stores_only_its_hash() {
     assert!(out.stdout.is_empty());
     assert_eq!(std::fs::read_to_string(&file).unwrap(), stored);
 }
+
+/// The audit log on the real binary: a refused credential and a session's start, e-stop
+/// and end are each one JSON line with the key id, client address and robot, never the
+/// secret.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_audit_log_has_one_line_per_event_and_no_secret() {
+    use std::io::{BufRead, BufReader};
+    use std::process::{Command, Stdio};
+    let dir = TempDir::new("audit");
+    let keys = dir.0.join("keys.toml");
+    let tokens = keys_file(&keys, &[("rc", &[Scope::Teleop(None)], none)]);
+    let config = dir.0.join("config.toml");
+    std::fs::write(
+        &config,
+        format!("[auth]\nkeys_file = {:?}\n", keys.display().to_string()),
+    )
+    .unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_posebridge"))
+        .args([
+            "serve",
+            "--http-addr",
+            "127.0.0.1:0",
+            "--grpc-addr",
+            "127.0.0.1:0",
+        ])
+        .args([
+            "--teleop-addr",
+            "127.0.0.1:0",
+            "--workers",
+            "1",
+            "--log-format",
+            "json",
+        ])
+        .env("POSEBRIDGE_CONFIG", &config)
+        .env("RUST_LOG", "info")
+        .stderr(Stdio::piped())
+        .stdout(Stdio::null())
+        .spawn()
+        .unwrap();
+    let (tx, rx) = std::sync::mpsc::channel::<serde_json::Value>();
+    let stderr = child.stderr.take().unwrap();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            if let Ok(v) = serde_json::from_str(&line) {
+                let _ = tx.send(v);
+            }
+        }
+    });
+    let next = |want: &dyn Fn(&serde_json::Value) -> bool| loop {
+        let v = rx
+            .recv_timeout(std::time::Duration::from_secs(60))
+            .expect("the line comes");
+        if want(&v) {
+            return v;
+        }
+    };
+    let listening = next(&|v| v["fields"]["message"] == "listening (REST, gRPC, teleop)");
+    let http = listening["fields"]["http"].as_str().unwrap().to_string();
+    let teleop = listening["fields"]["teleop"].as_str().unwrap().to_string();
+    next(&|v| v["fields"]["message"] == "models warm; ready");
+    let audit = |v: &serde_json::Value| v["target"] == "posebridge::audit";
+
+    let r = reqwest::Client::new()
+        .get(format!("http://{http}/v1/robots"))
+        .bearer_auth(format!("pb.rc.{}", "0".repeat(64)))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 401);
+    let line = next(&audit);
+    let f = &line["fields"];
+    assert_eq!(
+        (f["event"].as_str(), f["detail"].as_str()),
+        (Some("refused"), Some("bad_secret")),
+        "{line}"
+    );
+    assert!(
+        f["client"].as_str().unwrap().starts_with("127.0.0.1:"),
+        "{line}"
+    );
+
+    let (started, tx) = open_teleop(format!("http://{teleop}"), "so101", Some(&tokens["rc"]))
+        .await
+        .unwrap();
+    assert!(matches!(
+        started.msg,
+        Some(pb::teleop_reply::Msg::Started(_))
+    ));
+    let line = next(&audit);
+    assert_eq!(line["fields"]["event"], "session_start", "{line}");
+    assert_eq!(line["fields"]["key_id"], "rc");
+    assert_eq!(line["fields"]["robot"], "so101");
+    tx.send(pb::TeleopRequest {
+        msg: Some(pb::teleop_request::Msg::Estop(pb::EStop {
+            reason: "test".into(),
+        })),
+    })
+    .await
+    .unwrap();
+    let line = next(&audit);
+    assert_eq!(
+        (
+            line["fields"]["event"].as_str(),
+            line["fields"]["detail"].as_str()
+        ),
+        (Some("estop"), Some("test")),
+        "{line}"
+    );
+    drop(tx);
+    let line = next(&audit);
+    assert_eq!(line["fields"]["event"], "session_end", "{line}");
+    let secret = tokens["rc"].rsplit('.').next().unwrap().to_string();
+    assert!(!line.to_string().contains(&secret));
+    let _ = child.kill();
+    let _ = child.wait();
+}

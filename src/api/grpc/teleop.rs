@@ -444,6 +444,8 @@ struct Processor {
     mailbox: Arc<Mailbox>,
     /// With `max_rate_hz`: no input is processed before this.
     next_allowed: Option<Instant>,
+    /// The session's holder, named in the audit log's e-stop and resume lines.
+    principal: crate::auth::Principal,
 }
 
 impl Processor {
@@ -480,9 +482,20 @@ impl Processor {
                 let _ = self.tx.send(Err(status)).await;
                 false
             }
-            Some(Control::EStop(reason)) => return self.estop(reason),
+            Some(Control::EStop(reason)) => {
+                let robot = self.session.settings().robot.clone();
+                self.principal
+                    .audit(crate::auth::audit::Event::EStop, Some(&robot), &reason);
+                return self.estop(reason);
+            }
             Some(Control::Resume) => {
-                !self.session.resume() || self.send_event(SessionEvent::Resumed).await
+                let resumed = self.session.resume();
+                if resumed {
+                    let robot = self.session.settings().robot.clone();
+                    self.principal
+                        .audit(crate::auth::audit::Event::Resume, Some(&robot), "");
+                }
+                !resumed || self.send_event(SessionEvent::Resumed).await
             }
             Some(Control::Heartbeat(client_time_us)) => {
                 let ack = pb::TeleopReply {
@@ -566,6 +579,7 @@ async fn run(
         engine,
         mailbox,
         next_allowed: None,
+        principal: guard.principal.clone(),
     };
     // A control message read after an input's processing, handled before anything else.
     let mut pending: Option<Control> = None;
