@@ -129,6 +129,8 @@ pub struct ServerConfig {
     pub max_requests_per_client: usize,
     /// Open connections of one client address.
     pub max_connections_per_client: usize,
+    /// Open connections of the whole server, every listener together.
+    pub max_connections: usize,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -217,6 +219,7 @@ impl Default for ServerConfig {
             body_min_bytes_per_s: 16 << 10,
             max_requests_per_client: 32,
             max_connections_per_client: 64,
+            max_connections: 1024,
         }
     }
 }

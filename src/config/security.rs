@@ -123,6 +123,12 @@ impl Config {
             "server.max_connections_per_client",
             s.max_connections_per_client,
             "must be at least 1",
+        )?;
+        check(
+            (1..=1_000_000).contains(&s.max_connections),
+            "server.max_connections",
+            s.max_connections,
+            "must be 1..=1000000",
         )
     }
 }

@@ -11,7 +11,7 @@ use std::time::Duration;
 
 use tokio::io::{AsyncRead, AsyncWrite, ReadBuf};
 use tokio::net::{TcpListener, TcpStream};
-use tokio::sync::mpsc;
+use tokio::sync::{mpsc, OwnedSemaphorePermit, Semaphore};
 use tokio_stream::wrappers::ReceiverStream;
 use tokio_util::sync::CancellationToken;
 
@@ -29,6 +29,7 @@ pub struct Conn {
     io: Io,
     info: PeerInfo,
     _slot: Permit,
+    _total: OwnedSemaphorePermit,
 }
 
 impl Conn {
@@ -110,6 +111,9 @@ pub struct AcceptOptions {
     pub tls: Option<Arc<Tls>>,
     /// Connections per client address.
     pub per_client: Arc<ClientLimiter>,
+    /// Connections of the whole server (every listener shares it), so what unread
+    /// requests and bodies can hold is bounded in total, not only per connection.
+    pub total: Arc<Semaphore>,
     /// The TLS handshake must finish within this long.
     pub handshake_timeout: Duration,
 }
@@ -137,6 +141,10 @@ pub fn incoming(
                     continue;
                 }
             };
+            let Ok(total) = options.total.clone().try_acquire_owned() else {
+                tracing::debug!(client = %addr, "connection refused: server.max_connections are open");
+                continue;
+            };
             let Ok(slot) = options.per_client.acquire(addr.ip()) else {
                 tracing::debug!(client = %addr, "connection refused: too many from this address");
                 continue;
@@ -153,6 +161,7 @@ pub fn incoming(
                             tls: false,
                         },
                         _slot: slot,
+                        _total: total,
                     };
                     if tx.send(Ok(conn)).await.is_err() {
                         return;
@@ -178,6 +187,7 @@ pub fn incoming(
                                         tls: true,
                                     },
                                     _slot: slot,
+                                    _total: total,
                                 };
                                 let _ = tx.send(Ok(conn)).await;
                             }

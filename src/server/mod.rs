@@ -111,9 +111,11 @@ pub async fn serve(
         tls.clone().watch(reload, shutdown.clone());
     }
     let requests_per_client = Arc::new(ClientLimiter::new(s.max_requests_per_client));
+    let connections = Arc::new(tokio::sync::Semaphore::new(s.max_connections));
     let accept = |tls: &Option<Arc<Tls>>| AcceptOptions {
         tls: tls.clone(),
         per_client: Arc::new(ClientLimiter::new(s.max_connections_per_client)),
+        total: connections.clone(),
         handshake_timeout: Duration::from_millis(s.header_read_timeout_ms),
     };
     let (inference_health, inference_health_service) =

@@ -224,3 +224,34 @@ async fn one_client_address_is_held_to_its_share() {
         .unwrap();
     assert_eq!(r.status(), 200);
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_server_holds_at_most_max_connections() {
+    let mut c = config();
+    c.server.max_connections = 3;
+    let server = common::serve_all(c, false).await;
+    // Three idle connections, one per listener and one more on REST: the server is full.
+    let mut held = vec![
+        TcpStream::connect(server.http).await.unwrap(),
+        TcpStream::connect(server.grpc).await.unwrap(),
+        TcpStream::connect(server.teleop).await.unwrap(),
+    ];
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    let mut fourth = TcpStream::connect(server.http).await.unwrap();
+    let (_, closed) = read_until_closed(&mut fourth, Duration::from_secs(2)).await;
+    assert!(closed, "a fourth connection is refused");
+    // One leaves; a new one is served.
+    held.pop();
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    let mut s = TcpStream::connect(server.http).await.unwrap();
+    s.write_all(b"GET /healthz HTTP/1.1\r\nHost: x\r\n\r\n")
+        .await
+        .unwrap();
+    let mut buf = [0u8; 64];
+    let n = s.read(&mut buf).await.unwrap();
+    assert!(
+        buf[..n].starts_with(b"HTTP/1.1 200"),
+        "{:?}",
+        String::from_utf8_lossy(&buf[..n])
+    );
+}
