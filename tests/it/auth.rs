@@ -177,6 +177,7 @@ async fn every_route_and_rpc_needs_its_scope() {
         ("POST", "/v1/keypoints", "operator", "ops", "infer"),
         ("GET", "/v1/robots", "operator", "safety", "infer"),
         ("GET", "/openapi.json", "operator", "safety", "infer"),
+        ("GET", "/docs/", "operator", "safety", "infer"),
         ("GET", "/metrics", "ops", "operator", "admin"),
     ];
     for (method, path, good, bad, scope) in routes {

@@ -31,6 +31,7 @@ pub enum Needs {
 /// assert_eq!(needs("/posebridge.v1.Inference/AnalyzeFrame"), Needs::Scope(Scope::Infer));
 /// assert_eq!(needs("/posebridge.v1.Teleop/Stream"), Needs::Key);
 /// assert_eq!(needs("/posebridge.v1.Inference/StopAll"), Needs::Scope(Scope::Estop));
+/// assert_eq!(needs("/posebridge.v1.Other/Call"), Needs::Scope(Scope::Admin));
 /// ```
 pub fn needs(path: &str) -> Needs {
     if path.starts_with("/grpc.health.v1.Health/") || path.starts_with("/grpc.reflection.") {
@@ -43,8 +44,12 @@ pub fn needs(path: &str) -> Needs {
         Needs::Key
     } else if path.starts_with("/posebridge.v1.Inference/") {
         Needs::Scope(Scope::Infer)
-    } else {
+    } else if path == "/posebridge.v1.Teleop/Stream" {
+        // The stream checks `teleop:ROBOT_ID` once its configuration names the robot.
         Needs::Key
+    } else {
+        // Deny by default: a new service is `admin`'s alone until it is given a scope.
+        Needs::Scope(Scope::Admin)
     }
 }
 

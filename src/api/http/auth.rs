@@ -43,6 +43,7 @@ pub enum Needs {
 /// assert_eq!(needs(Some("/metrics"), &[]), Needs::Scope(Scope::Admin));
 /// assert_eq!(needs(Some("/v1/models"), &[]), Needs::Key);
 /// assert_eq!(needs(None, &[]), Needs::Key);
+/// assert_eq!(needs(Some("/v1/new-route"), &[]), Needs::Scope(Scope::Admin));
 /// ```
 pub fn needs(route: Option<&str>, _params: &[(&str, &str)]) -> Needs {
     match route {
@@ -50,10 +51,16 @@ pub fn needs(route: Option<&str>, _params: &[(&str, &str)]) -> Needs {
         Some("/v1/frames" | "/v1/keypoints" | "/v1/robots") => Needs::Scope(Scope::Infer),
         // Any key sees the model names; paths and checksums only `admin` (the handler).
         Some("/v1/models") => Needs::Key,
-        Some("/docs" | "/docs/" | "/docs/{*rest}" | "/openapi.json") => Needs::Scope(Scope::Infer),
+        // utoipa-swagger-ui's routes.
+        Some("/docs" | "/docs/" | "/docs/{*rest}" | "/docs{*rest}" | "/openapi.json") => {
+            Needs::Scope(Scope::Infer)
+        }
         Some("/metrics") => Needs::Scope(Scope::Admin),
-        // Anything else (new routes, 404s) needs at least a valid key.
-        Some(_) | None => Needs::Key,
+        // Deny by default: a route added without a line here is `admin`'s alone until it
+        // is given its scope, never open to every key.
+        Some(_) => Needs::Scope(Scope::Admin),
+        // No route (404): any key learns that much, no one without one.
+        None => Needs::Key,
     }
 }
 
