@@ -64,9 +64,11 @@ pub const GRPC_METHODS: &[&str] = &[
     "FillKeypoints",
     "ListRobots",
     "ListModels",
+    "StopAll",
     "Teleop.Stream",
 ];
-/// Teleop session events, pre-initialised.
+/// Teleop session events, pre-initialised (checked against `SessionEvent` in
+/// tests/it/labels.rs).
 pub const TELEOP_EVENTS: &[&str] = &[
     "tracking_lost",
     "tracking_found",
@@ -75,6 +77,10 @@ pub const TELEOP_EVENTS: &[&str] = &[
     "resumed",
     "shutdown",
     "input_rejected",
+    "taken_over",
+    "tracking_error",
+    "idle_timeout",
+    "engaged",
 ];
 
 fn histogram(name: &str, help: &str, labels: &[&str], buckets: &[f64]) -> HistogramVec {

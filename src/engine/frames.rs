@@ -13,9 +13,9 @@ use crate::ik::fill::{Frame, Joint, Observed};
 use crate::ik::Point;
 use crate::pose::landmarks::PoseLandmarks;
 use crate::pose::topology::LANDMARK_NAMES;
-use crate::request::CommandSpec;
+use crate::request::{CommandSpec, InvalidInput};
 use crate::robot::registry::Robot;
-use crate::robot::retarget::{governor_for, hold_all, Command};
+use crate::robot::retarget::{hold_all, resume, Command};
 use crate::vision::image::{check_size, decode, DecodeError, FrameFormat, RgbImage};
 use crate::vision::rect::NormRect;
 
@@ -230,7 +230,8 @@ impl Engine {
         }
         // Nobody in view: the robot holds, decelerating from its previous command.
         if let (None, Some((r, s))) = (&command, checked.command) {
-            let mut governor = governor_for(r, s.previous);
+            let mut governor =
+                resume(r, s.previous).map_err(|e| InvalidInput::new(e.field(), e.to_string()))?;
             let held = hold_all(r, &mut governor, s.dt(), &[]);
             self.count_interventions(&held);
             command = Some(held);

@@ -12,7 +12,7 @@ use crate::ik::fill::{arm_bones, fill, mlp_rows, Frame, Joint, JointSource, MlpI
 use crate::ik::mlp::History;
 use crate::request::{CommandSpec, InvalidInput, KeypointsRequest};
 use crate::robot::registry::Robot;
-use crate::robot::retarget::{command as retarget, governor_for, Command, Inputs};
+use crate::robot::retarget::{command as retarget, resume, Command, Inputs};
 
 /// A world keypoint in metres, origin between the hips, y down (BlazePose world axes).
 #[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
@@ -102,7 +102,8 @@ impl Engine {
             self.config.ik.threshold,
             bones[robot.config.arm.index()],
         );
-        let mut governor = governor_for(robot, spec.previous);
+        let mut governor = resume(robot, spec.previous)
+            .map_err(|e| InvalidInput::new(e.field(), e.to_string()))?;
         let inputs = Inputs {
             joints,
             previous_joints,

@@ -1,16 +1,16 @@
 //! Human joints → a governed robot command, in joint-mapping or Cartesian mode.
 
-use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
-use super::human::{arm_angles, torso_frame, wrist_angles, ArmAngles, ArmKeypoints, HandKeypoints};
-use super::kinematics::{position_jacobian, solve_position, IkOptions};
-use super::registry::{HumanAngle, Robot};
+use super::mapping::{arm_names, human_state, mapped_targets, HumanState};
+use super::registry::Robot;
 use crate::ik::bones::ArmBones;
-use crate::ik::fill::{Joint, JointSource};
-use crate::pose::topology::Side;
-use crate::safety::governor::{Governor, GovernorOptions, Intervention, JointLimits, JointState};
-use crate::safety::plausibility::{bones_plausible, speed_plausible, ArmNames};
+use crate::ik::fill::Joint;
+use crate::safety::governor::{
+    check_state, Governed, Governor, GovernorOptions, Intervention, JointLimits, JointState,
+    StateError, StopKind,
+};
+use crate::safety::plausibility::{bones_plausible, speed_plausible};
 
 /// Below this driving confidence a robot joint holds. A detected keypoint drives with its
 /// visibility, an IK-filled one with its fill confidence, a held one not at all.
@@ -48,11 +48,20 @@ pub enum Flag {
     Watchdog,
     /// A stream's emergency stop is latched.
     EStop,
+    /// Joint mode: a human angle is ill-defined at this pose (abduction near ±90°, elbow
+    /// near straight); the joints it drives are frozen.
+    Singularity,
+    /// The tool or the elbow is at a keep-out zone's boundary: held there.
+    KeepOut,
+    /// The commanded state diverged from the measured one beyond `max_tracking_error`.
+    TrackingError,
+    /// Converging on the operator after a start or resume.
+    Engaging,
 }
 
 impl Flag {
     /// Every flag, for metrics labels.
-    pub const ALL: [Flag; 8] = [
+    pub const ALL: [Flag; 12] = [
         Flag::Held,
         Flag::Implausible,
         Flag::ImplausibleSpeed,
@@ -61,6 +70,10 @@ impl Flag {
         Flag::SingularityStop,
         Flag::Watchdog,
         Flag::EStop,
+        Flag::Singularity,
+        Flag::KeepOut,
+        Flag::TrackingError,
+        Flag::Engaging,
     ];
 
     /// The label used in responses and metrics.
@@ -74,6 +87,10 @@ impl Flag {
             Flag::SingularityStop => "singularity_stop",
             Flag::Watchdog => "watchdog",
             Flag::EStop => "estop",
+            Flag::Singularity => "singularity",
+            Flag::KeepOut => "keep_out",
+            Flag::TrackingError => "tracking_error",
+            Flag::Engaging => "engaging",
         }
     }
 }
@@ -130,176 +147,83 @@ pub struct Inputs<'a> {
     pub reference: &'a ArmBones,
 }
 
-fn find<'a>(joints: &'a [Joint], name: &str) -> Option<&'a Joint> {
-    joints.iter().find(|j| j.name == name)
-}
-
-fn driving_confidence(j: Option<&Joint>) -> f64 {
-    match j {
-        None => 0.0,
-        Some(j) => match j.source {
-            JointSource::Detected => j.visibility as f64,
-            JointSource::IkGeometric | JointSource::IkMlp => j.confidence.unwrap_or(0.0) as f64,
-            JointSource::Held => 0.0,
-        },
-    }
-}
-
-fn v(j: &Joint) -> Vector3<f64> {
-    Vector3::new(j.x as f64, j.y as f64, j.z as f64)
-}
-
-/// Every human angle the robot can follow, each with the confidence of its keypoints.
-#[derive(Clone, Copy, Debug, Default)]
-struct HumanState {
-    arm: Option<(ArmAngles, f64, f64)>,
-    wrist: Option<(super::human::WristAngles, f64)>,
-    grip: Option<(f64, f64)>,
-}
-
-impl HumanState {
-    fn angle(&self, a: HumanAngle) -> Option<(f64, f64)> {
-        let arm = self.arm;
-        match a {
-            HumanAngle::Flexion => arm.map(|(a, u, _)| (a.flexion, u)),
-            HumanAngle::Abduction => arm.map(|(a, u, _)| (a.abduction, u)),
-            HumanAngle::InternalRotation => arm.map(|(a, _, f)| (a.internal_rotation, f)),
-            HumanAngle::ElbowFlexion => arm.map(|(a, _, f)| (a.elbow_flexion, f)),
-            HumanAngle::WristFlexion => self.wrist.map(|(w, c)| (w.flexion, c)),
-            HumanAngle::WristDeviation => self.wrist.map(|(w, c)| (w.deviation, c)),
-            HumanAngle::WristPronation => self.wrist.map(|(w, c)| (w.pronation, c)),
-            HumanAngle::GripAperture => self.grip,
-        }
-    }
-}
-
-/// The driving arm's landmark names.
-fn arm_names(robot: &Robot) -> ArmNames {
-    match robot.config.arm {
-        Side::Left => ("left_shoulder", "left_elbow", "left_wrist"),
-        Side::Right => ("right_shoulder", "right_elbow", "right_wrist"),
-    }
-}
-
-/// The driving hand's index, pinky and thumb landmark names.
-fn hand_names(robot: &Robot) -> (&'static str, &'static str, &'static str) {
-    match robot.config.arm {
-        Side::Left => ("left_index", "left_pinky", "left_thumb"),
-        Side::Right => ("right_index", "right_pinky", "right_thumb"),
-    }
-}
-
-/// The angles the robot follows, and the confidence of the joints behind each: upper arm
-/// (shoulder, elbow), forearm (and wrist), hand (and index, pinky), grip (thumb, index).
-fn human_state(robot: &Robot, joints: &[Joint]) -> HumanState {
-    let get = |n| find(joints, n);
-    let (s, e, w) = arm_names(robot);
-    let (Some(ls), Some(rs), Some(lh), Some(rh), Some(sj), Some(ej), Some(wj)) = (
-        get("left_shoulder"),
-        get("right_shoulder"),
-        get("left_hip"),
-        get("right_hip"),
-        get(s),
-        get(e),
-        get(w),
-    ) else {
-        return HumanState::default();
-    };
-    let k = ArmKeypoints {
-        side: robot.config.arm,
-        left_shoulder: v(ls),
-        right_shoulder: v(rs),
-        left_hip: v(lh),
-        right_hip: v(rh),
-        shoulder: v(sj),
-        elbow: v(ej),
-        wrist: v(wj),
-    };
-    let Some(angles) = arm_angles(&k) else {
-        return HumanState::default();
-    };
-    let upper = driving_confidence(Some(sj)).min(driving_confidence(Some(ej)));
-    let fore = upper.min(driving_confidence(Some(wj)));
-    let (i, p, t) = hand_names(robot);
-    let wrist = match (get(i), get(p)) {
-        (Some(ij), Some(pj)) => wrist_angles(
-            &k,
-            &angles,
-            &HandKeypoints {
-                index: v(ij),
-                pinky: v(pj),
-            },
-        )
-        .map(|w| {
-            let c = fore
-                .min(driving_confidence(Some(ij)))
-                .min(driving_confidence(Some(pj)));
-            (w, c)
-        }),
-        _ => None,
-    };
-    let grip = match (get(t), get(i)) {
-        (Some(tj), Some(ij)) => Some((
-            (v(tj) - v(ij)).norm(),
-            driving_confidence(Some(tj)).min(driving_confidence(Some(ij))),
-        )),
-        _ => None,
-    };
-    HumanState {
-        arm: Some((angles, upper, fore)),
-        wrist,
-        grip,
-    }
-}
-
-/// A governor for `robot` resuming from `previous` (or from home at rest).
-pub fn governor_for(robot: &Robot, previous: Option<&PreviousCommand>) -> Governor {
-    scaled_governor_for(robot, previous, 1.0)
-}
-
-/// [`governor_for`] with every velocity and acceleration limit scaled by `speed_scale`
-/// (a stream's choice, in (0, 1]; anything else counts as 1).
-pub fn scaled_governor_for(
-    robot: &Robot,
-    previous: Option<&PreviousCommand>,
-    speed_scale: f64,
-) -> Governor {
+/// Every joint's limits for `robot`, velocity and acceleration scaled by `speed_scale`
+/// (a stream's choice, in (0, 1]; anything else counts as 1). Jerk scales with it too, and
+/// the stop deceleration does not: a stop brakes as the robot can.
+pub fn limits(robot: &Robot, speed_scale: f64) -> Vec<JointLimits> {
     let scale = if speed_scale > 0.0 && speed_scale <= 1.0 {
         speed_scale
     } else {
         1.0
     };
-    let model = &robot.model;
-    let n = model.dof();
-    let limits: Vec<JointLimits> = model
+    robot
+        .model
         .joints
         .iter()
-        .zip(&robot.config.acceleration)
-        .map(|(j, &a)| JointLimits {
+        .enumerate()
+        .map(|(i, j)| JointLimits {
             lower: j.lower,
             upper: j.upper,
             velocity: j.velocity * scale,
-            acceleration: a * scale,
+            acceleration: robot.config.acceleration[i] * scale,
+            jerk: robot.jerk[i] * scale,
+            stop_deceleration: robot.stop_deceleration[i],
         })
-        .collect();
+        .collect()
+}
+
+/// The robot's home pose, at rest.
+pub fn home(robot: &Robot) -> JointState {
+    JointState::at_rest(robot.config.home.clone())
+}
+
+/// The one way to build a robot's governor: its limits scaled by `speed_scale` (see
+/// [`limits`]), starting at `start` (the measured state, or [`home`] for simulation).
+/// Callers validate a client-given `start` with [`check_state`] first.
+pub fn governor(robot: &Robot, start: &JointState, speed_scale: f64) -> Governor {
+    Governor::new(
+        limits(robot, speed_scale),
+        GovernorOptions::default(),
+        start,
+    )
+}
+
+/// A stateless request's previous command that cannot be resumed from.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("previous.{0}")]
+pub struct PreviousError(#[from] pub StateError);
+
+impl PreviousError {
+    /// The JSON path of the offending value (`previous.positions[2]`).
+    pub fn field(&self) -> String {
+        format!("previous.{}", self.0.field())
+    }
+}
+
+/// The governor for a stateless request: resuming from `previous` (velocities default to
+/// rest), or from home at rest without one. A previous command of the wrong length,
+/// non-finite, or outside the joint or velocity limits is an error, never repaired.
+pub fn resume(
+    robot: &Robot,
+    previous: Option<&PreviousCommand>,
+) -> Result<Governor, PreviousError> {
     let start = match previous {
-        Some(p) if p.positions.len() == n => JointState {
+        None => home(robot),
+        Some(p) => JointState {
             positions: p.positions.clone(),
             velocities: p
                 .velocities
                 .clone()
-                .filter(|v| v.len() == n)
-                .unwrap_or_else(|| vec![0.0; n]),
-        },
-        _ => JointState {
-            positions: robot.config.home.clone(),
-            velocities: vec![0.0; n],
+                .unwrap_or_else(|| vec![0.0; p.positions.len()]),
         },
     };
-    Governor::resume(limits, GovernorOptions::default(), &start)
+    let limits = limits(robot, 1.0);
+    check_state(&limits, &start)?;
+    Ok(Governor::new(limits, GovernorOptions::default(), &start))
 }
 
-/// Holds every joint (each decelerates to rest), with `flags`.
+/// Holds every joint (each decelerates to rest), with `flags`. With [`Flag::EStop`] or
+/// [`Flag::Watchdog`] among them it is a stop: braking at the stop deceleration.
 pub fn hold_all(
     robot: &Robot,
     governor: &mut Governor,
@@ -307,18 +231,32 @@ pub fn hold_all(
     flags: &[Flag],
 ) -> Command {
     let n = robot.model.dof();
-    govern(
-        robot,
-        governor,
-        &vec![f64::NAN; n],
-        &vec![false; n],
-        dt,
-        flags,
-    )
+    let stop = if flags.contains(&Flag::EStop) {
+        Some(StopKind::EStop)
+    } else if flags.contains(&Flag::Watchdog) {
+        Some(StopKind::Watchdog)
+    } else {
+        None
+    };
+    match stop {
+        Some(kind) => {
+            let out = governor.stop(kind, dt.unwrap_or(0.0));
+            let names = robot.model.joints.iter().map(|j| j.name.clone()).collect();
+            assemble(&robot.name, names, out, flags)
+        }
+        None => govern(
+            robot,
+            governor,
+            &vec![f64::NAN; n],
+            &vec![false; n],
+            dt,
+            flags,
+        ),
+    }
 }
 
 /// Governs `targets` and assembles the command.
-fn govern(
+pub(crate) fn govern(
     robot: &Robot,
     governor: &mut Governor,
     targets: &[f64],
@@ -326,18 +264,18 @@ fn govern(
     dt: Option<f64>,
     flags: &[Flag],
 ) -> Command {
-    let out = governor.step(targets, confident, dt.unwrap_or(0.0));
+    let (out, zone) =
+        super::keep_out::governed_step(robot, governor, targets, confident, dt.unwrap_or(0.0));
+    let mut flags = flags.to_vec();
+    if zone {
+        flags.push(Flag::KeepOut);
+    }
     let names = robot.model.joints.iter().map(|j| j.name.clone()).collect();
-    assemble(&robot.name, names, out, flags)
+    assemble(&robot.name, names, out, &flags)
 }
 
 /// A command from a governed step: its status is `ok`, or every intervention and flag.
-pub fn assemble(
-    robot: &str,
-    joint_names: Vec<String>,
-    out: crate::safety::governor::Governed,
-    flags: &[Flag],
-) -> Command {
+pub fn assemble(robot: &str, joint_names: Vec<String>, out: Governed, flags: &[Flag]) -> Command {
     let mut status: Vec<String> = Intervention::ALL
         .iter()
         .filter(|k| out.interventions.iter().any(|v| v.contains(k)))
@@ -395,26 +333,8 @@ pub fn command(
     let human = human_state(robot, inputs.joints);
     Some(match mode {
         RetargetMode::Joint => joint_command(robot, governor, &human, inputs.dt),
-        RetargetMode::Cartesian => cartesian_command(robot, governor, inputs, &human),
+        RetargetMode::Cartesian => super::cartesian::command(robot, governor, inputs, &human),
     })
-}
-
-/// Each mapped joint's target and whether it is confident; unmapped joints keep `home`.
-fn mapped_targets(robot: &Robot, human: &HumanState) -> (Vec<f64>, Vec<bool>) {
-    let mut targets = robot.config.home.clone();
-    let mut confident = vec![true; targets.len()];
-    for (i, mapped) in robot.mapped.iter().enumerate() {
-        let Some(k) = *mapped else { continue };
-        let m = &robot.config.mapping[k];
-        match human.angle(m.angle) {
-            Some((angle, conf)) => {
-                targets[i] = m.offset + m.sign * m.scale * angle;
-                confident[i] = conf >= MIN_DRIVING_CONFIDENCE;
-            }
-            None => targets[i] = f64::NAN,
-        }
-    }
-    (targets, confident)
 }
 
 fn joint_command(
@@ -423,83 +343,44 @@ fn joint_command(
     human: &HumanState,
     dt: Option<f64>,
 ) -> Command {
-    let (targets, confident) = mapped_targets(robot, human);
-    govern(robot, governor, &targets, &confident, dt, &[])
+    let (targets, confident, frozen) = mapped_targets(robot, human, governor);
+    let (mut out, zone) =
+        super::keep_out::governed_step(robot, governor, &targets, &confident, dt.unwrap_or(0.0));
+    let mut flags = frozen_flags(&mut out, &frozen);
+    if zone {
+        flags.push(Flag::KeepOut);
+    }
+    let names = robot.model.joints.iter().map(|j| j.name.clone()).collect();
+    assemble(&robot.name, names, out, &flags)
 }
 
-/// Cartesian mode: DLS IK (warm-started from the last command) puts the IK chain's tip at
-/// the scaled wrist, slowed as the Jacobian's condition number rises from 17 and stopped at
-/// 30. Joints past the IK chain (a gripper) follow their mappings.
-fn cartesian_command(
-    robot: &Robot,
-    governor: &mut Governor,
-    inputs: &Inputs,
-    human: &HumanState,
-) -> Command {
-    let (Some(c), Some(ik_model)) = (&robot.config.cartesian, &robot.ik_model) else {
-        return hold_all(robot, governor, inputs.dt, &[]);
-    };
-    let joints = inputs.joints;
-    let current = governor.state().positions.clone();
-    let k = ik_model.dof();
-    let (s_name, _, w_name) = arm_names(robot);
-    let get = |name| find(joints, name);
-    let torso = match (
-        get("left_shoulder"),
-        get("right_shoulder"),
-        get("left_hip"),
-        get("right_hip"),
-    ) {
-        (Some(a), Some(b), Some(c), Some(d)) => torso_frame(&v(a), &v(b), &v(c), &v(d)),
-        _ => None,
-    };
-    let (Some(frame), Some(s), Some(w)) = (torso, get(s_name), get(w_name)) else {
-        return hold_all(robot, governor, inputs.dt, &[]);
-    };
-    let confident =
-        driving_confidence(Some(s)).min(driving_confidence(Some(w))) >= MIN_DRIVING_CONFIDENCE;
-    let rel = frame.transpose() * (v(w) - v(s));
-    let rotation = nalgebra::Matrix3::from_fn(|i, j| c.rotation[i][j]);
-    let target = nalgebra::Point3::from(Vector3::from(c.origin) + rotation * rel * c.scale);
-    let Ok(solution) = solve_position(ik_model, &target, &current[..k], &IkOptions::default())
-    else {
-        return hold_all(robot, governor, inputs.dt, &[]);
-    };
-    let mut flags = Vec::new();
-    if !solution.reached {
-        flags.push(Flag::Unreachable);
+/// Joints frozen at a singularity are held for that reason, not for low confidence:
+/// their flag replaces the intervention.
+pub(crate) fn frozen_flags(out: &mut Governed, frozen: &[bool]) -> Vec<Flag> {
+    for (kinds, _) in out
+        .interventions
+        .iter_mut()
+        .zip(frozen)
+        .filter(|(_, f)| **f)
+    {
+        kinds.retain(|k| *k != Intervention::LowConfidence);
     }
-    let condition = position_jacobian(ik_model, &solution.q)
-        .ok()
-        .map(|j| {
-            let sv = j.singular_values();
-            sv.max() / sv.min().max(1e-12)
-        })
-        .unwrap_or(f64::INFINITY);
-    let scale =
-        ((STOP_CONDITION - condition) / (STOP_CONDITION - SLOWDOWN_CONDITION)).clamp(0.0, 1.0);
-    if scale < 1.0 {
-        flags.push(if scale == 0.0 {
-            Flag::SingularityStop
-        } else {
-            Flag::SingularitySlowdown
-        });
+    if frozen.iter().any(|f| *f) {
+        vec![Flag::Singularity]
+    } else {
+        Vec::new()
     }
-    let hold = !confident || scale == 0.0;
-    let (mut targets, mut ok) = mapped_targets(robot, human);
-    for i in 0..k {
-        targets[i] = current[i] + (solution.q[i] - current[i]) * scale;
-        ok[i] = !hold;
-    }
-    govern(robot, governor, &targets, &ok, inputs.dt, &flags)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::ik::fill::JointSource;
     use crate::ik::fill::MEAN_BONES;
     use crate::robot::kinematics::forward;
+    use crate::robot::mapping::human_state;
     use crate::robot::registry::RobotRegistry;
+    use nalgebra::Vector3;
 
     fn registry() -> RobotRegistry {
         RobotRegistry::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("robots"))
@@ -566,7 +447,7 @@ mod tests {
         let robot = reg.get("so101").unwrap();
         let c = robot.config.cartesian.as_ref().unwrap();
         let ik = robot.ik_model.as_ref().unwrap();
-        let mut governor = governor_for(robot, None);
+        let mut governor = governor(robot, &home(robot), 1.0);
         let wrist = Vector3::new(-0.25, -0.35, -0.4);
         let joints = person(wrist, 0.07);
         let mut last = None;
@@ -600,7 +481,7 @@ mod tests {
     fn a_keypoint_teleport_holds_the_robot_and_is_flagged() {
         let reg = registry();
         let robot = reg.get("so101").unwrap();
-        let mut governor = governor_for(robot, None);
+        let mut governor = governor(robot, &home(robot), 1.0);
         let before = person(Vector3::new(-0.25, -0.35, -0.4), 0.05);
         // The whole arm 0.6 m to the side in one frame: no person does that in 33 ms.
         let after: Vec<Joint> = person(Vector3::new(-0.25, -0.35, -0.4), 0.05)
@@ -636,7 +517,8 @@ mod tests {
         assert!(human.wrist.is_some() && human.grip.is_some());
         // Without the hand's keypoints the wrist joints have no target and hold.
         joints.retain(|j| !j.name.ends_with("_index"));
-        let (targets, _) = mapped_targets(robot, &human_state(robot, &joints));
+        let mut g = governor(robot, &home(robot), 1.0);
+        let (targets, _, _) = mapped_targets(robot, &human_state(robot, &joints), &mut g);
         assert!(targets[3].is_nan() && targets[4].is_nan() && targets[5].is_nan());
         assert!(targets[..3].iter().all(|t| t.is_finite()));
     }

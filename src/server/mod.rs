@@ -183,10 +183,14 @@ pub async fn serve(
         per_client: requests_per_client.clone(),
         transport,
     };
+    // One registry of robot sessions for both gRPC ports: StopAll (unary) latches the
+    // robots the teleop port drives.
+    let sessions = Arc::new(crate::teleop::sessions::Sessions::new(engine.clone()));
     let inference = grpc::serve_inference(
         conn::incoming(listeners.grpc, accept(&grpc_tls), shutdown.clone()),
         layer(Transport::Grpc),
         engine.clone(),
+        sessions.clone(),
         inference_health_service,
         shutdown.clone(),
     );
@@ -194,6 +198,7 @@ pub async fn serve(
         conn::incoming(listeners.teleop, accept(&grpc_tls), shutdown.clone()),
         layer(Transport::Teleop),
         engine,
+        sessions,
         teleop_health_service,
         shutdown,
     );

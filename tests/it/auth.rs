@@ -74,12 +74,20 @@ fn teleop_config(robot: &str) -> pb::TeleopRequest {
     }
 }
 
+/// An open teleop stream: its first reply, its sender, and its replies (kept, so the
+/// session lives until this is dropped).
+type OpenStream = (
+    pb::TeleopReply,
+    mpsc::Sender<pb::TeleopRequest>,
+    tonic::Streaming<pb::TeleopReply>,
+);
+
 /// Opens a teleop stream for `robot` and returns the first reply (or the refusal).
 async fn open_teleop(
     url: String,
     robot: &str,
     token: Option<&str>,
-) -> Result<(pb::TeleopReply, mpsc::Sender<pb::TeleopRequest>), tonic::Status> {
+) -> Result<OpenStream, tonic::Status> {
     let mut client = TeleopClient::connect(url).await.unwrap();
     let (tx, rx) = mpsc::channel(8);
     tx.send(teleop_config(robot)).await.unwrap();
@@ -88,7 +96,7 @@ async fn open_teleop(
         .await?
         .into_inner();
     let first = replies.message().await?.expect("a first reply");
-    Ok((first, tx))
+    Ok((first, tx, replies))
 }
 
 struct Keyed {
@@ -119,6 +127,8 @@ async fn keyed_server() -> Keyed {
     );
     let mut config = common::test_config();
     config.auth.keys_file = Some(path);
+    // Sessions start from home (the tests send no measured state).
+    config.teleop.allow_home_start = true;
     let server = common::serve_all(config, true).await;
     Keyed {
         server,
@@ -316,7 +326,7 @@ async fn every_route_and_rpc_needs_its_scope() {
     let url = k.server.teleop_url();
     let e = open_teleop(url.clone(), "so101", None).await.unwrap_err();
     assert_eq!(e.code(), tonic::Code::Unauthenticated);
-    let (first, _so101) = open_teleop(url.clone(), "so101", k.token("so101-rc"))
+    let (first, _so101, _r1) = open_teleop(url.clone(), "so101", k.token("so101-rc"))
         .await
         .unwrap();
     assert!(matches!(first.msg, Some(pb::teleop_reply::Msg::Started(_))));
@@ -325,7 +335,7 @@ async fn every_route_and_rpc_needs_its_scope() {
         .unwrap_err();
     assert_eq!(e.code(), tonic::Code::PermissionDenied);
     assert!(e.message().contains("teleop:ur5e"), "{}", e.message());
-    let (first, _ur5e) = open_teleop(url.clone(), "ur5e", k.token("any-rc"))
+    let (first, _ur5e, _r2) = open_teleop(url.clone(), "ur5e", k.token("any-rc"))
         .await
         .unwrap();
     assert!(matches!(first.msg, Some(pb::teleop_reply::Msg::Started(_))));
@@ -495,7 +505,10 @@ async fn the_audit_log_has_one_line_per_event_and_no_secret() {
     let config = dir.0.join("config.toml");
     std::fs::write(
         &config,
-        format!("[auth]\nkeys_file = {:?}\n", keys.display().to_string()),
+        format!(
+            "[auth]\nkeys_file = {:?}\n[teleop]\nallow_home_start = true\n",
+            keys.display().to_string()
+        ),
     )
     .unwrap();
     let mut child = Command::new(env!("CARGO_BIN_EXE_posebridge"))
@@ -562,9 +575,10 @@ async fn the_audit_log_has_one_line_per_event_and_no_secret() {
         "{line}"
     );
 
-    let (started, tx) = open_teleop(format!("http://{teleop}"), "so101", Some(&tokens["rc"]))
-        .await
-        .unwrap();
+    let (started, tx, _replies) =
+        open_teleop(format!("http://{teleop}"), "so101", Some(&tokens["rc"]))
+            .await
+            .unwrap();
     assert!(matches!(
         started.msg,
         Some(pb::teleop_reply::Msg::Started(_))

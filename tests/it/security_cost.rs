@@ -40,6 +40,7 @@ const BODY: &str = r#"{"keypoints":[
 
 async fn variant(name: &'static str, tls: bool, keys: bool, ca: &Ca, dir: &TempDir) -> Variant {
     let mut config = common::test_config();
+    config.teleop.allow_home_start = true;
     let mut token = None;
     if keys {
         let path = dir.0.join(format!("{name}-keys.toml"));

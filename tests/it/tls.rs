@@ -197,6 +197,7 @@ async fn mutual_tls_needs_a_client_certificate_which_can_stand_for_a_key() {
     );
     let mut config = tls_config(&dir.0, Some(&dir.0.join("clients.pem")));
     config.auth.keys_file = Some(keys);
+    config.teleop.allow_home_start = true;
     let server = common::serve_all(config, true).await;
     let (cert, key) = client_ca.issue("robot-7.example", false);
     let identity = Some((cert.as_str(), key.as_str()));
@@ -372,7 +373,7 @@ async fn a_grpcio_client_connects_over_tls_with_a_token() {
     );
     let summary: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
     assert_eq!(
-        summary["stream"]["seqs"],
+        summary["stream"]["inputs"],
         serde_json::json!([1, 2, 3, 4, 5])
     );
     // Without the token the first call is refused.
