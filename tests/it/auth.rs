@@ -611,3 +611,58 @@ async fn the_audit_log_has_one_line_per_event_and_no_secret() {
     let _ = child.kill();
     let _ = child.wait();
 }
+
+/// An `estop` key stops a session it does not own (StopAll); a key without `estop` cannot,
+/// even one that may drive the robot.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_estop_key_stops_a_session_it_does_not_own() {
+    let k = keyed_server().await;
+    let (first, _tx, mut replies) =
+        open_teleop(k.server.teleop_url(), "so101", k.token("so101-rc"))
+            .await
+            .unwrap();
+    assert!(matches!(first.msg, Some(pb::teleop_reply::Msg::Started(_))));
+    let mut grpc = InferenceClient::connect(k.server.grpc_url()).await.unwrap();
+    for key in ["operator", "so101-rc", "ops"] {
+        let e = grpc
+            .stop_all(with_token(
+                pb::StopAllRequest {
+                    reason: "drill".into(),
+                },
+                k.token(key),
+            ))
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::PermissionDenied, "{key}");
+        assert!(e.message().contains("estop"), "{}", e.message());
+    }
+    let stopped = grpc
+        .stop_all(with_token(
+            pb::StopAllRequest {
+                reason: "drill".into(),
+            },
+            k.token("safety"),
+        ))
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(stopped.robot_ids, ["so101"]);
+    // The controller's stream sees the stop.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(5);
+    loop {
+        let reply = tokio::time::timeout(std::time::Duration::from_secs(5), replies.message())
+            .await
+            .unwrap()
+            .unwrap()
+            .unwrap();
+        if let Some(pb::teleop_reply::Msg::Command(c)) = &reply.msg {
+            if c.status.iter().any(|s| s.contains("stop")) {
+                break;
+            }
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "no stop on the stream"
+        );
+    }
+}
