@@ -54,6 +54,9 @@ enum Command {
         #[arg(long, default_value_t = 2000)]
         timeout_ms: u64,
     },
+    /// Manage API keys (`keys create`).
+    #[command(subcommand)]
+    Keys(posebridge::auth::cli::KeysCommand),
     /// Print the keypoints of one image as JSON.
     Pose {
         image: PathBuf,
@@ -173,10 +176,10 @@ overrides! {
     /// REST listen address.
     #[arg(long, env = "POSEBRIDGE_HTTP_ADDR")]
     http_addr: SocketAddr => server.http_addr,
-    /// Unary gRPC listen address (default 0.0.0.0:50051).
+    /// Unary gRPC listen address (default 127.0.0.1:50051).
     #[arg(long, env = "POSEBRIDGE_GRPC_ADDR")]
     grpc_addr: SocketAddr => server.grpc_addr,
-    /// Teleop stream listen address (default 0.0.0.0:50052).
+    /// Teleop stream listen address (default 127.0.0.1:50052).
     #[arg(long, env = "POSEBRIDGE_TELEOP_ADDR")]
     teleop_addr: SocketAddr => server.teleop_addr,
 }
@@ -291,6 +294,9 @@ async fn shutdown_signal() {
 async fn serve(args: ServeArgs) -> anyhow::Result<()> {
     let mut config = args.common.config()?;
     args.apply(&mut config);
+    // Again with the flags applied: e.g. a non-loopback address without keys is refused
+    // here, before the models load.
+    config.validate()?;
     init_logging(&config);
     tracing::info!(config = %serde_json::to_string(&config.redacted())?, "starting posebridge {}", env!("CARGO_PKG_VERSION"));
     let (engine, metrics) = load_engine(&config)?;
@@ -382,6 +388,7 @@ fn main() {
                 println!("{}", serde_json::to_string_pretty(&c.redacted())?);
                 Ok(())
             }),
+            Command::Keys(keys) => keys.run().map_err(anyhow::Error::from),
             Command::Probe { url, timeout_ms } => {
                 probe(&url, std::time::Duration::from_millis(timeout_ms))
             }

@@ -1,6 +1,7 @@
 //! The integration tests, one crate so that the suite links once: real servers on
 //! loopback port-0 sockets, the real models, real clients.
 
+mod auth;
 mod batching;
 mod binary;
 #[allow(dead_code)]
@@ -21,4 +22,7 @@ mod ik_eval;
 mod jpeg_decode;
 mod labels;
 mod retarget_cases;
+mod security_cost;
+mod slow_clients;
 mod teleop_support;
+mod tls;

@@ -2,6 +2,7 @@
 //! on another, each with `grpc.health.v1` (NOT_SERVING until the models are warm) and
 //! server reflection.
 
+pub mod auth;
 pub mod convert;
 pub mod error;
 pub mod inference;
@@ -11,8 +12,6 @@ pub mod wire;
 use std::future::Future;
 use std::sync::Arc;
 
-use tokio::net::TcpListener;
-use tokio_stream::wrappers::TcpListenerStream;
 use tokio_util::sync::CancellationToken;
 use tonic_health::server::HealthReporter;
 use tonic_health::ServingStatus;
@@ -113,10 +112,35 @@ pub async fn health(
     (health, server)
 }
 
+/// Accepted connections for a gRPC server (the listeners' TLS or plain connections,
+/// with their peer as connect info).
+pub trait Incoming: futures::Stream<Item = std::io::Result<Self::Io>> + Send + 'static {
+    type Io: tokio::io::AsyncRead
+        + tokio::io::AsyncWrite
+        + tonic::transport::server::Connected
+        + Unpin
+        + Send
+        + 'static;
+}
+
+impl<S, Io> Incoming for S
+where
+    S: futures::Stream<Item = std::io::Result<Io>> + Send + 'static,
+    Io: tokio::io::AsyncRead
+        + tokio::io::AsyncWrite
+        + tonic::transport::server::Connected
+        + Unpin
+        + Send
+        + 'static,
+{
+    type Io = Io;
+}
+
 /// Serves `posebridge.v1.Inference` (plus health and reflection) until `shutdown`;
 /// `StopAll` latches the robots of `sessions`.
 pub async fn serve_inference(
-    listener: TcpListener,
+    incoming: impl Incoming,
+    auth: auth::AuthLayer,
     engine: Arc<Engine>,
     sessions: Arc<Sessions>,
     health: tonic_health::pb::health_server::HealthServer<
@@ -131,16 +155,17 @@ pub async fn serve_inference(
         teleop: sessions,
     })
     .max_decoding_message_size(limit);
-    builder(health, "posebridge.v1.Inference")
+    builder(auth, health, "posebridge.v1.Inference")
         .add_service(wire::WireErrors::new(service, metrics))
-        .serve_with_incoming_shutdown(TcpListenerStream::new(listener), shutdown.cancelled_owned())
+        .serve_with_incoming_shutdown(incoming, shutdown.cancelled_owned())
         .await
 }
 
 /// Serves `posebridge.v1.Teleop` (plus health and reflection) until `shutdown`; open
 /// streams get a final HOLD and end first.
 pub async fn serve_teleop(
-    listener: TcpListener,
+    incoming: impl Incoming,
+    auth: auth::AuthLayer,
     engine: Arc<Engine>,
     sessions: Arc<Sessions>,
     health: tonic_health::pb::health_server::HealthServer<
@@ -155,20 +180,24 @@ pub async fn serve_teleop(
         shutdown.clone(),
     ))
     .max_decoding_message_size(limit);
-    builder(health, "posebridge.v1.Teleop")
+    builder(auth, health, "posebridge.v1.Teleop")
         .add_service(wire::WireErrors::new(service, metrics))
-        .serve_with_incoming_shutdown(TcpListenerStream::new(listener), shutdown.cancelled_owned())
+        .serve_with_incoming_shutdown(incoming, shutdown.cancelled_owned())
         .await
 }
 
-/// A server with what every gRPC port has: request spans, health and reflection (v1 and
-/// v1alpha, which grpcio's Python client still speaks) listing `service`'s port only.
+/// A server with what every gRPC port has: request spans, the credential check, health
+/// and reflection (v1 and v1alpha, which grpcio's Python client still speaks) listing
+/// `service`'s port only.
 fn builder(
+    auth: auth::AuthLayer,
     health: tonic_health::pb::health_server::HealthServer<
         impl tonic_health::pb::health_server::Health,
     >,
     service: &'static str,
-) -> tonic::transport::server::Router {
+) -> tonic::transport::server::Router<
+    tower::layer::util::Stack<auth::AuthLayer, tower::layer::util::Identity>,
+> {
     // The descriptor sets are compiled in; should one not parse, the port serves
     // without reflection rather than not at all.
     let v1 = reflected(service)
@@ -181,6 +210,7 @@ fn builder(
         .ok();
     tonic::transport::Server::builder()
         .trace_fn(request_span)
+        .layer(auth)
         .add_service(health)
         .add_optional_service(v1)
         .add_optional_service(v1alpha)

@@ -137,6 +137,13 @@ impl TeleopService {
         request: Request<Streaming<pb::TeleopRequest>>,
     ) -> Result<Response<futures::stream::BoxStream<'static, Reply>>, Status> {
         let config_timeout = self.sessions.config_timeout();
+        // Put there by the port's auth layer; the robot's scope is checked below, once the
+        // configuration names it, before any session (or takeover) exists.
+        let principal = request
+            .extensions()
+            .get::<crate::auth::Principal>()
+            .cloned()
+            .ok_or_else(|| super::auth::status(&crate::auth::AuthError::Missing))?;
         let mut inbound = request.into_inner();
         let first = tokio::time::timeout(config_timeout, inbound.message())
             .await
@@ -157,6 +164,8 @@ impl TeleopService {
             ));
         };
         let request = session_request(config)?;
+        let guard = authorize(&principal, &request)?;
+        let request_take_over = request.take_over;
         let opened: Opened<Status> = self
             .sessions
             .open(request, self.shutdown.clone())
@@ -173,14 +182,74 @@ impl TeleopService {
             })),
         };
         let metrics = self.sessions.metrics();
-        tokio::spawn(read(inbound, opened.handle, metrics.clone()));
-        let replies = tokio_stream::wrappers::ReceiverStream::new(opened.outputs)
-            .map(move |o| reply(o, &metrics));
+        let robot_id = opened.settings.robot_id.clone();
+        principal.audit(
+            crate::auth::audit::Event::SessionStart,
+            Some(&robot_id),
+            &opened.settings.client_id,
+        );
+        if request_take_over {
+            principal.audit(crate::auth::audit::Event::Takeover, Some(&robot_id), "");
+        }
+        tokio::spawn(read(inbound, opened.handle, metrics.clone(), guard.audit()));
+        // The guard (the key's session slot, the end's audit line) lives as long as the
+        // replies do.
+        let replies = tokio_stream::wrappers::ReceiverStream::new(opened.outputs).map(move |o| {
+            let _ = &guard;
+            reply(o, &metrics)
+        });
         Ok(Response::new(
             futures::stream::once(async move { Ok(started) })
                 .chain(replies)
                 .boxed(),
         ))
+    }
+}
+
+/// Checks `teleop:ROBOT_ID` (and `admin` for a takeover) and takes a slot of the key's
+/// session limit.
+fn authorize(
+    principal: &crate::auth::Principal,
+    request: &crate::teleop::settings::SessionRequest,
+) -> Result<SessionGuard, Status> {
+    let robot_id = if request.robot_id.is_empty() {
+        &request.robot
+    } else {
+        &request.robot_id
+    };
+    let refuse = |e: crate::auth::AuthError| super::auth::status(&e);
+    principal.require_teleop(robot_id).map_err(refuse)?;
+    if request.take_over {
+        principal
+            .require(&crate::auth::Scope::Admin)
+            .map_err(refuse)?;
+    }
+    Ok(SessionGuard {
+        _permit: principal.admit_session().map_err(refuse)?,
+        principal: principal.clone(),
+        robot_id: robot_id.clone(),
+    })
+}
+
+/// A session's hold on its key's session slot; its end is audited when dropped.
+struct SessionGuard {
+    principal: crate::auth::Principal,
+    robot_id: String,
+    _permit: crate::auth::limits::Permit,
+}
+
+impl SessionGuard {
+    /// Who to name in the reader's e-stop and resume lines.
+    fn audit(&self) -> (crate::auth::Principal, String) {
+        (self.principal.clone(), self.robot_id.clone())
+    }
+}
+
+impl Drop for SessionGuard {
+    fn drop(&mut self) {
+        use crate::auth::audit::Event;
+        self.principal
+            .audit(Event::SessionEnd, Some(&self.robot_id), "");
     }
 }
 
@@ -191,7 +260,9 @@ async fn read(
     mut inbound: Streaming<pb::TeleopRequest>,
     handle: Handle<Status>,
     metrics: Arc<crate::metrics::Metrics>,
+    (principal, robot_id): (crate::auth::Principal, String),
 ) {
+    use crate::auth::audit::Event;
     use pb::teleop_request::Msg;
     let end = loop {
         let message = tokio::select! {
@@ -233,6 +304,7 @@ async fn read(
                 } else {
                     String::new()
                 };
+                principal.audit(Event::EStop, Some(&robot_id), &reason);
                 handle.latch.set(StopKind::EStop, reason);
                 match checked {
                     Ok(()) => continue,
@@ -242,7 +314,10 @@ async fn read(
                 }
             }
             Some(Msg::Heartbeat(h)) => Err(Control::Heartbeat(h.client_time_us)),
-            Some(Msg::Resume(_)) => Err(Control::Resume),
+            Some(Msg::Resume(_)) => {
+                principal.audit(Event::Resume, Some(&robot_id), "requested");
+                Err(Control::Resume)
+            }
             Some(Msg::State(s)) => Err(Control::State(state(s))),
             Some(Msg::Config(_)) => Err(Control::Rejected(
                 "config: a session is configured once, first".to_string(),

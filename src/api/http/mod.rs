@@ -1,5 +1,6 @@
 //! The REST API: a thin translation from HTTP to [`Engine`] calls.
 
+pub mod auth;
 pub mod error;
 pub mod frames;
 pub mod keypoints;
@@ -19,6 +20,7 @@ use utoipa::OpenApi;
 
 use crate::engine::{Engine, EngineError, ModelInfo};
 use crate::metrics::Metrics;
+use auth::SecurityDoc;
 use error::{ApiError, ErrorBody};
 
 /// What every handler shares.
@@ -42,13 +44,35 @@ pub struct AppState {
         readyz,
         list_models
     ),
-    components(schemas(ErrorBody, Status, ModelsResponse))
+    components(schemas(ErrorBody, Status, ModelsResponse)),
+    modifiers(&SecurityDoc)
 )]
 pub struct ApiDoc;
 
-/// The router with every route and the metrics middleware.
+/// The router with every route and the metrics middleware, without authentication
+/// (tests of the handlers).
 pub fn app(state: AppState) -> Router {
+    routes(state.clone(), None)
+}
+
+/// The router behind authentication (what the server serves).
+pub fn secured_app(state: AppState, auth: auth::HttpAuth) -> Router {
+    routes(state, Some(auth))
+}
+
+/// The operations port (`server.metrics_addr`): `/metrics`, `/healthz` and `/readyz`,
+/// without keys or TLS, for scrapers and probes (kubelet gRPC probes speak no TLS). Bind
+/// it where only they can reach it.
+pub fn metrics_app(state: AppState) -> Router {
     Router::new()
+        .route("/metrics", get(metrics))
+        .route("/healthz", get(healthz))
+        .route("/readyz", get(readyz))
+        .with_state(state)
+}
+
+fn routes(state: AppState, auth: Option<auth::HttpAuth>) -> Router {
+    let router = Router::new()
         .route("/v1/frames", post(frames::post_frames))
         .route("/v1/keypoints", post(keypoints::post_keypoints))
         .route("/v1/models", get(list_models))
@@ -59,7 +83,13 @@ pub fn app(state: AppState) -> Router {
         // Serves the document at /openapi.json and the UI at /docs.
         .merge(utoipa_swagger_ui::SwaggerUi::new("/docs").url("/openapi.json", ApiDoc::openapi()))
         .fallback(error::not_found)
-        .method_not_allowed_fallback(error::method_not_allowed)
+        .method_not_allowed_fallback(error::method_not_allowed);
+    // Inside `track`, so refusals are counted and carry a request id like any answer.
+    let router = match auth {
+        Some(a) => router.layer(middleware::from_fn_with_state(a, auth::authorize)),
+        None => router,
+    };
+    router
         .layer(middleware::from_fn_with_state(state.clone(), track))
         // The frames handler enforces its own, configurable limit with a JSON 413.
         .layer(axum::extract::DefaultBodyLimit::disable())
@@ -139,10 +169,32 @@ pub struct ModelsResponse {
 
 /// The models served, with their provenance and checksums.
 #[utoipa::path(get, path = "/v1/models", responses((status = 200, body = ModelsResponse)), tag = "models")]
-pub async fn list_models(State(state): State<AppState>) -> Json<ModelsResponse> {
+///
+/// File paths, checksums and sources are shown to `admin` keys only (empty otherwise):
+/// they tell an attacker which files to go for.
+pub async fn list_models(
+    State(state): State<AppState>,
+    principal: Option<axum::Extension<crate::auth::Principal>>,
+) -> Json<ModelsResponse> {
+    let details = principal.is_none_or(|p| p.allows(&crate::auth::Scope::Admin));
+    let models = state.engine.models().iter();
     Json(ModelsResponse {
-        models: state.engine.models().to_vec(),
+        models: if details {
+            models.cloned().collect()
+        } else {
+            models.map(without_details).collect()
+        },
     })
+}
+
+/// A model's name, workers and tensors, without where it lives or its checksum.
+pub fn without_details(m: &ModelInfo) -> ModelInfo {
+    let mut m = m.clone();
+    m.path = std::path::PathBuf::new();
+    m.entry.file = String::new();
+    m.entry.sha256 = String::new();
+    m.entry.source = serde_json::Value::Null;
+    m
 }
 
 async fn metrics(State(state): State<AppState>) -> impl IntoResponse {

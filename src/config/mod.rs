@@ -11,6 +11,9 @@ use serde::{Deserialize, Serialize};
 use crate::runtime::backend::{BackendKind, Precision};
 use crate::runtime::session::ExecutionProvider;
 
+mod security;
+pub use security::{AuthConfig, AuthMode, TlsConfig};
+
 /// Everything the service can be configured with.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -25,6 +28,8 @@ pub struct Config {
     pub hands: HandsConfig,
     pub logging: LoggingConfig,
     pub memory: MemoryConfig,
+    pub auth: AuthConfig,
+    pub tls: TlsConfig,
 }
 
 /// Hands in `/v1/frames` responses.
@@ -136,6 +141,23 @@ pub struct ServerConfig {
     /// Frames admitted into the pipeline at once; beyond it requests are refused (429)
     /// before their body is read, so refusals stay fast under overload.
     pub max_in_flight: usize,
+    /// The operations port: `/metrics`, `/healthz`, `/readyz` in plain HTTP without keys
+    /// (for scrapers and probes; keep it private). Without it `/metrics` is served on the
+    /// REST port to `admin` keys only.
+    pub metrics_addr: Option<SocketAddr>,
+    /// A connection must send a request's headers (and its TLS handshake) within this
+    /// long; it is also how long an idle keep-alive connection stays open.
+    pub header_read_timeout_ms: u64,
+    /// A request body must arrive at `body_min_bytes_per_s` on average after this grace.
+    pub body_grace_ms: u64,
+    /// The slowest average body upload rate accepted (after the grace).
+    pub body_min_bytes_per_s: u64,
+    /// Requests of one client address in progress at once (REST and unary gRPC).
+    pub max_requests_per_client: usize,
+    /// Open connections of one client address.
+    pub max_connections_per_client: usize,
+    /// Open connections of the whole server, every listener together.
+    pub max_connections: usize,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -219,12 +241,19 @@ pub struct LoggingConfig {
 impl Default for ServerConfig {
     fn default() -> Self {
         Self {
-            http_addr: SocketAddr::from(([0, 0, 0, 0], 8080)),
-            grpc_addr: SocketAddr::from(([0, 0, 0, 0], 50051)),
-            teleop_addr: SocketAddr::from(([0, 0, 0, 0], 50052)),
+            http_addr: SocketAddr::from(([127, 0, 0, 1], 8080)),
+            grpc_addr: SocketAddr::from(([127, 0, 0, 1], 50051)),
+            teleop_addr: SocketAddr::from(([127, 0, 0, 1], 50052)),
             max_body_bytes: 16 << 20,
             request_timeout_ms: 2_000,
             max_in_flight: 16,
+            metrics_addr: None,
+            header_read_timeout_ms: 5_000,
+            body_grace_ms: 2_000,
+            body_min_bytes_per_s: 16 << 10,
+            max_requests_per_client: 32,
+            max_connections_per_client: 64,
+            max_connections: 1024,
         }
     }
 }
@@ -289,6 +318,11 @@ pub enum ConfigError {
         value: String,
         reason: &'static str,
     },
+    #[error("refusing to serve {field} = {addr} without API keys: create one with `posebridge keys create --file keys.toml --id NAME --scopes infer` and set auth.keys_file, or set auth.mode = \"none\" to serve without authentication")]
+    Unauthenticated {
+        field: &'static str,
+        addr: SocketAddr,
+    },
 }
 
 fn check<T: std::fmt::Display>(
@@ -327,7 +361,7 @@ impl Config {
     ///
     /// ```
     /// let c = posebridge::config::Config::default();
-    /// assert_eq!(c.redacted()["server"]["grpc_addr"], "0.0.0.0:50051");
+    /// assert_eq!(c.redacted()["server"]["grpc_addr"], "127.0.0.1:50051");
     /// let v = serde_json::json!({"a": {"api_token": "s3cret", "port": 1}});
     /// assert_eq!(posebridge::config::redact(v)["a"]["api_token"], "<redacted>");
     /// ```
@@ -515,7 +549,7 @@ impl Config {
             )?;
         }
         self.memory.validate(self.pose.max_pixels)?;
-        Ok(())
+        self.validate_security()
     }
 
     /// The global pool to create, if the config asks for one.
@@ -688,7 +722,7 @@ mod tests {
     /// for value (its commented-out keys have no default).
     #[test]
     fn the_readme_toml_block_is_the_default_configuration() {
-        let readme = include_str!("../README.md");
+        let readme = include_str!("../../README.md");
         let block = readme
             .split("```toml\n")
             .nth(1)
