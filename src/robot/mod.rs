@@ -2,6 +2,7 @@
 //! a robot's joints.
 pub mod bench;
 pub mod cartesian;
+pub mod command;
 pub mod hand;
 pub mod hand_eval;
 pub mod human;
