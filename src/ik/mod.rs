@@ -11,15 +11,20 @@
 //!   each arm for the sequence model.
 //! - [`fill`]: one frame's fill (the top-level `request` module validates `/v1/keypoints`), [`eval`]: the
 //!   hold-out evaluation behind docs/ik.md.
+//! - [`joint`]: a joint as the fill returns it and where it came from;
+//!   [`expected_error`]: how far a filled joint is expected to be off, and the blend of a
+//!   network's elbow toward the geometry.
 //!
 //! Coordinates are BlazePose world coordinates: metres, origin between the hips, x to the
 //! image's right, y down, z away from the camera.
 
 pub mod bones;
 pub mod eval;
+pub mod expected_error;
 pub mod fill;
 pub mod geometric;
 pub mod history;
+pub mod joint;
 pub mod mlp;
 
 /// A point in BlazePose world coordinates (metres).
