@@ -84,6 +84,9 @@ pub const TELEOP_EVENTS: &[&str] = &[
     "engaged",
 ];
 
+// The series are constants: a bad name, bucket list or a duplicate is a programming error
+// that panics at start-up in every test, never a condition input can cause.
+#[allow(clippy::expect_used)]
 fn histogram(name: &str, help: &str, labels: &[&str], buckets: &[f64]) -> HistogramVec {
     HistogramVec::new(
         HistogramOpts::new(name, help).buckets(buckets.to_vec()),
@@ -94,6 +97,7 @@ fn histogram(name: &str, help: &str, labels: &[&str], buckets: &[f64]) -> Histog
 
 impl Metrics {
     /// Creates and registers every series; `models` pre-initialises the per-model ones.
+    #[allow(clippy::expect_used)] // constant series, as for `histogram`
     pub fn new(models: &[&str]) -> Self {
         let registry = Registry::new();
         let m = Self {
@@ -300,10 +304,10 @@ impl Metrics {
     /// The registry in Prometheus text exposition format.
     pub fn render(&self) -> String {
         let mut out = Vec::new();
-        TextEncoder::new()
-            .encode(&self.registry.gather(), &mut out)
-            .expect("text encoding cannot fail");
-        String::from_utf8(out).expect("the text format is UTF-8")
+        if let Err(e) = TextEncoder::new().encode(&self.registry.gather(), &mut out) {
+            tracing::error!(error = %e, "encoding the metrics failed");
+        }
+        String::from_utf8_lossy(&out).into_owned()
     }
 }
 

@@ -157,6 +157,9 @@ impl Batcher {
                     depth: depth.clone(),
                     metrics: metrics.clone(),
                 };
+                // At start-up: a service that cannot start its inference threads has
+                // nothing to serve, so it stops here with the OS's reason.
+                #[allow(clippy::expect_used)]
                 std::thread::Builder::new()
                     .name(format!("infer-{model}-{i}"))
                     .spawn(move || {
@@ -344,14 +347,15 @@ impl Worker {
             Ok(outputs) => {
                 if n == 1 {
                     // A batch of one owns the whole output: hand it over without a copy.
-                    let (entry, waited) = live.pop().expect("one live entry");
-                    let outputs = outputs.into_iter().map(|o| o.data).collect();
-                    let _ = entry.reply.send(Ok(ItemResult {
-                        outputs,
-                        queue_wait: waited,
-                        compute,
-                        batch_size: 1,
-                    }));
+                    if let Some((entry, waited)) = live.pop() {
+                        let outputs = outputs.into_iter().map(|o| o.data).collect();
+                        let _ = entry.reply.send(Ok(ItemResult {
+                            outputs,
+                            queue_wait: waited,
+                            compute,
+                            batch_size: 1,
+                        }));
+                    }
                     return;
                 }
                 for (i, (entry, waited)) in live.into_iter().enumerate() {

@@ -14,4 +14,5 @@ pub mod warp;
 #[cfg(test)]
 mod decode_tests;
 #[cfg(test)]
+#[cfg(test)]
 pub(crate) mod test_frames;

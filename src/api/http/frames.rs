@@ -248,7 +248,8 @@ pub fn server_timing(t: &StageTimings) -> HeaderValue {
         "decode;dur={:.3}, detect;dur={:.3}, landmarks;dur={:.3}, ik;dur={:.3}, hands;dur={:.3}, queue;dur={:.3}, total;dur={:.3}",
         t.decode, t.detect, t.landmarks, t.ik, t.hands, t.queue, t.total
     );
-    HeaderValue::from_str(&value).expect("ASCII header value")
+    // Digits, letters and punctuation only; should that ever change, no header beats a panic.
+    HeaderValue::from_str(&value).unwrap_or_else(|_| HeaderValue::from_static(""))
 }
 
 /// Body keypoints of every person in a frame.

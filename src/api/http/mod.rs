@@ -108,7 +108,9 @@ async fn track(State(state): State<AppState>, mut request: Request, next: Next) 
     let id = request_id::of(request.headers())
         .map(str::to_string)
         .unwrap_or_else(request_id::new_id);
-    let header = axum::http::HeaderValue::from_str(&id).expect("ids are visible ASCII");
+    // `request_id` keeps or makes visible ASCII only, so the fallback is never taken.
+    let header = axum::http::HeaderValue::from_str(&id)
+        .unwrap_or_else(|_| axum::http::HeaderValue::from_static("-"));
     request
         .headers_mut()
         .insert(request_id::HEADER, header.clone());

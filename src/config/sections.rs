@@ -1,0 +1,285 @@
+//! The configuration's sections and their defaults (the README's TOML block states them;
+//! a test keeps it so). Validation lives with [`Config::validate`](super::Config::validate).
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+
+use serde::{Deserialize, Serialize};
+
+use crate::runtime::backend::{BackendKind, Precision};
+use crate::runtime::session::ExecutionProvider;
+
+/// Hands in `/v1/frames` responses.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct HandsConfig {
+    /// Always return hands (else only with `?hands=true`).
+    pub enabled: bool,
+    /// The robot hand commanded when a request names no `hand_robot` (none by default).
+    pub robot: Option<String>,
+}
+
+/// Teleop streams: the defaults a session gets and the bounds a client may choose within.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TeleopConfig {
+    /// No valid input for this long holds the robot (MoveIt Servo's
+    /// `incoming_command_timeout`, 100 ms).
+    pub hold_timeout_ms: u64,
+    /// The range a session may set its own hold timeout within.
+    pub min_hold_timeout_ms: u64,
+    pub max_hold_timeout_ms: u64,
+    /// The control period: commands are scheduled on multiples of it, and between inputs
+    /// a command goes out every period (a hold arrives at most this late after the
+    /// timeout).
+    pub tick_ms: u64,
+    /// Streams open at once; beyond it a new stream is refused (RESOURCE_EXHAUSTED).
+    pub max_sessions: usize,
+    /// A stream must send its configuration within this long.
+    pub config_timeout_ms: u64,
+    /// A session asking to take over a robot held by another may do so (else refused).
+    pub allow_takeover: bool,
+    /// A session may start without a measured robot state, from home (simulation only).
+    pub allow_home_start: bool,
+    /// A session without valid input for this long ends (its robot slot is freed).
+    pub idle_timeout_ms: u64,
+    /// Resume needs a measured state at most this old.
+    pub max_state_age_ms: u64,
+    /// A command's execution time is this far after the control period it is sent in.
+    pub execute_delay_ms: u64,
+    /// Distinct `robot_id`s the server keeps (their latches and state); beyond it a new
+    /// one is refused (RESOURCE_EXHAUSTED).
+    pub max_robots: usize,
+}
+
+impl Default for TeleopConfig {
+    fn default() -> Self {
+        Self {
+            hold_timeout_ms: 100,
+            min_hold_timeout_ms: 20,
+            max_hold_timeout_ms: 1_000,
+            tick_ms: 10,
+            max_sessions: 8,
+            config_timeout_ms: 5_000,
+            allow_takeover: false,
+            allow_home_start: false,
+            idle_timeout_ms: 30_000,
+            max_state_age_ms: 250,
+            execute_delay_ms: 20,
+            max_robots: 64,
+        }
+    }
+}
+
+/// Where robot definitions (`<name>.toml` + URDF) are read from.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RobotsConfig {
+    /// Found automatically (`./robots`, next to the binary, the source tree) when unset.
+    pub dir: Option<PathBuf>,
+}
+
+/// Occlusion fill (docs/ik.md chose the defaults).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct IkConfig {
+    /// Joints below this visibility are filled (or held).
+    pub threshold: f32,
+    pub method: crate::ik::fill::FillMethod,
+    /// A filled elbow whose `expected_error_m` is above this (metres) is an uncertain
+    /// fill: the governor slows or holds the robot joints it drives.
+    pub max_expected_error_m: f32,
+}
+
+impl Default for IkConfig {
+    fn default() -> Self {
+        Self {
+            threshold: 0.5,
+            // The most accurate on both hold-outs, single frame and in streams (docs/ik.md).
+            method: crate::ik::fill::FillMethod::Mlp,
+            max_expected_error_m: 0.1,
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ServerConfig {
+    /// REST listener.
+    pub http_addr: SocketAddr,
+    /// Unary gRPC (`posebridge.v1.Inference`), health and reflection.
+    pub grpc_addr: SocketAddr,
+    /// The teleop stream (`posebridge.v1.Teleop`), health and reflection.
+    pub teleop_addr: SocketAddr,
+    /// Largest request body accepted, in bytes.
+    pub max_body_bytes: usize,
+    /// How long a request may wait for inference before it is dropped, in milliseconds.
+    pub request_timeout_ms: u64,
+    /// Frames admitted into the pipeline at once; beyond it requests are refused (429)
+    /// before their body is read, so refusals stay fast under overload.
+    pub max_in_flight: usize,
+    /// The operations port: `/metrics`, `/healthz`, `/readyz` in plain HTTP without keys
+    /// (for scrapers and probes; keep it private). Without it `/metrics` is served on the
+    /// REST port to `admin` keys only.
+    pub metrics_addr: Option<SocketAddr>,
+    /// A connection must send a request's headers (and its TLS handshake) within this
+    /// long; it is also how long an idle keep-alive connection stays open.
+    pub header_read_timeout_ms: u64,
+    /// A request body must arrive at `body_min_bytes_per_s` on average after this grace.
+    pub body_grace_ms: u64,
+    /// The slowest average body upload rate accepted (after the grace).
+    pub body_min_bytes_per_s: u64,
+    /// Requests of one client address in progress at once (REST and unary gRPC).
+    pub max_requests_per_client: usize,
+    /// Open connections of one client address.
+    pub max_connections_per_client: usize,
+    /// Open connections of the whole server, every listener together.
+    pub max_connections: usize,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RuntimeConfig {
+    /// The inference runtime: `onnxruntime` or `openvino`.
+    pub backend: BackendKind,
+    /// The precision tier: `exact` (fp32), `fast` (bf16 detectors) or `fastest` (bf16
+    /// detectors and landmarks); the two bf16 tiers need `backend = "openvino"`.
+    pub precision: Precision,
+    /// Path of `libonnxruntime.so`; found automatically when unset.
+    pub ort_library: Option<PathBuf>,
+    /// Path of `libopenvino_c.so`; found automatically when unset.
+    pub openvino_library: Option<PathBuf>,
+    /// Directory holding the ONNX models and `manifest.json`; found automatically when unset.
+    pub models_dir: Option<PathBuf>,
+    pub execution_provider: ExecutionProvider,
+    /// Sessions (worker threads) per model.
+    pub workers: usize,
+    /// One intra-op pool for the process, or one per session.
+    pub thread_pool: ThreadPool,
+    /// Intra-op threads: of the global pool, or of each session.
+    pub intra_threads: usize,
+    /// Niceness added to inference threads (0..=19), so HTTP answers (refusals, probes)
+    /// are not queued behind inference for the CPU.
+    pub worker_nice: i32,
+    /// Whether idle intra-op threads spin. With the global pool this is the lowest
+    /// latency; with per-session pools it is the slowest (see docs/performance.md).
+    pub spinning: bool,
+}
+
+/// Where sessions' intra-op threads come from.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum ThreadPool {
+    /// One pool shared by every session: it may spin between runs without starving a
+    /// sibling session's pool; the lowest single-frame latency. Set once per process, by
+    /// the first engine loaded.
+    Global,
+    /// A pool per session: the highest throughput with one thread per session.
+    #[default]
+    PerSession,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct BatchingConfig {
+    pub max_batch: usize,
+    /// 0 = greedy: batch whatever accumulated while the workers were busy.
+    pub max_queue_delay_ms: u64,
+    pub queue_capacity: usize,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PoseConfig {
+    pub min_detection_confidence: f32,
+    pub min_presence_confidence: f32,
+    pub max_people: usize,
+    /// Frames with more pixels are refused before decoding.
+    pub max_pixels: u64,
+}
+
+/// Log line format.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum LogFormat {
+    #[default]
+    Text,
+    Json,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LoggingConfig {
+    pub format: LogFormat,
+    /// A `tracing` filter, e.g. `info,posebridge=debug`; `RUST_LOG` overrides it.
+    pub filter: String,
+}
+
+impl Default for ServerConfig {
+    fn default() -> Self {
+        Self {
+            http_addr: SocketAddr::from(([127, 0, 0, 1], 8080)),
+            grpc_addr: SocketAddr::from(([127, 0, 0, 1], 50051)),
+            teleop_addr: SocketAddr::from(([127, 0, 0, 1], 50052)),
+            max_body_bytes: 16 << 20,
+            request_timeout_ms: 2_000,
+            max_in_flight: 16,
+            metrics_addr: None,
+            header_read_timeout_ms: 5_000,
+            body_grace_ms: 2_000,
+            body_min_bytes_per_s: 16 << 10,
+            max_requests_per_client: 32,
+            max_connections_per_client: 64,
+            max_connections: 1024,
+        }
+    }
+}
+
+impl Default for RuntimeConfig {
+    fn default() -> Self {
+        Self {
+            backend: BackendKind::Onnxruntime,
+            precision: Precision::Exact,
+            ort_library: None,
+            openvino_library: None,
+            models_dir: None,
+            execution_provider: ExecutionProvider::Cpu,
+            workers: 2,
+            thread_pool: ThreadPool::PerSession,
+            intra_threads: 1,
+            worker_nice: 5,
+            spinning: false,
+        }
+    }
+}
+
+impl Default for BatchingConfig {
+    fn default() -> Self {
+        Self {
+            // The sweep in docs/performance.md: batching buys nothing on CPU.
+            max_batch: 1,
+            max_queue_delay_ms: 0,
+            queue_capacity: 64,
+        }
+    }
+}
+
+impl Default for PoseConfig {
+    fn default() -> Self {
+        Self {
+            min_detection_confidence: 0.5,
+            min_presence_confidence: 0.5,
+            max_people: 1,
+            max_pixels: 16_000_000,
+        }
+    }
+}
+
+impl Default for LoggingConfig {
+    fn default() -> Self {
+        Self {
+            format: LogFormat::Text,
+            filter: "info,ort=warn".to_string(),
+        }
+    }
+}
