@@ -13,6 +13,9 @@
 //!     --ca deploy/local/ca.crt --token "$TOKEN"
 //! ```
 
+// A client tool, not the server: a broken invariant may end the tool with its message.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 

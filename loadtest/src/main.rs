@@ -12,6 +12,9 @@
 //! SVG of throughput against p99 latency for sweeps (`--svg`). `--endpoint keypoints`
 //! drives `POST /v1/keypoints` instead, with bodies whose elbow the server must fill.
 
+// A client tool, not the server: a broken invariant may end the tool with its message.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use std::collections::BTreeMap;
 use std::net::{IpAddr, ToSocketAddrs};
 use std::path::PathBuf;

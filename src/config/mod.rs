@@ -8,9 +8,6 @@ use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
 
-use crate::runtime::backend::{BackendKind, Precision};
-use crate::runtime::session::ExecutionProvider;
-
 mod memory;
 mod sections;
 mod security;

@@ -204,6 +204,7 @@ extern "C-unwind" fn on_message(cinfo: &mut ffi::jpeg_common_struct, level: c_in
 fn error_manager() -> ffi::jpeg_error_mgr {
     // SAFETY: a zeroed error manager is what `jpeg_std_error` expects to fill in.
     let mut err: ffi::jpeg_error_mgr = unsafe { std::mem::zeroed() };
+    // SAFETY: `err` is a valid error manager, borrowed exclusively for the call.
     unsafe {
         ffi::jpeg_std_error(&mut err);
     }

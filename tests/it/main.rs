@@ -1,6 +1,9 @@
 //! The integration tests, one crate so that the suite links once: real servers on
 //! loopback port-0 sockets, the real models, real clients.
 
+// Test code: a failed unwrap is a failed test (helpers outside #[test] fns included).
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 mod auth;
 mod batching;
 mod binary;

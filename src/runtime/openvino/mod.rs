@@ -141,9 +141,9 @@ impl OpenVino {
             .collect::<Result<Vec<_>, _>>()?;
         let api = &self.api;
         let mut model = Owned::new(api.model_free);
-        // SAFETY: the buffer outlives the call (OpenVINO copies what it keeps); weights
-        // are inside the ONNX file, so the weights tensor is null.
         api.check(
+            // SAFETY: the buffer outlives the call (OpenVINO copies what it keeps); weights
+            // are inside the ONNX file, so the weights tensor is null.
             unsafe {
                 (api.read_model_from_memory_buffer)(
                     self.core,
@@ -194,9 +194,9 @@ impl OpenVino {
             .collect::<Result<Vec<_>, RuntimeError>>()?;
         let device = c("CPU")?;
         let mut compiled = Owned::new(api.compiled_model_free);
-        // SAFETY: 8 variadic C-string arguments, as `property_args_size` says; every string
-        // outlives the call.
         api.check(
+            // SAFETY: 8 variadic C-string arguments, as `property_args_size` says; every string
+            // outlives the call.
             unsafe {
                 (api.compile_model)(
                     self.core,
@@ -218,8 +218,8 @@ impl OpenVino {
         )
         .map_err(err)?;
         let mut request = Owned::new(api.infer_request_free);
-        // SAFETY: out-pointer to a local; the compiled model is valid.
         api.check(
+            // SAFETY: out-pointer to a local; the compiled model is valid.
             unsafe { (api.create_infer_request)(compiled.0, &mut request.0) },
             "create_infer_request",
         )
