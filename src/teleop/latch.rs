@@ -19,6 +19,9 @@ pub struct Stopped {
     pub kind: StopKind,
     pub reason: String,
     pub since: SystemTime,
+    /// The key that set it (`None`: the service itself, as for a tracking error, or a
+    /// server without keys). Resuming a stop set by another key needs `admin`.
+    pub by: Option<String>,
 }
 
 /// The latch; cheap to share (`Arc`) and to watch.
@@ -36,8 +39,14 @@ impl Default for Latch {
 }
 
 impl Latch {
-    /// Latches a stop; false (and the first reason kept) when it already was.
+    /// Latches a stop set by the service itself; false (and the first reason kept) when
+    /// it already was.
     pub fn set(&self, kind: StopKind, reason: impl Into<String>) -> bool {
+        self.set_by(kind, reason, None)
+    }
+
+    /// Latches a stop set by key `by`; false (and the first stop kept) when it already was.
+    pub fn set_by(&self, kind: StopKind, reason: impl Into<String>, by: Option<&str>) -> bool {
         let reason = reason.into();
         self.state.send_if_modified(|s| match s {
             Some(_) => false,
@@ -46,6 +55,7 @@ impl Latch {
                     kind,
                     reason,
                     since: SystemTime::now(),
+                    by: by.map(str::to_string),
                 });
                 true
             }

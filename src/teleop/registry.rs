@@ -157,12 +157,12 @@ impl<M: Default + Send + 'static> Registry<M> {
     }
 
     /// Latches every robot's stop; returns their ids, sorted.
-    pub fn stop_all(&self, reason: &str) -> Vec<String> {
+    pub fn stop_all(&self, reason: &str, by: Option<&str>) -> Vec<String> {
         let robots = lock(&self.robots);
         let mut ids: Vec<String> = robots
             .iter()
             .map(|(id, e)| {
-                e.latch.set(StopKind::EStop, reason);
+                e.latch.set_by(StopKind::EStop, reason, by);
                 id.clone()
             })
             .collect();
@@ -272,7 +272,7 @@ mod tests {
             ..req("b", false)
         };
         let b = r.claim(&other).await.unwrap();
-        assert_eq!(r.stop_all("fire"), ["so101", "ur5e"]);
+        assert_eq!(r.stop_all("fire", None), ["so101", "ur5e"]);
         assert_eq!(b.latch().get().unwrap().reason, "fire");
         drop(b);
         assert!(r.latch("ur5e").unwrap().get().is_some());

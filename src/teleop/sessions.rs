@@ -111,15 +111,15 @@ impl Sessions {
         Duration::from_millis(self.engine.config().teleop.config_timeout_ms)
     }
 
-    /// Latches every robot's stop (`StopAll`); returns their ids.
-    pub fn stop_all(&self, reason: &str) -> Result<Vec<String>, InvalidInput> {
+    /// Latches every robot's stop (`StopAll`) on behalf of key `by`; returns their ids.
+    pub fn stop_all(&self, reason: &str, by: Option<&str>) -> Result<Vec<String>, InvalidInput> {
         check_reason("reason", reason)?;
         let reason = if reason.is_empty() {
             "stop all"
         } else {
             reason
         };
-        let ids = self.robots.stop_all(reason);
+        let ids = self.robots.stop_all(reason, by);
         tracing::warn!(robots = ?ids, reason, "stop all");
         Ok(ids)
     }

@@ -617,10 +617,9 @@ async fn the_audit_log_has_one_line_per_event_and_no_secret() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_estop_key_stops_a_session_it_does_not_own() {
     let k = keyed_server().await;
-    let (first, _tx, mut replies) =
-        open_teleop(k.server.teleop_url(), "so101", k.token("so101-rc"))
-            .await
-            .unwrap();
+    let (first, tx, mut replies) = open_teleop(k.server.teleop_url(), "so101", k.token("so101-rc"))
+        .await
+        .unwrap();
     assert!(matches!(first.msg, Some(pb::teleop_reply::Msg::Started(_))));
     let mut grpc = InferenceClient::connect(k.server.grpc_url()).await.unwrap();
     for key in ["operator", "so101-rc", "ops"] {
@@ -663,6 +662,36 @@ async fn an_estop_key_stops_a_session_it_does_not_own() {
         assert!(
             std::time::Instant::now() < deadline,
             "no stop on the stream"
+        );
+    }
+    // The stop is the safety key's: the controller's own teleop key cannot release it.
+    tx.send(pb::TeleopRequest {
+        msg: Some(pb::teleop_request::Msg::Resume(pb::Resume {})),
+    })
+    .await
+    .unwrap();
+    loop {
+        let reply = tokio::time::timeout(std::time::Duration::from_secs(5), replies.message())
+            .await
+            .unwrap()
+            .unwrap()
+            .unwrap();
+        match &reply.msg {
+            Some(pb::teleop_reply::Msg::Event(e))
+                if e.kind == pb::session_event::Kind::InputRejected as i32 =>
+            {
+                assert!(e.detail.contains("admin"), "{}", e.detail);
+                assert!(e.detail.contains("safety"), "{}", e.detail);
+                break;
+            }
+            Some(pb::teleop_reply::Msg::Event(e)) => {
+                assert_ne!(e.kind, pb::session_event::Kind::Resumed as i32, "resumed")
+            }
+            _ => {}
+        }
+        assert!(
+            std::time::Instant::now() < deadline + std::time::Duration::from_secs(5),
+            "no refusal of the resume"
         );
     }
 }

@@ -161,9 +161,13 @@ impl pb::inference_server::Inference for InferenceService {
         request: Request<pb::StopAllRequest>,
     ) -> Result<Response<pb::StopAllResponse>, Status> {
         observe(self.engine.metrics(), "StopAll", async {
+            let by = request
+                .extensions()
+                .get::<crate::auth::Principal>()
+                .and_then(|p| p.key_id().map(str::to_string));
             let robot_ids = self
                 .teleop
-                .stop_all(&request.into_inner().reason)
+                .stop_all(&request.into_inner().reason, by.as_deref())
                 .map_err(|e| status(&e.into()))?;
             Ok(Response::new(pb::StopAllResponse { robot_ids }))
         })

@@ -305,7 +305,9 @@ async fn read(
                     String::new()
                 };
                 principal.audit(Event::EStop, Some(&robot_id), &reason);
-                handle.latch.set(StopKind::EStop, reason);
+                handle
+                    .latch
+                    .set_by(StopKind::EStop, reason, principal.key_id());
                 match checked {
                     Ok(()) => continue,
                     Err(i) => Err(Control::Rejected(format!(
@@ -315,8 +317,25 @@ async fn read(
             }
             Some(Msg::Heartbeat(h)) => Err(Control::Heartbeat(h.client_time_us)),
             Some(Msg::Resume(_)) => {
-                principal.audit(Event::Resume, Some(&robot_id), "requested");
-                Err(Control::Resume)
+                // A stop set by another key (a StopAll, another operator's e-stop) is
+                // theirs to release, or an admin's.
+                let foreign = handle
+                    .latch
+                    .get()
+                    .and_then(|s| s.by)
+                    .filter(|by| Some(by.as_str()) != principal.key_id());
+                match foreign {
+                    Some(by) if !principal.allows(&crate::auth::Scope::Admin) => {
+                        principal.audit(Event::Resume, Some(&robot_id), "refused: not admin");
+                        Err(Control::Rejected(format!(
+                            "resume: the stop was set by key {by:?}; releasing another key's stop needs the admin scope"
+                        )))
+                    }
+                    _ => {
+                        principal.audit(Event::Resume, Some(&robot_id), "requested");
+                        Err(Control::Resume)
+                    }
+                }
             }
             Some(Msg::State(s)) => Err(Control::State(state(s))),
             Some(Msg::Config(_)) => Err(Control::Rejected(
