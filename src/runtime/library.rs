@@ -27,8 +27,27 @@ fn lib_names() -> [String; 2] {
 
 /// Every path tried, in order.
 pub fn candidates(explicit: Option<&Path>) -> Vec<PathBuf> {
+    search(
+        explicit,
+        &[LIB_ENV, "ORT_DYLIB_PATH"],
+        ".local/onnxruntime/lib",
+        &lib_names(),
+    )
+}
+
+/// Where a runtime's shared library may be, in order: the explicit path alone when given
+/// (else the first non-empty of `env_vars`), since a wrong explicit path is an error and
+/// not a silent fallback; otherwise each of `names` in the project-local install
+/// `local` under the working directory, the binary's `../lib` and own directory (an
+/// installed layout, as in the container), then `local` under the source tree.
+pub(crate) fn search(
+    explicit: Option<&Path>,
+    env_vars: &[&str],
+    local: &str,
+    names: &[String],
+) -> Vec<PathBuf> {
     let named = explicit.map(Path::to_path_buf).or_else(|| {
-        [LIB_ENV, "ORT_DYLIB_PATH"].iter().find_map(|var| {
+        env_vars.iter().find_map(|var| {
             std::env::var_os(var)
                 .filter(|v| !v.is_empty())
                 .map(PathBuf::from)
@@ -37,12 +56,10 @@ pub fn candidates(explicit: Option<&Path>) -> Vec<PathBuf> {
     if let Some(path) = named {
         return vec![path];
     }
-    let mut out = Vec::new();
     let mut dirs = Vec::new();
     if let Ok(cwd) = std::env::current_dir() {
-        dirs.push(cwd.join(".local/onnxruntime/lib"));
+        dirs.push(cwd.join(local));
     }
-    // An installed layout (bin/ beside lib/, as in the container) before the build tree.
     if let Some(exe_dir) = std::env::current_exe()
         .ok()
         .and_then(|p| p.parent().map(Path::to_path_buf))
@@ -50,13 +67,10 @@ pub fn candidates(explicit: Option<&Path>) -> Vec<PathBuf> {
         dirs.push(exe_dir.join("../lib"));
         dirs.push(exe_dir);
     }
-    dirs.push(Path::new(env!("CARGO_MANIFEST_DIR")).join(".local/onnxruntime/lib"));
-    for dir in dirs {
-        for name in lib_names() {
-            out.push(dir.join(name));
-        }
-    }
-    out
+    dirs.push(Path::new(env!("CARGO_MANIFEST_DIR")).join(local));
+    dirs.iter()
+        .flat_map(|d| names.iter().map(move |n| d.join(n)))
+        .collect()
 }
 
 /// The first existing candidate.

@@ -176,14 +176,7 @@ impl Model {
     /// the order of the roles given to [`Model::load`].
     pub fn run(&mut self, input: &[f32]) -> Result<Vec<Output>, RuntimeError> {
         let per_item = self.item_len();
-        if input.is_empty() || input.len() % per_item != 0 {
-            return Err(RuntimeError::InputShape {
-                model: self.name.clone(),
-                got: input.len(),
-                per_item,
-            });
-        }
-        let n = input.len() / per_item;
+        let n = batch_items(&self.name, input, per_item)?;
         let shape: Vec<usize> = std::iter::once(n)
             .chain(self.item_shape.iter().copied())
             .collect();
@@ -223,5 +216,39 @@ impl Model {
             });
         }
         Ok(result)
+    }
+}
+
+/// How many items of `per_item` values `input` holds: a whole, non-zero number, else the
+/// batch is refused naming `model` (a runtime never sees a ragged tensor).
+pub(crate) fn batch_items(
+    model: &str,
+    input: &[f32],
+    per_item: usize,
+) -> Result<usize, RuntimeError> {
+    if input.is_empty() || per_item == 0 || input.len() % per_item != 0 {
+        return Err(RuntimeError::InputShape {
+            model: model.to_string(),
+            got: input.len(),
+            per_item,
+        });
+    }
+    Ok(input.len() / per_item)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_batch_is_a_whole_nonzero_number_of_items() {
+        assert_eq!(batch_items("m", &[0.0; 6], 3).ok(), Some(2));
+        assert_eq!(batch_items("m", &[0.0; 3], 3).ok(), Some(1));
+        for (input, per_item) in [(&[0.0; 5][..], 3), (&[][..], 3), (&[0.0; 3][..], 0)] {
+            assert!(matches!(
+                batch_items("m", input, per_item),
+                Err(RuntimeError::InputShape { .. })
+            ));
+        }
     }
 }

@@ -31,29 +31,12 @@ const LIB_NAME: &str = "libopenvino_c.so.2650";
 /// `POSEBRIDGE_OPENVINO_LIB`), else the project-local install under the working directory,
 /// the binary's `../lib` and own directory (container layout), then the source tree.
 pub fn candidates(explicit: Option<&Path>) -> Vec<PathBuf> {
-    let named = explicit.map(Path::to_path_buf).or_else(|| {
-        std::env::var_os(LIB_ENV)
-            .filter(|v| !v.is_empty())
-            .map(PathBuf::from)
-    });
-    if let Some(path) = named {
-        return vec![path];
-    }
-    let mut dirs = Vec::new();
-    if let Ok(cwd) = std::env::current_dir() {
-        dirs.push(cwd.join(".local/openvino/lib"));
-    }
-    if let Some(exe_dir) = std::env::current_exe()
-        .ok()
-        .and_then(|p| p.parent().map(Path::to_path_buf))
-    {
-        dirs.push(exe_dir.join("../lib"));
-        dirs.push(exe_dir);
-    }
-    dirs.push(Path::new(env!("CARGO_MANIFEST_DIR")).join(".local/openvino/lib"));
-    dirs.into_iter()
-        .flat_map(|d| [d.join(LIB_NAME), d.join("libopenvino_c.so")])
-        .collect()
+    super::library::search(
+        explicit,
+        &[LIB_ENV],
+        ".local/openvino/lib",
+        &[LIB_NAME.to_string(), "libopenvino_c.so".to_string()],
+    )
 }
 
 /// The first existing candidate.
@@ -283,14 +266,7 @@ impl Model {
     /// outputs for the whole batch, in the order of the roles given at load.
     pub fn run(&mut self, input: &[f32]) -> Result<Vec<Output>, RuntimeError> {
         let per_item = self.item_len();
-        if input.is_empty() || input.len() % per_item != 0 {
-            return Err(RuntimeError::InputShape {
-                model: self.name.clone(),
-                got: input.len(),
-                per_item,
-            });
-        }
-        let n = input.len() / per_item;
+        let n = super::session::batch_items(&self.name, input, per_item)?;
         let mut result: Vec<Output> = Vec::with_capacity(self.outputs.len());
         for item in input.chunks_exact(per_item) {
             let outs = self.run_one(item)?;
