@@ -75,20 +75,24 @@ pub(crate) fn search(
 
 /// The first existing candidate.
 pub fn find(explicit: Option<&Path>) -> Result<PathBuf, RuntimeError> {
-    let tried = candidates(explicit);
-    tried
-        .iter()
-        .find(|p| p.is_file())
-        .cloned()
-        .ok_or_else(|| RuntimeError::LibraryNotFound {
-            version: ORT_VERSION,
-            env: LIB_ENV,
-            searched: tried
-                .iter()
-                .map(|p| p.display().to_string())
-                .collect::<Vec<_>>()
-                .join(", "),
-        })
+    first_file(candidates(explicit)).map_err(|searched| RuntimeError::LibraryNotFound {
+        version: ORT_VERSION,
+        env: LIB_ENV,
+        searched,
+    })
+}
+
+/// The first of `tried` that is a file, else every path tried, comma-separated, for the
+/// error that names them.
+pub(crate) fn first_file(tried: Vec<PathBuf>) -> Result<PathBuf, String> {
+    match tried.iter().find(|p| p.is_file()) {
+        Some(p) => Ok(p.clone()),
+        None => Err(tried
+            .iter()
+            .map(|p| p.display().to_string())
+            .collect::<Vec<_>>()
+            .join(", ")),
+    }
 }
 
 static LOADED: OnceLock<Result<(PathBuf, Environment), String>> = OnceLock::new();

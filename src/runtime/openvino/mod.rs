@@ -41,20 +41,13 @@ pub fn candidates(explicit: Option<&Path>) -> Vec<PathBuf> {
 
 /// The first existing candidate.
 pub fn find(explicit: Option<&Path>) -> Result<PathBuf, RuntimeError> {
-    let tried = candidates(explicit);
-    tried
-        .iter()
-        .find(|p| p.is_file())
-        .cloned()
-        .ok_or_else(|| RuntimeError::OpenVinoNotFound {
+    super::library::first_file(candidates(explicit)).map_err(|searched| {
+        RuntimeError::OpenVinoNotFound {
             version: OPENVINO_VERSION,
             env: LIB_ENV,
-            searched: tried
-                .iter()
-                .map(|p| p.display().to_string())
-                .collect::<Vec<_>>()
-                .join(", "),
-        })
+            searched,
+        }
+    })
 }
 
 /// The loaded library and one `ov_core_t` for the process (never freed: compiled models
