@@ -7,7 +7,7 @@
 //! `detected`. An occluded wrist with a visible shoulder and elbow keeps its detected
 //! direction from the elbow at one forearm length. The MLPs run outside this function
 //! (through their batchers): callers take [`mlp_rows`], run them, decode each output with
-//! [`MlpRow::elbow`], and pass the predicted elbows in.
+//! [`MlpRow::prediction`], and pass the predicted elbows in.
 
 use serde::{Deserialize, Serialize};
 
