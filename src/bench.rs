@@ -6,6 +6,7 @@
 //! driving their own bare sessions. With `--matrix`, every backend × precision tier
 //! follows on the same frames ([`matrix`]).
 
+mod dct;
 mod matrix;
 
 use std::path::PathBuf;
@@ -15,7 +16,7 @@ use std::time::{Duration, Instant};
 use anyhow::Context;
 use clap::Args;
 use posebridge::engine::{runtime_options, POSE_DETECTOR, POSE_LANDMARKS};
-use posebridge::pose::detector::PoseDetector;
+use posebridge::pose::detector::pose_detector;
 use posebridge::pose::landmarks;
 use posebridge::pose::pipeline::{DETECTOR_OUTPUTS, LANDMARK_OUTPUTS};
 use posebridge::runtime::backend::{ModelRole, Runtime, Session};
@@ -45,6 +46,11 @@ pub struct BenchArgs {
     /// Then every backend × precision tier side by side (needs OpenVINO: make setup).
     #[arg(long)]
     matrix: bool,
+    /// Only measure DCT-scaled JPEG decoding against the full decode on enlarged copies
+    /// of the frames, scaling the long side down to no less than this (the faster tiers
+    /// use 640) ([`dct`]).
+    #[arg(long)]
+    dct: Option<u32>,
     #[command(flatten)]
     common: CommonArgs,
 }
@@ -91,20 +97,13 @@ pub async fn run(args: BenchArgs) -> anyhow::Result<()> {
     let mut bare_det = load(POSE_DETECTOR, DETECTOR_OUTPUTS, ModelRole::Detector)?;
     let mut bare_lm = load(POSE_LANDMARKS, LANDMARK_OUTPUTS, ModelRole::Landmarks)?;
 
-    let detector = PoseDetector::new(config.pose.min_detection_confidence);
+    let detector = pose_detector(config.pose.min_detection_confidence);
+    let read = read_frames(&args.frames)?;
+    if let Some(min_long_side) = args.dct {
+        return dct::run(&engine, &read, min_long_side, args.rounds).await;
+    }
     let mut frames = Vec::new();
-    let mut entries: Vec<_> = std::fs::read_dir(&args.frames)
-        .with_context(|| format!("reading {}", args.frames.display()))?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .collect();
-    entries.sort();
-    for path in entries {
-        let format = match path.extension().and_then(|e| e.to_str()) {
-            Some("png") => FrameFormat::Png,
-            Some("jpg" | "jpeg") => FrameFormat::Jpeg,
-            _ => continue,
-        };
-        let bytes = bytes::Bytes::from(std::fs::read(&path)?);
+    for (name, bytes, format) in read {
         let analysis = engine
             .analyze_frame(&engine.admit()?, bytes.clone(), format, &Default::default())
             .await?;
@@ -114,11 +113,6 @@ pub async fn run(args: BenchArgs) -> anyhow::Result<()> {
         let image = decode(&bytes, format, u64::MAX)?;
         let (detector_input, _) = detector.preprocess(&image);
         let (landmark_input, _) = landmarks::preprocess(&image, &person.roi);
-        let name = path
-            .file_name()
-            .unwrap_or_default()
-            .to_string_lossy()
-            .into_owned();
         frames.push(Frame {
             name,
             bytes,
@@ -208,6 +202,30 @@ pub async fn run(args: BenchArgs) -> anyhow::Result<()> {
         matrix::run(&args, &config, &frames).await?;
     }
     Ok(())
+}
+
+/// The .png/.jpg frames in `dir`, by name.
+fn read_frames(dir: &std::path::Path) -> anyhow::Result<Vec<(String, bytes::Bytes, FrameFormat)>> {
+    let mut entries: Vec<_> = std::fs::read_dir(dir)
+        .with_context(|| format!("reading {}", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .collect();
+    entries.sort();
+    let mut frames = Vec::new();
+    for path in entries {
+        let format = match path.extension().and_then(|e| e.to_str()) {
+            Some("png") => FrameFormat::Png,
+            Some("jpg" | "jpeg") => FrameFormat::Jpeg,
+            _ => continue,
+        };
+        let name = path
+            .file_name()
+            .unwrap_or_default()
+            .to_string_lossy()
+            .into_owned();
+        frames.push((name, bytes::Bytes::from(std::fs::read(&path)?), format));
+    }
+    Ok(frames)
 }
 
 /// Frames per second with `concurrency` callers: the pipeline (with as many workers per

@@ -301,6 +301,17 @@ impl Metrics {
         m
     }
 
+    /// The series the batchers record into.
+    pub fn batch_series(&self) -> crate::batch::BatchSeries {
+        crate::batch::BatchSeries {
+            queue_depth: self.queue_depth.clone(),
+            queue_wait: self.queue_wait.clone(),
+            inference_duration: self.inference_duration.clone(),
+            batch_size: self.batch_size.clone(),
+            rejections: self.rejections.clone(),
+        }
+    }
+
     /// The registry in Prometheus text exposition format.
     pub fn render(&self) -> String {
         let mut out = Vec::new();

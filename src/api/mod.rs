@@ -2,5 +2,7 @@
 //! errors to and from the engine's.
 
 pub mod grpc;
+// The REST transport is the one that needs the OpenAPI derives (feature `openapi`).
+#[cfg(feature = "openapi")]
 pub mod http;
 pub mod request_id;

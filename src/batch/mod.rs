@@ -16,7 +16,6 @@ use std::time::{Duration, Instant};
 use crossbeam_channel::{bounded, Receiver, RecvTimeoutError, Sender, TryRecvError, TrySendError};
 use tokio::sync::oneshot;
 
-use crate::metrics::Metrics;
 use crate::runtime::session::{Model, Output};
 use crate::runtime::RuntimeError;
 
@@ -104,6 +103,23 @@ struct Entry {
     reply: oneshot::Sender<Result<ItemResult, BatchError>>,
 }
 
+/// The Prometheus series a batcher records into, per model: handed in by the caller
+/// (`Metrics::batch_series`), so that the batcher, which sits below the pipelines, does
+/// not depend on the registry, which takes label lists from the layers above them.
+#[derive(Clone)]
+pub struct BatchSeries {
+    /// Items waiting, by model.
+    pub queue_depth: prometheus::IntGaugeVec,
+    /// Seconds an item waited before its batch started, by model.
+    pub queue_wait: prometheus::HistogramVec,
+    /// Seconds a batch computed, by model.
+    pub inference_duration: prometheus::HistogramVec,
+    /// Items per batch, by model.
+    pub batch_size: prometheus::HistogramVec,
+    /// Refused or failed items, by reason.
+    pub rejections: prometheus::IntCounterVec,
+}
+
 /// The handle callers use; cheap to clone. Dropping the last handle stops the workers.
 #[derive(Clone)]
 pub struct Batcher {
@@ -116,7 +132,7 @@ struct Inner {
     capacity: usize,
     tx: Option<Sender<Entry>>,
     depth: Arc<AtomicUsize>,
-    metrics: Arc<Metrics>,
+    metrics: BatchSeries,
     workers: Vec<JoinHandle<()>>,
 }
 
@@ -140,7 +156,7 @@ impl Batcher {
         model: &str,
         backends: Vec<B>,
         config: BatchConfig,
-        metrics: Arc<Metrics>,
+        metrics: BatchSeries,
     ) -> Self {
         assert!(!backends.is_empty() && config.max_batch > 0 && config.queue_capacity > 0);
         let item_len = backends[0].item_len();
@@ -260,7 +276,7 @@ struct Worker {
     rx: Receiver<Entry>,
     config: BatchConfig,
     depth: Arc<AtomicUsize>,
-    metrics: Arc<Metrics>,
+    metrics: BatchSeries,
 }
 
 impl Worker {
@@ -430,7 +446,12 @@ mod tests {
             })
             .collect();
         (
-            Batcher::spawn("double", backends, config, Arc::new(Metrics::new(&[]))),
+            Batcher::spawn(
+                "double",
+                backends,
+                config,
+                crate::metrics::Metrics::new(&[]).batch_series(),
+            ),
             sizes,
         )
     }

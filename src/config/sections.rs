@@ -97,7 +97,7 @@ impl Default for IkConfig {
             threshold: 0.5,
             // The most accurate on both hold-outs, single frame and in streams (docs/ik.md).
             method: crate::ik::fill::FillMethod::Mlp,
-            max_expected_error_m: 0.1,
+            max_expected_error_m: crate::robot::retarget::DEFAULT_MAX_EXPECTED_ERROR_M,
         }
     }
 }

@@ -2,10 +2,9 @@
 //! (`api/http/error.rs`, `api/grpc/error.rs`), exhaustively.
 
 use crate::batch::BatchError;
-use crate::hands::pipeline::HandError;
-use crate::pose::pipeline::PoseError;
 use crate::request::InvalidInput;
 use crate::robot::model::RobotError;
+use crate::roi::PipelineError;
 use crate::runtime::RuntimeError;
 use crate::vision::budget::BudgetError;
 use crate::vision::image::DecodeError;
@@ -40,20 +39,12 @@ pub enum EngineError {
     Budget(#[from] BudgetError),
 }
 
-impl From<PoseError> for EngineError {
-    fn from(e: PoseError) -> Self {
+// The pose and hand pipelines share one error type (`crate::roi`).
+impl From<PipelineError> for EngineError {
+    fn from(e: PipelineError) -> Self {
         match e {
-            PoseError::Batch(b) => b.into(),
-            PoseError::Output(message) => EngineError::Internal { message },
-        }
-    }
-}
-
-impl From<HandError> for EngineError {
-    fn from(e: HandError) -> Self {
-        match e {
-            HandError::Batch(b) => b.into(),
-            HandError::Output(message) => EngineError::Internal { message },
+            PipelineError::Batch(b) => b.into(),
+            PipelineError::Output(message) => EngineError::Internal { message },
         }
     }
 }

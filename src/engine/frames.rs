@@ -16,13 +16,18 @@ use crate::pose::topology::LANDMARK_NAMES;
 use crate::request::{CommandSpec, InvalidInput};
 use crate::robot::registry::Robot;
 use crate::robot::retarget::{hold_all, resume, Command};
+use crate::runtime::backend::Precision;
 use crate::vision::budget::Reservation;
-use crate::vision::image::{check_size, decode_probed, probe, DecodeError, FrameFormat, RgbImage};
+use crate::vision::image::{
+    check_size, decode_probed_scaled, probe, DecodeError, FrameFormat, RgbImage,
+};
+use crate::vision::jpeg::DCT_MIN_LONG_SIDE;
 use crate::vision::rect::NormRect;
 
 /// An image keypoint: x, y in pixels; z on the scale of x (MediaPipe's z × image width),
 /// negative towards the camera.
-#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Keypoint {
     pub name: &'static str,
     pub x: f32,
@@ -33,7 +38,8 @@ pub struct Keypoint {
 }
 
 /// One person.
-#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Person {
     /// The landmark model's pose flag.
     pub score: f32,
@@ -46,7 +52,8 @@ pub struct Person {
 }
 
 /// Milliseconds spent per stage of one frame.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct StageTimings {
     pub decode: f64,
     pub detect: f64,
@@ -61,7 +68,8 @@ pub struct StageTimings {
 }
 
 /// The result for one frame.
-#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct FrameAnalysis {
     pub width: u32,
     pub height: u32,
@@ -101,20 +109,33 @@ impl Engine {
             message: "neither a JPEG nor a PNG signature".to_string(),
         })?;
         let deadline = Instant::now() + self.config.request_timeout();
-        Ok(self.decode(bytes, format, deadline).await?.0)
+        // Streams get the full frame: their pixel outputs are in its coordinates.
+        Ok(self.decode(bytes, format, deadline, None).await?.0)
+    }
+
+    /// The long side the faster tiers DCT-scale large JPEGs down to; the `exact` tier
+    /// decodes every pixel (MediaPipe parity: PIL and OpenCV decode at full size).
+    fn dct_min_long_side(&self) -> Option<u32> {
+        match self.config.runtime.precision {
+            Precision::Exact => None,
+            Precision::Fast | Precision::Fastest => Some(DCT_MIN_LONG_SIDE),
+        }
     }
 
     /// The one place frames are decoded. Reads the header, reserves the decode's peak
     /// bytes against the memory budget (waiting behind earlier frames until `deadline`),
     /// decodes on tokio's blocking pool, and checks the deadline again, so a frame that
     /// waited for memory is not run late. The caller holds the reservation while the
-    /// image lives.
+    /// image lives. `min_long_side`: DCT-scale a JPEG down towards it
+    /// ([`decode_probed_scaled`]). Returns the image and the frame's full upright size,
+    /// which pixel outputs are reported in.
     async fn decode(
         &self,
         bytes: bytes::Bytes,
         format: FrameFormat,
         deadline: Instant,
-    ) -> Result<(RgbImage, Reservation), EngineError> {
+        min_long_side: Option<u32>,
+    ) -> Result<(RgbImage, Reservation, (u32, u32)), EngineError> {
         let started = Instant::now();
         let header = probe(&bytes, format, self.config.pose.max_pixels)?;
         let late = |started: Instant| {
@@ -140,13 +161,16 @@ impl Engine {
                     .with_label_values(&["memory_budget"])
                     .inc();
             })?;
-        let image = tokio::task::spawn_blocking(move || decode_probed(&bytes, &header))
-            .await
-            .map_err(|e| EngineError::internal(format!("decode task failed: {e}")))??;
+        let size = header.upright_size();
+        let image = tokio::task::spawn_blocking(move || {
+            decode_probed_scaled(&bytes, &header, min_long_side)
+        })
+        .await
+        .map_err(|e| EngineError::internal(format!("decode task failed: {e}")))??;
         if Instant::now() >= deadline {
             return Err(late(started));
         }
-        Ok((image, held))
+        Ok((image, held, size))
     }
 
     /// Checks a raw RGB frame against its declared size and the pixel limit.
@@ -211,8 +235,10 @@ impl Engine {
         let checked = self.check(options)?;
         let deadline = started + self.config.request_timeout();
         // The decoded bytes stay reserved until the analysis is done with the image.
-        let (image, _held) = self.decode(bytes, format, deadline).await?;
-        self.analyze(admission, image, started, options, checked)
+        let (image, _held, size) = self
+            .decode(bytes, format, deadline, self.dct_min_long_side())
+            .await?;
+        self.analyze(admission, image, size, started, options, checked)
             .await
     }
 
@@ -226,14 +252,20 @@ impl Engine {
         options: &FrameOptions<'_>,
     ) -> Result<FrameAnalysis, EngineError> {
         let checked = self.check(options)?;
-        self.analyze(admission, image, started, options, checked)
+        let size = (image.width, image.height);
+        self.analyze(admission, image, size, started, options, checked)
             .await
     }
 
+    /// `size`: the frame's full size, which pixel outputs are in (`image` may be a
+    /// DCT-scaled decode of it; the models' normalised outputs are the same in both).
+    // The request's parts, each used once; a struct would only be unpacked again.
+    #[allow(clippy::too_many_arguments)]
     async fn analyze(
         &self,
         _admission: &Admission,
         image: RgbImage,
+        (width, height): (u32, u32),
         started: Instant,
         options: &FrameOptions<'_>,
         checked: Checked<'_>,
@@ -265,7 +297,7 @@ impl Engine {
                     checked.previous_joints.as_deref(),
                 )?);
             }
-            out.push(person(p, image.width, image.height, joints));
+            out.push(person(p, width, height, joints));
         }
         // Nobody in view: the robot holds, decelerating from its previous command.
         if let (None, Some((r, s))) = (&command, checked.command) {
@@ -281,7 +313,7 @@ impl Engine {
             let (found, source) = self.locate_hands(&image, people.first(), deadline).await?;
             let mut hands: Vec<Hand> = found
                 .iter()
-                .map(|h| hand(h, source, image.width, image.height))
+                .map(|h| hand(h, source, width, height))
                 .collect();
             if let Some(h) = &options.hand {
                 self.command_hand(h, &found, &mut hands)?;
@@ -316,8 +348,8 @@ impl Engine {
                 .observe(d.as_secs_f64());
         }
         Ok(FrameAnalysis {
-            width: image.width,
-            height: image.height,
+            width,
+            height,
             people: out,
             hands,
             command,
@@ -333,14 +365,7 @@ impl Engine {
         image: Arc<RgbImage>,
         roi: Option<NormRect>,
         deadline: Instant,
-    ) -> Result<
-        (
-            Option<PoseLandmarks>,
-            crate::pose::pipeline::PoseTimings,
-            bool,
-        ),
-        EngineError,
-    > {
+    ) -> Result<(Option<PoseLandmarks>, crate::roi::RoiTimings, bool), EngineError> {
         Ok(self.pose.estimate_tracked(image, roi, deadline).await?)
     }
 }

@@ -10,17 +10,18 @@ use super::keypoints::{world_keypoints, WorldKeypoint};
 use super::{Engine, EngineError};
 use crate::hands::detector::{landmarks_to_roi, pose_to_roi};
 use crate::hands::landmarks::{HandLandmarks, Handedness};
-use crate::hands::pipeline::HandTimings;
 use crate::pose::landmarks::PoseLandmarks;
 use crate::pose::topology::Side;
 use crate::robot::hand::{hand_command, HandMode, RobotHand};
 use crate::robot::retarget::Command;
+use crate::roi::RoiTimings;
 use crate::safety::governor::JointState;
 use crate::vision::image::RgbImage;
 use crate::vision::rect::NormRect;
 
 /// A hand keypoint: x, y in pixels, z on the scale of x (relative to the wrist).
-#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct HandKeypoint {
     pub name: &'static str,
     pub x: f32,
@@ -29,7 +30,8 @@ pub struct HandKeypoint {
 }
 
 /// Where a hand's region came from.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum HandSource {
     /// The body's wrist, index and pinky: the palm detector was skipped.
@@ -38,11 +40,12 @@ pub enum HandSource {
 }
 
 /// One hand.
-#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Hand {
     /// MediaPipe's label, which assumes a mirrored image: on a plain camera image `left`
     /// is the person's right hand.
-    #[schema(value_type = String)]
+    #[cfg_attr(feature = "openapi", schema(value_type = String))]
     pub handedness: Handedness,
     pub handedness_score: f32,
     /// The hand flag.
@@ -118,7 +121,7 @@ impl Engine {
         rois: Vec<NormRect>,
         deadline: Instant,
     ) -> Result<Vec<HandLandmarks>, EngineError> {
-        let mut t = HandTimings::default();
+        let mut t = RoiTimings::default();
         Ok(self.hands.in_rois(image, rois, deadline, &mut t).await?)
     }
 

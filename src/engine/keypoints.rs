@@ -15,7 +15,8 @@ use crate::robot::registry::Robot;
 use crate::robot::retarget::{command as retarget, resume, Command, Inputs};
 
 /// A world keypoint in metres, origin between the hips, y down (BlazePose world axes).
-#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct WorldKeypoint {
     pub name: &'static str,
     pub x: f32,
@@ -24,7 +25,8 @@ pub struct WorldKeypoint {
 }
 
 /// The result of `POST /v1/keypoints`.
-#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct KeypointsResult {
     pub joints: Vec<Joint>,
     /// The governed robot command, when the request named a robot.
@@ -35,7 +37,8 @@ pub struct KeypointsResult {
 }
 
 /// Milliseconds spent on one keypoints request.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct IkTimings {
     pub ik: f64,
     pub total: f64,

@@ -27,12 +27,15 @@ pub use models::{
 
 use crate::batch::Batcher;
 use crate::config::Config;
-use crate::hands::pipeline::{HandOptions, HandPipeline};
+use crate::hands::detector::palm_detector;
+use crate::hands::pipeline::{HandPipeline, MEDIAPIPE_HAND};
 use crate::metrics::Metrics;
-use crate::pose::pipeline::{PoseOptions, PosePipeline};
+use crate::pose::detector::pose_detector;
+use crate::pose::pipeline::{PosePipeline, BLAZEPOSE};
 use crate::robot::hand::{load_hands, RobotHand};
 use crate::robot::registry::{Robot, RobotRegistry};
 use crate::robot::retarget::Command;
+use crate::roi::RoiOptions;
 use crate::runtime::backend::Runtime;
 use crate::runtime::manifest::Manifest;
 use crate::vision::budget::MemoryBudget;
@@ -78,23 +81,25 @@ impl Engine {
         let (mut batchers, models) =
             models::Batchers::spawn(&runtime, config, &dir, &manifest, &metrics)?;
         let p = &config.pose;
+        let options = |max_found| RoiOptions {
+            min_detection_confidence: p.min_detection_confidence,
+            min_presence_confidence: p.min_presence_confidence,
+            max_found,
+        };
         let pose = PosePipeline::new(
+            &BLAZEPOSE,
+            pose_detector(p.min_detection_confidence),
             batchers.take(POSE_DETECTOR)?,
             batchers.take(POSE_LANDMARKS)?,
-            PoseOptions {
-                min_detection_confidence: p.min_detection_confidence,
-                min_presence_confidence: p.min_presence_confidence,
-                max_people: p.max_people,
-            },
+            options(p.max_people),
         );
+        // Two hands at most: a person's.
         let hands = HandPipeline::new(
+            &MEDIAPIPE_HAND,
+            palm_detector(p.min_detection_confidence),
             batchers.take(PALM_DETECTOR)?,
             batchers.take(HAND_LANDMARKS)?,
-            HandOptions {
-                min_detection_confidence: p.min_detection_confidence,
-                min_presence_confidence: p.min_presence_confidence,
-                max_hands: 2,
-            },
+            options(2),
         );
         Ok(Self {
             admission: Arc::new(tokio::sync::Semaphore::new(config.server.max_in_flight)),

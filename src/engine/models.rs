@@ -96,10 +96,11 @@ pub const MODEL_NAMES: [&str; MODELS.len()] = {
 };
 
 /// A model as `GET /v1/models` lists it.
-#[derive(Clone, Debug, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct ModelInfo {
     pub name: String,
-    #[schema(value_type = String)]
+    #[cfg_attr(feature = "openapi", schema(value_type = String))]
     pub path: PathBuf,
     pub workers: usize,
     /// The runtime running it.
@@ -183,7 +184,7 @@ impl Batchers {
                 .queue_capacity
                 .with_label_values(&[spec.name])
                 .set(b.queue_capacity as i64);
-            let batcher = Batcher::spawn(spec.name, sessions, batch, metrics.clone());
+            let batcher = Batcher::spawn(spec.name, sessions, batch, metrics.batch_series());
             batchers.insert(spec.name, batcher);
         }
         Ok((Self { batchers }, infos))

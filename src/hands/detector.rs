@@ -2,15 +2,12 @@
 //! (`palm_detection_detection_to_roi.pbtxt`).
 
 use crate::pose::detector::alignment_roi_with;
-use crate::vision::anchors::AnchorOptions;
-use crate::vision::detection::{DecodeOptions, Detection, SsdDetector};
+use crate::vision::detection::{Detection, SsdDetector, SsdSpec};
 use crate::vision::rect::{normalize_radians, NormRect, RectTransform};
 use crate::vision::warp::ValueRange;
 
 /// The detector's square input side.
 pub const INPUT_SIZE: usize = 192;
-const NUM_BOXES: usize = 2016;
-const NMS_IOU: f32 = 0.3;
 /// Wrist (kp0) → middle-finger MCP (kp2), scaled ×2.6 and shifted half a side towards the
 /// fingers, squared.
 const ROI_TRANSFORM: RectTransform = RectTransform {
@@ -21,52 +18,19 @@ const ROI_TRANSFORM: RectTransform = RectTransform {
     square_long: true,
 };
 
-/// The palm detector: an [`SsdDetector`] with MediaPipe's palm anchors and decode
-/// options, on 192×192 in [0, 1].
-pub struct PalmDetector(SsdDetector);
+/// MediaPipe's palm detector (`palm_detection_cpu.pbtxt`): 192×192 in [0, 1], 2016
+/// anchors, seven keypoints. Build it with [`SsdDetector::mediapipe`].
+pub const SPEC: SsdSpec = SsdSpec {
+    input_size: INPUT_SIZE,
+    strides: &[8, 16, 16, 16],
+    num_keypoints: 7,
+    range: ValueRange { lo: 0.0, hi: 1.0 },
+    anchors: 2016,
+};
 
-impl std::ops::Deref for PalmDetector {
-    type Target = SsdDetector;
-    fn deref(&self) -> &SsdDetector {
-        &self.0
-    }
-}
-
-impl PalmDetector {
-    /// `min_score` is MediaPipe's `min_detection_confidence` (Python default 0.5).
-    pub fn new(min_score: f32) -> Self {
-        let anchors = anchor_options();
-        let decode = DecodeOptions {
-            num_coords: 18,
-            box_coord_offset: 0,
-            keypoint_coord_offset: 4,
-            num_keypoints: 7,
-            num_values_per_keypoint: 2,
-            scale: INPUT_SIZE as f32,
-            score_clipping_thresh: 100.0,
-            min_score,
-        };
-        let range = ValueRange { lo: 0.0, hi: 1.0 };
-        let detector = SsdDetector::new(&anchors, decode, range, NMS_IOU);
-        debug_assert_eq!(detector.anchor_count(), NUM_BOXES);
-        Self(detector)
-    }
-}
-
-/// MediaPipe's palm anchors (`palm_detection_cpu.pbtxt`'s SsdAnchorsCalculator options).
-fn anchor_options() -> AnchorOptions {
-    AnchorOptions {
-        input_width: INPUT_SIZE as u32,
-        input_height: INPUT_SIZE as u32,
-        min_scale: 0.1484375,
-        max_scale: 0.75,
-        anchor_offset_x: 0.5,
-        anchor_offset_y: 0.5,
-        strides: vec![8, 16, 16, 16],
-        aspect_ratios: vec![1.0],
-        interpolated_scale_aspect_ratio: 1.0,
-        fixed_anchor_size: true,
-    }
+/// The palm detector with `min_score` as `min_detection_confidence`.
+pub fn palm_detector(min_score: f32) -> SsdDetector {
+    SsdDetector::mediapipe(&SPEC, min_score)
 }
 
 /// The hand ROI of a palm detection: its box, rotated so that the wrist (kp0) → middle
@@ -188,8 +152,8 @@ mod tests {
 
     #[test]
     fn the_palm_anchors_are_2016_in_row_major_cells() {
-        let a = crate::vision::anchors::generate(&anchor_options());
-        assert_eq!(a.len(), NUM_BOXES);
+        let a = crate::vision::anchors::generate(&SPEC.anchor_options());
+        assert_eq!(a.len(), SPEC.anchors);
         assert_eq!(a.len(), 24 * 24 * 2 + 12 * 12 * 6);
         assert_eq!(a[0].x_center, 0.5 / 24.0);
         assert_eq!(

@@ -12,7 +12,8 @@ pub const INPUT_SIZE: usize = 224;
 
 /// Which hand, as MediaPipe labels it. MediaPipe assumes a mirrored (selfie) image, so
 /// on an unmirrored camera image `Left` is the person's right hand.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub enum Handedness {
     Left,
     Right,

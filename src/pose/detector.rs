@@ -1,15 +1,12 @@
 //! The BlazePose detector stage (`pose_detection_cpu.pbtxt`) and the detection → ROI step
 //! (`pose_detection_to_roi.pbtxt`).
 
-use crate::vision::anchors::AnchorOptions;
-use crate::vision::detection::{DecodeOptions, Detection, SsdDetector};
+use crate::vision::detection::{Detection, SsdDetector, SsdSpec};
 use crate::vision::rect::{normalize_radians, NormRect, RectTransform};
 use crate::vision::warp::ValueRange;
 
 /// The detector's square input side.
 pub const INPUT_SIZE: usize = 224;
-const NUM_BOXES: usize = 2254;
-const NMS_IOU: f32 = 0.3;
 /// kp0 → kp1 should point up: 90° in MediaPipe's convention.
 const TARGET_ANGLE: f32 = std::f32::consts::FRAC_PI_2;
 const ROI_TRANSFORM: RectTransform = RectTransform {
@@ -20,47 +17,20 @@ const ROI_TRANSFORM: RectTransform = RectTransform {
     square_long: true,
 };
 
-/// The pose detector: an [`SsdDetector`] with BlazePose's anchors and decode options, on
-/// 224×224 in [-1, 1].
-pub struct PoseDetector(SsdDetector);
+/// BlazePose's detector (`pose_detection_cpu.pbtxt`): 224×224 in [-1, 1], 2254 anchors,
+/// four keypoints (mid-hip, scale point, and two unused). Build it with
+/// [`SsdDetector::mediapipe`].
+pub const SPEC: SsdSpec = SsdSpec {
+    input_size: INPUT_SIZE,
+    strides: &[8, 16, 32, 32, 32],
+    num_keypoints: 4,
+    range: ValueRange { lo: -1.0, hi: 1.0 },
+    anchors: 2254,
+};
 
-impl std::ops::Deref for PoseDetector {
-    type Target = SsdDetector;
-    fn deref(&self) -> &SsdDetector {
-        &self.0
-    }
-}
-
-impl PoseDetector {
-    /// `min_score` is MediaPipe's `min_detection_confidence` (Python default 0.5).
-    pub fn new(min_score: f32) -> Self {
-        let anchors = AnchorOptions {
-            input_width: INPUT_SIZE as u32,
-            input_height: INPUT_SIZE as u32,
-            min_scale: 0.1484375,
-            max_scale: 0.75,
-            anchor_offset_x: 0.5,
-            anchor_offset_y: 0.5,
-            strides: vec![8, 16, 32, 32, 32],
-            aspect_ratios: vec![1.0],
-            interpolated_scale_aspect_ratio: 1.0,
-            fixed_anchor_size: true,
-        };
-        let decode = DecodeOptions {
-            num_coords: 12,
-            box_coord_offset: 0,
-            keypoint_coord_offset: 4,
-            num_keypoints: 4,
-            num_values_per_keypoint: 2,
-            scale: INPUT_SIZE as f32,
-            score_clipping_thresh: 100.0,
-            min_score,
-        };
-        let range = ValueRange { lo: -1.0, hi: 1.0 };
-        let detector = SsdDetector::new(&anchors, decode, range, NMS_IOU);
-        debug_assert_eq!(detector.anchor_count(), NUM_BOXES);
-        Self(detector)
-    }
+/// The pose detector with `min_score` as `min_detection_confidence`.
+pub fn pose_detector(min_score: f32) -> SsdDetector {
+    SsdDetector::mediapipe(&SPEC, min_score)
 }
 
 /// The landmark ROI of a detection: centred on the mid-hip (kp0), side twice the distance
@@ -118,6 +88,11 @@ mod tests {
             height: 0.0,
             keypoints: vec![kp0, kp1, [0.0; 2], [0.0; 2]],
         }
+    }
+
+    #[test]
+    fn the_pose_anchors_are_2254() {
+        assert_eq!(pose_detector(0.5).anchor_count(), SPEC.anchors);
     }
 
     #[test]

@@ -38,9 +38,8 @@ pub const LANDMARK_NAMES: [&str; 33] = [
 ];
 
 /// A side of the person, an arm or a hand (BlazePose's `left` is the person's left).
-#[derive(
-    Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Deserialize, serde::Serialize, utoipa::ToSchema,
-)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Deserialize, serde::Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum Side {
     Left,

@@ -13,12 +13,13 @@ use crate::pose::topology::{index_of, BODY_LANDMARKS};
 pub const REQUIRED: [&str; 4] = ["left_shoulder", "right_shoulder", "left_hip", "right_hip"];
 
 /// `POST /v1/keypoints`.
-#[derive(Clone, Debug, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct KeypointsRequest {
     /// BlazePose-named world keypoints, metres, hip-centred; any subset that includes the
     /// shoulders and hips.
-    #[schema(min_items = 1, max_items = 33)]
+    #[cfg_attr(feature = "openapi", schema(min_items = 1, max_items = 33))]
     pub keypoints: Vec<KeypointIn>,
     /// The person's bone lengths, when known (else estimated from shoulder width).
     #[serde(default)]
@@ -39,26 +40,28 @@ pub struct KeypointsRequest {
 }
 
 /// One keypoint in.
-#[derive(Clone, Debug, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct KeypointIn {
     /// A BlazePose landmark name, each at most once.
-    #[schema(schema_with = landmark_name)]
+    #[cfg_attr(feature = "openapi", schema(schema_with = landmark_name))]
     pub name: String,
     /// Metres from the hips, within [`super::MAX_COORDINATE_M`].
-    #[schema(minimum = -10.0, maximum = 10.0)]
+    #[cfg_attr(feature = "openapi", schema(minimum = -10.0, maximum = 10.0))]
     pub x: f32,
-    #[schema(minimum = -10.0, maximum = 10.0)]
+    #[cfg_attr(feature = "openapi", schema(minimum = -10.0, maximum = 10.0))]
     pub y: f32,
-    #[schema(minimum = -10.0, maximum = 10.0)]
+    #[cfg_attr(feature = "openapi", schema(minimum = -10.0, maximum = 10.0))]
     pub z: f32,
     /// In [0, 1]; 1 when absent.
     #[serde(default)]
-    #[schema(minimum = 0.0, maximum = 1.0)]
+    #[cfg_attr(feature = "openapi", schema(minimum = 0.0, maximum = 1.0))]
     pub visibility: Option<f32>,
 }
 
 /// The OpenAPI schema of a landmark name: one of BlazePose's 33.
+#[cfg(feature = "openapi")]
 fn landmark_name() -> utoipa::openapi::Object {
     utoipa::openapi::ObjectBuilder::new()
         .schema_type(utoipa::openapi::schema::Type::String)
@@ -67,7 +70,8 @@ fn landmark_name() -> utoipa::openapi::Object {
 }
 
 /// Bone lengths per arm, metres.
-#[derive(Clone, Debug, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct BonesIn {
     #[serde(default)]
@@ -76,13 +80,14 @@ pub struct BonesIn {
     pub right: Option<ArmBonesIn>,
 }
 
-#[derive(Clone, Copy, Debug, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Copy, Debug, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct ArmBonesIn {
     /// Metres, within [`ArmBones::is_plausible`]'s 0.05–0.6.
-    #[schema(minimum = 0.05, maximum = 0.6)]
+    #[cfg_attr(feature = "openapi", schema(minimum = 0.05, maximum = 0.6))]
     pub upper_arm: f32,
-    #[schema(minimum = 0.05, maximum = 0.6)]
+    #[cfg_attr(feature = "openapi", schema(minimum = 0.05, maximum = 0.6))]
     pub forearm: f32,
 }
 

@@ -113,7 +113,7 @@ fn run(robot: &Robot, mode: RetargetMode, frames: &[Frame]) -> Vec<(f64, Command
                     previous_joints: last_joints.as_deref(),
                     dt: Some(dt),
                     reference: &MEAN_BONES,
-                    max_expected_error_m: crate::config::IkConfig::default().max_expected_error_m,
+                    max_expected_error_m: crate::robot::retarget::DEFAULT_MAX_EXPECTED_ERROR_M,
                 };
                 command(robot, mode, &mut governor, &inputs)
             }
@@ -521,7 +521,7 @@ pub fn time_per_frame(robot: &Robot, mode: RetargetMode, frames: usize) -> Optio
             previous_joints: (!last.is_empty()).then_some(last.as_slice()),
             dt: Some(0.033),
             reference: &MEAN_BONES,
-            max_expected_error_m: crate::config::IkConfig::default().max_expected_error_m,
+            max_expected_error_m: crate::robot::retarget::DEFAULT_MAX_EXPECTED_ERROR_M,
         };
         command(robot, mode, &mut governor, &inputs)?;
         last = joints;

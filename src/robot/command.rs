@@ -80,7 +80,8 @@ impl Flag {
 }
 
 /// A keypoint of the previous frame, for the speed check of stateless requests.
-#[derive(Clone, Debug, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct PreviousKeypoint {
     pub name: String,
@@ -90,7 +91,8 @@ pub struct PreviousKeypoint {
 }
 
 /// The robot's previous command, for stateless requests.
-#[derive(Clone, Debug, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct PreviousCommand {
     pub positions: Vec<f64>,
@@ -105,7 +107,8 @@ pub struct PreviousCommand {
 }
 
 /// A governed joint command.
-#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Command {
     pub robot: String,
     pub joint_names: Vec<String>,

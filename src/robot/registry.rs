@@ -11,7 +11,8 @@ use super::model::{RobotError, RobotModel};
 use crate::pose::topology::Side;
 
 /// A human arm angle a robot joint can follow (conventions in [`crate::robot::human`]).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum HumanAngle {
     Flexion,
@@ -41,7 +42,8 @@ impl HumanAngle {
 }
 
 /// One mapped joint: `target = offset + sign · scale · angle`.
-#[derive(Clone, Debug, PartialEq, Deserialize, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct JointMapping {
     pub joint: String,
@@ -98,7 +100,8 @@ pub enum PerJoint {
 }
 
 /// A region the robot's tool and elbow keep out of, in the base frame (m).
-#[derive(Clone, Debug, PartialEq, Deserialize, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum KeepOut {
     /// The half-space `normal · x < offset` is forbidden (a table: normal up, offset its
@@ -110,7 +113,8 @@ pub enum KeepOut {
 
 /// Cartesian mode: the tip target is `origin + scale · rotation · (wrist − shoulder)`, the
 /// human vector taken in the torso frame (x person's left, y down, z backward).
-#[derive(Clone, Debug, PartialEq, Deserialize, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct CartesianConfig {
     /// Robot base axes in torso coordinates, one row per robot axis.
@@ -145,7 +149,8 @@ pub struct Robot {
 }
 
 /// One joint as listed.
-#[derive(Clone, Debug, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct JointInfo {
     pub name: String,
     pub lower: f64,
@@ -156,7 +161,8 @@ pub struct JointInfo {
 }
 
 /// A robot as `GET /v1/robots` and the gRPC `ListRobots` describe it.
-#[derive(Clone, Debug, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct RobotInfo {
     pub name: String,
     /// The human arm that drives it.

@@ -20,7 +20,8 @@ use crate::safety::plausibility::{bones_plausible, speed_plausible};
 pub const MIN_DRIVING_CONFIDENCE: f64 = 0.3;
 
 /// How human motion becomes robot joint targets.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum RetargetMode {
     /// Each mapped human angle drives a joint.
@@ -33,6 +34,10 @@ pub enum RetargetMode {
 /// MoveIt Servo's singularity thresholds on the Jacobian's condition number.
 pub const SLOWDOWN_CONDITION: f64 = 17.0;
 pub const STOP_CONDITION: f64 = 30.0;
+
+/// `ik.max_expected_error_m`'s default (metres): the configuration and the retargeting
+/// benchmark both start from it, so it lives here, below both.
+pub const DEFAULT_MAX_EXPECTED_ERROR_M: f32 = 0.1;
 
 /// What a command is computed from.
 #[derive(Clone, Copy, Debug)]

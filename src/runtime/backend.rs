@@ -14,18 +14,8 @@ use super::session::{self, ExecutionProvider, Output, SessionOptions};
 use super::RuntimeError;
 
 /// The inference runtime (`runtime.backend`).
-#[derive(
-    Clone,
-    Copy,
-    Debug,
-    Default,
-    PartialEq,
-    Eq,
-    Deserialize,
-    Serialize,
-    clap::ValueEnum,
-    utoipa::ToSchema,
-)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize, Serialize, clap::ValueEnum)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "lowercase")]
 pub enum BackendKind {
     /// ONNX Runtime (`libonnxruntime.so`), fp32 only.
@@ -36,18 +26,8 @@ pub enum BackendKind {
 }
 
 /// The precision tier (`runtime.precision`).
-#[derive(
-    Clone,
-    Copy,
-    Debug,
-    Default,
-    PartialEq,
-    Eq,
-    Deserialize,
-    Serialize,
-    clap::ValueEnum,
-    utoipa::ToSchema,
-)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize, Serialize, clap::ValueEnum)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "lowercase")]
 pub enum Precision {
     /// fp32 everywhere: MediaPipe parity.
@@ -71,11 +51,22 @@ pub enum ModelRole {
 }
 
 /// A model's compute precision.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "lowercase")]
 pub enum Element {
     F32,
     Bf16,
+}
+
+impl BackendKind {
+    /// The name `runtime.backend` and `/v1/models` use.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            BackendKind::Onnxruntime => "onnxruntime",
+            BackendKind::Openvino => "openvino",
+        }
+    }
 }
 
 impl Element {
@@ -89,6 +80,15 @@ impl Element {
 }
 
 impl Precision {
+    /// The name `runtime.precision` and `/v1/models` use.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Precision::Exact => "exact",
+            Precision::Fast => "fast",
+            Precision::Fastest => "fastest",
+        }
+    }
+
     /// The element type a model playing `role` runs at in this tier.
     ///
     /// ```
@@ -247,6 +247,24 @@ impl Session {
         match self {
             Session::Onnxruntime(m) => m.run(input),
             Session::Openvino(m) => m.run(input),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_match_the_configuration_and_rest_spelling() {
+        for b in [BackendKind::Onnxruntime, BackendKind::Openvino] {
+            assert_eq!(serde_json::to_value(b).unwrap(), b.as_str());
+        }
+        for p in [Precision::Exact, Precision::Fast, Precision::Fastest] {
+            assert_eq!(serde_json::to_value(p).unwrap(), p.as_str());
+        }
+        for e in [Element::F32, Element::Bf16] {
+            assert_eq!(serde_json::to_value(e).unwrap(), e.as_str());
         }
     }
 }

@@ -18,22 +18,24 @@ pub struct Manifest {
 }
 
 /// One model file.
-#[derive(Clone, Debug, Deserialize, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct ModelEntry {
     pub file: String,
     pub sha256: String,
     pub bytes: u64,
-    #[schema(value_type = Object)]
+    #[cfg_attr(feature = "openapi", schema(value_type = Object))]
     pub source: serde_json::Value,
     pub inputs: Vec<TensorSpec>,
     pub outputs: Vec<TensorSpec>,
-    #[schema(value_type = Object)]
+    #[cfg_attr(feature = "openapi", schema(value_type = Object))]
     pub normalisation: serde_json::Value,
     pub licence: String,
 }
 
 /// A named tensor; `role` says what MediaPipe's graph uses an output for.
-#[derive(Clone, Debug, Deserialize, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct TensorSpec {
     pub name: String,
     pub shape: Vec<Dim>,
@@ -42,7 +44,8 @@ pub struct TensorSpec {
 }
 
 /// One dimension of a tensor's shape: a size, or the name of a dynamic one (`"batch"`).
-#[derive(Clone, Debug, PartialEq, Eq, Deserialize, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Eq, Deserialize, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(untagged)]
 pub enum Dim {
     Fixed(u64),

@@ -49,7 +49,8 @@ pub enum StopKind {
 }
 
 /// Why a joint's command differs from what was asked.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum Intervention {
     /// The target was outside the position limits (less the margin), or braking for a

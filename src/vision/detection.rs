@@ -173,6 +173,59 @@ pub fn remove_letterbox(d: &mut Detection, pad: &Padding) {
     }
 }
 
+/// What sets one of MediaPipe's SSD detectors (BlazePose's, the palm's) apart from the
+/// other; the rest of their graph options are the same: anchor scales 0.1484375–0.75 at
+/// cell centres, one fixed-size square anchor per aspect, boxes then `num_keypoints`
+/// (x, y) pairs, scores clipped at ±100, weighted NMS at IoU 0.3.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SsdSpec {
+    /// The square input's side.
+    pub input_size: usize,
+    /// `SsdAnchorsCalculatorOptions.strides`.
+    pub strides: &'static [u32],
+    /// Keypoints per detection.
+    pub num_keypoints: usize,
+    /// The input tensor's value range.
+    pub range: ValueRange,
+    /// How many anchors the options generate (checked in debug builds and tests).
+    pub anchors: usize,
+}
+
+impl SsdSpec {
+    /// The anchor options of this detector's graph.
+    pub fn anchor_options(&self) -> AnchorOptions {
+        AnchorOptions {
+            input_width: self.input_size as u32,
+            input_height: self.input_size as u32,
+            min_scale: 0.1484375,
+            max_scale: 0.75,
+            anchor_offset_x: 0.5,
+            anchor_offset_y: 0.5,
+            strides: self.strides.to_vec(),
+            aspect_ratios: vec![1.0],
+            interpolated_scale_aspect_ratio: 1.0,
+            fixed_anchor_size: true,
+        }
+    }
+
+    /// The decode options; `min_score` is `min_detection_confidence`.
+    pub fn decode_options(&self, min_score: f32) -> DecodeOptions {
+        DecodeOptions {
+            num_coords: 4 + 2 * self.num_keypoints,
+            box_coord_offset: 0,
+            keypoint_coord_offset: 4,
+            num_keypoints: self.num_keypoints,
+            num_values_per_keypoint: 2,
+            scale: self.input_size as f32,
+            score_clipping_thresh: 100.0,
+            min_score,
+        }
+    }
+}
+
+/// Both MediaPipe detectors suppress at this IoU.
+const MEDIAPIPE_NMS_IOU: f32 = 0.3;
+
 /// An SSD detector on the whole frame, as MediaPipe's body and palm detectors both are:
 /// the frame letterboxed (black bars) onto the square input, anchors decoded, weighted
 /// NMS, letterbox removed.
@@ -199,6 +252,19 @@ impl SsdDetector {
             range,
             nms_iou,
         }
+    }
+
+    /// One of MediaPipe's detectors; `min_score` is `min_detection_confidence` (Python
+    /// default 0.5).
+    pub fn mediapipe(spec: &SsdSpec, min_score: f32) -> Self {
+        let detector = Self::new(
+            &spec.anchor_options(),
+            spec.decode_options(min_score),
+            spec.range,
+            MEDIAPIPE_NMS_IOU,
+        );
+        debug_assert_eq!(detector.anchor_count(), spec.anchors);
+        detector
     }
 
     /// The anchors generated.

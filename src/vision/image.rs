@@ -124,6 +124,17 @@ pub struct FrameHeader {
     pub orientation: Orientation,
 }
 
+impl FrameHeader {
+    /// The frame's size once upright (EXIF orientation applied), at full resolution.
+    pub fn upright_size(&self) -> (u32, u32) {
+        if self.orientation.swaps_axes() {
+            (self.height, self.width)
+        } else {
+            (self.width, self.height)
+        }
+    }
+}
+
 /// Reads a frame's header and checks its size, allocating nothing in proportion to it.
 ///
 /// ```
@@ -186,11 +197,28 @@ pub fn decode(bytes: &[u8], format: FrameFormat, max_pixels: u64) -> Result<RgbI
 
 /// [`decode`] for a frame already [`probe`]d (and its memory reserved).
 pub fn decode_probed(bytes: &[u8], header: &FrameHeader) -> Result<RgbImage, DecodeError> {
-    let stored = match header.format {
-        FrameFormat::Jpeg => jpeg::decode(bytes, &jpeg::parse_header(bytes)?)?,
-        FrameFormat::Png => png::decode(bytes)?,
+    decode_probed_scaled(bytes, header, None)
+}
+
+/// [`decode_probed`], a JPEG DCT-scaled down to no less than `min_long_side` on its long
+/// side when that is given ([`jpeg::dct_scale`]; PNG has no such decode and comes at full
+/// size). The image is the whole frame at a lower resolution: normalised coordinates in
+/// it are those of the full frame.
+pub fn decode_probed_scaled(
+    bytes: &[u8],
+    header: &FrameHeader,
+    min_long_side: Option<u32>,
+) -> Result<RgbImage, DecodeError> {
+    let (stored, expected) = match header.format {
+        FrameFormat::Jpeg => {
+            let n =
+                min_long_side.map_or(8, |min| jpeg::dct_scale(header.width, header.height, min));
+            let image = jpeg::decode_scaled(bytes, &jpeg::parse_header(bytes)?, n)?;
+            (image, jpeg::scaled_size(header.width, header.height, n))
+        }
+        FrameFormat::Png => (png::decode(bytes)?, (header.width, header.height)),
     };
-    if (stored.width, stored.height) != (header.width, header.height) {
+    if (stored.width, stored.height) != expected {
         return Err(DecodeError::Corrupt {
             format: header.format.name(),
             message: "the decoded size differs from the header".to_string(),

@@ -213,11 +213,64 @@ fn error_manager() -> ffi::jpeg_error_mgr {
     err
 }
 
+/// The long side below which the faster tiers do not DCT-scale a frame: the landmark
+/// model reads a 256-pixel crop of the person, who is rarely less than half the frame,
+/// so a frame decoded at this size still gives it about as many pixels as it reads
+/// (docs/performance.md measures what the scaling costs in keypoint error).
+pub const DCT_MIN_LONG_SIDE: u32 = 640;
+
+/// libjpeg-turbo's DCT scaling: the smallest `n` in 1..=8 for which a `width` × `height`
+/// frame decoded at n/8 keeps its long side at `min_long_side` or more (8: no scaling).
+/// The IDCT then computes only the coefficients it needs, so decoding costs roughly in
+/// proportion to the output.
+///
+/// ```
+/// use posebridge::vision::jpeg::{dct_scale, scaled_size};
+/// assert_eq!(dct_scale(810, 1080, 640), 5); // 507×675
+/// assert_eq!(scaled_size(810, 1080, 5), (507, 675));
+/// assert_eq!(dct_scale(640, 480, 640), 8); // never below the minimum
+/// assert_eq!(dct_scale(4000, 3000, 640), 2); // 1000×750
+/// ```
+pub fn dct_scale(width: u32, height: u32, min_long_side: u32) -> u8 {
+    let long = width.max(height);
+    (1..=8u8)
+        .find(|&n| scaled_side(long, n) >= min_long_side)
+        .unwrap_or(8)
+}
+
+/// The size libjpeg decodes a `width` × `height` frame to at scale `numerator`/8 (each side
+/// rounded up, as `jpeg_calc_output_dimensions` does).
+pub fn scaled_size(width: u32, height: u32, numerator: u8) -> (u32, u32) {
+    (
+        scaled_side(width, numerator),
+        scaled_side(height, numerator),
+    )
+}
+
+fn scaled_side(side: u32, numerator: u8) -> u32 {
+    (u64::from(side) * u64::from(numerator)).div_ceil(8) as u32
+}
+
 /// Decodes to RGB (CMYK and YCCK converted), refusing any warning but the benign ones.
 /// `header` is [`parse_header`]'s reading of the same bytes; orientation is left to the
 /// caller.
 pub fn decode(bytes: &[u8], header: &JpegHeader) -> Result<RgbImage, DecodeError> {
-    let outcome = std::panic::catch_unwind(|| decode_unchecked(bytes, header));
+    decode_scaled(bytes, header, 8)
+}
+
+/// [`decode`] at `numerator`/8 of the size ([`dct_scale`]; 8 is the full size, and what
+/// PIL and OpenCV decode bit for bit; anything else is libjpeg-turbo's scaled IDCT).
+pub fn decode_scaled(
+    bytes: &[u8],
+    header: &JpegHeader,
+    numerator: u8,
+) -> Result<RgbImage, DecodeError> {
+    if !(1..=8).contains(&numerator) {
+        return Err(undecodable(format!(
+            "DCT scale {numerator}/8 is not one of 1/8 to 8/8"
+        )));
+    }
+    let outcome = std::panic::catch_unwind(|| decode_unchecked(bytes, header, numerator));
     match outcome {
         Ok(result) => result,
         Err(payload) => Err(match payload.downcast::<Fault>() {
@@ -260,9 +313,13 @@ fn classify(bytes: &[u8], header: &JpegHeader, fault: &Fault) -> DecodeError {
     }
 }
 
-fn decode_unchecked(bytes: &[u8], header: &JpegHeader) -> Result<RgbImage, DecodeError> {
+fn decode_unchecked(
+    bytes: &[u8],
+    header: &JpegHeader,
+    numerator: u8,
+) -> Result<RgbImage, DecodeError> {
     let io = |e: std::io::Error| undecodable(e.to_string());
-    let dec = Decompress::builder()
+    let mut dec = Decompress::builder()
         .with_err(error_manager())
         .from_mem(bytes)
         .map_err(io)?;
@@ -280,6 +337,10 @@ fn decode_unchecked(bytes: &[u8], header: &JpegHeader) -> Result<RgbImage, Decod
         dec.color_space(),
         ColorSpace::JCS_CMYK | ColorSpace::JCS_YCCK
     );
+    if numerator != 8 {
+        dec.scale(numerator);
+    }
+    let (width, height) = scaled_size(width, height, numerator);
     let (w, h) = (width as usize, height as usize);
     let pixels = if cmyk {
         // libjpeg converts YCCK to CMYK but not CMYK to RGB: read a row at a time and

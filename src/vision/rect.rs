@@ -6,7 +6,8 @@ use std::f32::consts::PI;
 
 /// A rectangle in normalised image coordinates (each axis in [0, 1] across the image),
 /// rotated by `rotation` radians (clockwise in image space, y down) about its centre.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct NormRect {
     pub x_center: f32,
     pub y_center: f32,

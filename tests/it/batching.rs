@@ -3,14 +3,13 @@
 
 use crate::common;
 
-use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use posebridge::batch::{BatchConfig, Batcher};
 use posebridge::config::Config;
 use posebridge::engine::{POSE_DETECTOR, POSE_LANDMARKS};
 use posebridge::metrics::Metrics;
-use posebridge::pose::detector::PoseDetector;
+use posebridge::pose::detector::pose_detector;
 use posebridge::pose::landmarks;
 use posebridge::pose::pipeline::{DETECTOR_OUTPUTS, LANDMARK_OUTPUTS};
 use posebridge::runtime::library;
@@ -38,7 +37,7 @@ fn load(name: &str, roles: &[&str]) -> Model {
 
 /// Detector and landmark inputs from three different fixtures.
 fn inputs() -> (Vec<Vec<f32>>, Vec<Vec<f32>>) {
-    let detector = PoseDetector::new(0.5);
+    let detector = pose_detector(0.5);
     let roi = NormRect {
         x_center: 0.45,
         y_center: 0.6,
@@ -108,7 +107,7 @@ async fn the_batcher_routes_concurrent_callers_on_a_real_model() {
         POSE_LANDMARKS,
         vec![load(POSE_LANDMARKS, LANDMARK_OUTPUTS)],
         config,
-        Arc::new(Metrics::new(&[])),
+        Metrics::new(&[]).batch_series(),
     );
     let deadline = Instant::now() + Duration::from_secs(60);
     let calls: Vec<_> = (0..9)

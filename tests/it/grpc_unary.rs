@@ -80,6 +80,22 @@ async fn unary_calls_mirror_rest() {
         .unwrap()
         .into_inner();
     assert!(models.models.iter().any(|m| m.name == "pose_landmark_full"));
+    // Backend, tier and element as `/v1/models` reports them, model by model.
+    let rest: serde_json::Value = reqwest::get(format!("http://{}/v1/models", server.http))
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    let rest = rest["models"].as_array().unwrap();
+    assert_eq!(rest.len(), models.models.len());
+    for (g, r) in models.models.iter().zip(rest) {
+        assert_eq!(g.name, r["name"]);
+        assert!(!g.backend.is_empty() && !g.precision.is_empty() && !g.element.is_empty());
+        assert_eq!(g.backend, r["backend"], "{}", g.name);
+        assert_eq!(g.precision, r["precision"], "{}", g.name);
+        assert_eq!(g.element, r["element"], "{}", g.name);
+    }
 
     // A frame with a robot command, encoded and raw.
     let command = Some(pb::CommandRequest {

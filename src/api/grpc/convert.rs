@@ -5,7 +5,7 @@ use tonic::Status;
 
 use super::error::invalid;
 use super::pb;
-use crate::engine::{FrameAnalysis, KeypointsResult};
+use crate::engine::{FrameAnalysis, KeypointsResult, ModelInfo};
 use crate::ik::fill::{Joint, JointSource};
 use crate::request::{ArmBonesIn, BonesIn, KeypointIn, KeypointsRequest};
 use crate::robot::retarget::{Command, PreviousCommand, PreviousKeypoint, RetargetMode};
@@ -16,6 +16,21 @@ pub fn mode(value: i32, field: &str) -> Result<RetargetMode, Status> {
         Ok(pb::RetargetMode::Unspecified | pb::RetargetMode::Joint) => Ok(RetargetMode::Joint),
         Ok(pb::RetargetMode::Cartesian) => Ok(RetargetMode::Cartesian),
         Err(_) => Err(invalid(field, format!("unknown mode {value}"))),
+    }
+}
+
+/// A served model as `ListModels` lists it: `GET /v1/models`'s fields, the file and
+/// checksum for `admin` keys only (`details`).
+pub fn model(m: &ModelInfo, details: bool) -> pb::Model {
+    let detail = |s: &String| if details { s.clone() } else { String::new() };
+    pb::Model {
+        name: m.name.clone(),
+        file: detail(&m.entry.file),
+        sha256: detail(&m.entry.sha256),
+        workers: m.workers as u32,
+        backend: m.backend.as_str().to_string(),
+        precision: m.precision.as_str().to_string(),
+        element: m.element.as_str().to_string(),
     }
 }
 

@@ -136,20 +136,7 @@ impl pb::inference_server::Inference for InferenceService {
                 .engine
                 .models()
                 .iter()
-                .map(|m| pb::Model {
-                    name: m.name.clone(),
-                    file: if details {
-                        m.entry.file.clone()
-                    } else {
-                        String::new()
-                    },
-                    sha256: if details {
-                        m.entry.sha256.clone()
-                    } else {
-                        String::new()
-                    },
-                    workers: m.workers as u32,
-                })
+                .map(|m| convert::model(m, details))
                 .collect();
             Ok(Response::new(pb::ListModelsResponse { models }))
         })

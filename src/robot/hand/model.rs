@@ -31,7 +31,8 @@ enum Drive {
 }
 
 /// An actuated joint's limits.
-#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct HandJoint {
     pub name: String,
     pub lower: f64,
