@@ -5,7 +5,7 @@ CARGO ?= cargo
 PYTHON ?= python3
 BIN := target/release/posebridge
 
-.PHONY: setup grpc-venv deploy-venv schemathesis-venv schemathesis openapi verify-deploy build run test lint bench bench-teleop bench-mediapipe models fixtures ik-data ik-data2 ik-train ik-eval clean
+.PHONY: setup grpc-venv deploy-venv schemathesis-venv schemathesis openapi verify-deploy build run test lint bench bench-dct bench-teleop bench-mediapipe models fixtures ik-data ik-data2 ik-train ik-eval clean
 
 ## Install the runtimes into .local/ (ONNX Runtime and OpenVINO, from their PyPI wheels)
 ## and nasm (Debian's, for libjpeg-turbo's SIMD decoder) when it is missing.
@@ -66,14 +66,21 @@ tools/.venv-grpc/.done: tools/requirements-grpc.txt
 	tools/.venv-grpc/bin/pip install -q -r tools/requirements-grpc.txt
 	touch $@
 
-## Formatting (rustfmt.toml) and clippy (clippy.toml), warnings as errors.
+## Formatting (rustfmt.toml), clippy (clippy.toml) and rustdoc (broken intra-doc links),
+## warnings as errors.
 lint:
 	$(CARGO) fmt --all -- --check
 	$(CARGO) clippy --workspace --all-targets --locked -- -D warnings
+	RUSTDOCFLAGS="-D warnings" $(CARGO) doc --no-deps --locked --lib
 
 ## In-process pipeline against the bare ONNX sessions, side by side (docs/performance.md).
 bench: build
 	$(BIN) bench --frames tests/fixtures/pose
+
+## DCT-scaled JPEG decoding (the fast tiers) against the full decode: speed and keypoint
+## error on enlarged fixture frames (docs/performance.md).
+bench-dct: build
+	$(BIN) bench --frames tests/fixtures/pose --dct 640
 
 ## Teleop stream latency: 1, 2, 4 streams at 30 fps, tracked vs detector every frame.
 bench-teleop: setup
