@@ -7,6 +7,8 @@
 //! and route each item's outputs back to its caller. Entries whose caller has gone are
 //! skipped; entries past their deadline are answered with [`BatchError::DeadlineExceeded`]
 //! without running; a full queue is refused at once with [`BatchError::Overloaded`].
+//! [`FaultHook`] makes chosen batches fail as if the backend had (fault drills and the
+//! tests of what callers see then); nothing outside the process can arm it.
 
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
@@ -87,6 +89,32 @@ pub enum BatchError {
     Stopped { model: String },
 }
 
+/// Makes the next `n` batches a model's workers run fail as a backend failure would
+/// (`BatchError::Backend` for every item in them), without calling the backend. Only
+/// code in this process can arm it ([`Batcher::faults`]); no configuration, environment
+/// variable or request reaches it, and unarmed it costs one atomic load per batch.
+#[derive(Clone, Debug, Default)]
+pub struct FaultHook(Arc<AtomicUsize>);
+
+impl FaultHook {
+    /// The next `n` batches fail (on top of any already armed).
+    pub fn fail_next(&self, n: usize) {
+        self.0.fetch_add(n, Ordering::AcqRel);
+    }
+
+    /// Batches still to fail.
+    pub fn armed(&self) -> usize {
+        self.0.load(Ordering::Acquire)
+    }
+
+    /// Whether this batch is one to fail (and counts it off).
+    fn take(&self) -> bool {
+        self.0
+            .fetch_update(Ordering::AcqRel, Ordering::Acquire, |n| n.checked_sub(1))
+            .is_ok()
+    }
+}
+
 /// One item's share of a batch run.
 #[derive(Clone, Debug)]
 pub struct ItemResult {
@@ -117,6 +145,7 @@ struct Inner {
     tx: Option<Sender<Entry>>,
     depth: Arc<AtomicUsize>,
     metrics: Arc<Metrics>,
+    faults: FaultHook,
     workers: Vec<JoinHandle<()>>,
 }
 
@@ -146,6 +175,7 @@ impl Batcher {
         let item_len = backends[0].item_len();
         let (tx, rx) = bounded::<Entry>(config.queue_capacity);
         let depth = Arc::new(AtomicUsize::new(0));
+        let faults = FaultHook::default();
         let workers = backends
             .into_iter()
             .enumerate()
@@ -156,6 +186,7 @@ impl Batcher {
                     config,
                     depth: depth.clone(),
                     metrics: metrics.clone(),
+                    faults: faults.clone(),
                 };
                 // At start-up: a service that cannot start its inference threads has
                 // nothing to serve, so it stops here with the OS's reason.
@@ -177,6 +208,7 @@ impl Batcher {
                 tx: Some(tx),
                 depth,
                 metrics,
+                faults,
                 workers,
             }),
         }
@@ -190,6 +222,11 @@ impl Batcher {
     /// Values one input item must hold.
     pub fn item_len(&self) -> usize {
         self.inner.item_len
+    }
+
+    /// This model's fault hook (see [`FaultHook`]).
+    pub fn faults(&self) -> &FaultHook {
+        &self.inner.faults
     }
 
     /// Entries waiting now.
@@ -261,6 +298,7 @@ struct Worker {
     config: BatchConfig,
     depth: Arc<AtomicUsize>,
     metrics: Arc<Metrics>,
+    faults: FaultHook,
 }
 
 impl Worker {
@@ -333,7 +371,14 @@ impl Worker {
                 .collect()
         };
         let started = Instant::now();
-        let result = backend.run(&input);
+        let result = if self.faults.take() {
+            Err(RuntimeError::Session {
+                model: self.model.clone(),
+                message: "injected fault (batch::FaultHook)".to_string(),
+            })
+        } else {
+            backend.run(&input)
+        };
         let compute = started.elapsed();
         self.metrics
             .inference_duration

@@ -127,8 +127,18 @@ pub struct ServerConfig {
     pub header_read_timeout_ms: u64,
     /// A request body must arrive at `body_min_bytes_per_s` on average after this grace.
     pub body_grace_ms: u64,
-    /// The slowest average body upload rate accepted (after the grace).
+    /// The slowest average body upload rate accepted (after the grace); it holds for
+    /// REST bodies and unary gRPC request messages alike.
     pub body_min_bytes_per_s: u64,
+    /// A connection with no request in progress this long is closed, on every listener
+    /// (an open teleop stream is a request in progress; HTTP/1.1 keep-alive is usually
+    /// cut sooner, by `header_read_timeout_ms`).
+    pub idle_timeout_ms: u64,
+    /// HTTP/2 (gRPC, and REST over HTTP/2) sends a PING this often on every connection...
+    pub http2_keepalive_interval_ms: u64,
+    /// ...and drops the connection if the PING is not answered within this long: a dead
+    /// or frozen peer holds nothing.
+    pub http2_keepalive_timeout_ms: u64,
     /// Requests of one client address in progress at once (REST and unary gRPC).
     pub max_requests_per_client: usize,
     /// Open connections of one client address.
@@ -228,6 +238,9 @@ impl Default for ServerConfig {
             header_read_timeout_ms: 5_000,
             body_grace_ms: 2_000,
             body_min_bytes_per_s: 16 << 10,
+            idle_timeout_ms: 60_000,
+            http2_keepalive_interval_ms: 20_000,
+            http2_keepalive_timeout_ms: 10_000,
             max_requests_per_client: 32,
             max_connections_per_client: 64,
             max_connections: 1024,

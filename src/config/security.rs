@@ -113,6 +113,24 @@ impl Config {
             "must be at least 1",
         )?;
         check(
+            (100..=3_600_000).contains(&s.idle_timeout_ms),
+            "server.idle_timeout_ms",
+            s.idle_timeout_ms,
+            "must be 100..=3600000",
+        )?;
+        check(
+            (100..=3_600_000).contains(&s.http2_keepalive_interval_ms),
+            "server.http2_keepalive_interval_ms",
+            s.http2_keepalive_interval_ms,
+            "must be 100..=3600000",
+        )?;
+        check(
+            (100..=300_000).contains(&s.http2_keepalive_timeout_ms),
+            "server.http2_keepalive_timeout_ms",
+            s.http2_keepalive_timeout_ms,
+            "must be 100..=300000",
+        )?;
+        check(
             s.max_requests_per_client >= 1,
             "server.max_requests_per_client",
             s.max_requests_per_client,

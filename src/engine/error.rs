@@ -29,6 +29,10 @@ pub enum EngineError {
     NotReady,
     #[error("internal error: {message}")]
     Internal { message: String },
+    /// The inference runtime failed on the batch this request was in; the request can
+    /// be retried (the batcher goes on serving).
+    #[error("inference failed: model {model}: {message}; retry")]
+    InferenceFailed { model: String, message: String },
     /// Loading ONNX Runtime or a model failed (start-up only).
     #[error(transparent)]
     Runtime(#[from] RuntimeError),
@@ -67,8 +71,10 @@ impl From<BatchError> for EngineError {
             BatchError::DeadlineExceeded { model, waited_ms } => {
                 EngineError::DeadlineExceeded { model, waited_ms }
             }
-            e @ (BatchError::Backend { .. }
-            | BatchError::InputSize { .. }
+            BatchError::Backend { model, message } => {
+                EngineError::InferenceFailed { model, message }
+            }
+            e @ (BatchError::InputSize { .. }
             | BatchError::Stopped { .. }) => EngineError::Internal {
                 message: e.to_string(),
             },
@@ -88,6 +94,7 @@ impl EngineError {
             EngineError::InvalidInput(_) => "invalid_input",
             EngineError::UnknownRobot { .. } => "unknown_robot",
             EngineError::NotReady => "not_ready",
+            EngineError::InferenceFailed { .. } => "inference_failed",
             EngineError::Internal { .. } | EngineError::Runtime(_) | EngineError::Robots(_) => {
                 "internal"
             }

@@ -140,6 +140,18 @@ impl Engine {
         Ok(())
     }
 
+    /// The fault hook of model `name`'s batcher (`None` for a name not in [`MODELS`]): for
+    /// fault drills and tests in this process only, see [`crate::batch::FaultHook`].
+    pub fn faults(&self, name: &str) -> Option<&crate::batch::FaultHook> {
+        self.pose
+            .batchers()
+            .into_iter()
+            .chain(self.hands.batchers())
+            .chain([&self.ik, &self.ik_sequence])
+            .find(|b| b.model() == name)
+            .map(Batcher::faults)
+    }
+
     /// Whether the models are loaded and warm.
     pub fn is_ready(&self) -> bool {
         self.ready.load(Ordering::Acquire)

@@ -117,6 +117,7 @@ pub async fn serve(
         per_client: Arc::new(ClientLimiter::new(s.max_connections_per_client)),
         total: connections.clone(),
         handshake_timeout: Duration::from_millis(s.header_read_timeout_ms),
+        idle_timeout: Some(Duration::from_millis(s.idle_timeout_ms)),
     };
     let (inference_health, inference_health_service) =
         grpc::health("posebridge.v1.Inference").await;
@@ -150,10 +151,9 @@ pub async fn serve(
     );
     let timeouts = rest::Timeouts {
         header_read: Duration::from_millis(s.header_read_timeout_ms),
-        body: rest::BodyRate {
-            grace: Duration::from_millis(s.body_grace_ms),
-            min_bytes_per_s: s.body_min_bytes_per_s,
-        },
+        body: rest::BodyRate::of(s),
+        keepalive_interval: Duration::from_millis(s.http2_keepalive_interval_ms),
+        keepalive_timeout: Duration::from_millis(s.http2_keepalive_timeout_ms),
     };
     let drain = Duration::from_millis(s.request_timeout_ms.saturating_mul(2));
     let http = rest::serve(

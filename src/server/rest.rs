@@ -1,7 +1,8 @@
 //! The REST accept loop on hyper-util: HTTP/1.1 and HTTP/2 (ALPN or prior knowledge) over
-//! plain TCP or TLS, with a header-read timeout (which is also the keep-alive idle
-//! timeout), a minimum body rate, the peer's [`PeerInfo`] in every request's extensions,
-//! and graceful shutdown.
+//! plain TCP or TLS, with a header-read timeout (which is also the HTTP/1.1 keep-alive
+//! idle timeout), HTTP/2 keepalive pings, the connection idle timeout (each request is
+//! tracked until its response is sent), a minimum body rate, the peer's [`PeerInfo`] in
+//! every request's extensions, and graceful shutdown.
 
 use std::future::Future;
 use std::pin::Pin;
@@ -19,7 +20,7 @@ use tokio::time::{Instant, Sleep};
 use tokio_util::sync::CancellationToken;
 use tower::ServiceExt;
 
-use super::conn::{Conn, PeerInfo};
+use super::conn::{Conn, PeerInfo, Tracked};
 
 /// The REST connection limits.
 #[derive(Clone, Copy, Debug)]
@@ -29,6 +30,10 @@ pub struct Timeouts {
     pub header_read: Duration,
     /// The body rate rule, see [`BodyRate`].
     pub body: BodyRate,
+    /// HTTP/2 PING interval, and how long an answer may take before the connection is
+    /// dropped.
+    pub keepalive_interval: Duration,
+    pub keepalive_timeout: Duration,
 }
 
 /// A body must have delivered `min_bytes_per_s × (t − grace)` bytes by time `t` after the
@@ -41,6 +46,14 @@ pub struct BodyRate {
 }
 
 impl BodyRate {
+    /// The configured rule (`server.body_grace_ms`, `server.body_min_bytes_per_s`).
+    pub fn of(s: &crate::config::ServerConfig) -> Self {
+        Self {
+            grace: Duration::from_millis(s.body_grace_ms),
+            min_bytes_per_s: s.body_min_bytes_per_s,
+        }
+    }
+
     /// How long after the headers the body may take to deliver its first `received`
     /// bytes plus one more.
     ///
@@ -172,8 +185,8 @@ pub async fn serve(
     builder
         .http2()
         .timer(TokioTimer::new())
-        .keep_alive_interval(Some(timeouts.header_read))
-        .keep_alive_timeout(timeouts.header_read)
+        .keep_alive_interval(Some(timeouts.keepalive_interval))
+        .keep_alive_timeout(timeouts.keepalive_timeout)
         .max_concurrent_streams(64);
     loop {
         let conn = tokio::select! {
@@ -183,11 +196,18 @@ pub async fn serve(
         let Some(conn) = conn else { break };
         let Ok(conn) = conn else { continue };
         let info: PeerInfo = conn.info().clone();
+        let activity = conn.activity();
         let router = router.clone();
         let rate = timeouts.body;
         let service = hyper::service::service_fn(
             move |mut request: hyper::Request<hyper::body::Incoming>| {
                 request.extensions_mut().insert(info.clone());
+                // In progress until its response is sent (the connection's idle timeout).
+                let guard = activity.begin();
+                if request.headers().contains_key(hyper::header::UPGRADE) {
+                    // An upgraded connection (WebSocket) keeps its own liveness rules.
+                    activity.pin();
+                }
                 let http1 = request.version() <= hyper::Version::HTTP_11;
                 let done = Arc::new(AtomicBool::new(false));
                 let request =
@@ -203,6 +223,7 @@ pub async fn serve(
                             hyper::header::HeaderValue::from_static("close"),
                         );
                     }
+                    let response = response.map(|b| axum::body::Body::new(Tracked::new(b, guard)));
                     Ok::<_, std::convert::Infallible>(response)
                 }
             },

@@ -1,11 +1,10 @@
 //! The `posebridge` binary itself: serving on the embedded defaults, graceful shutdown on
 //! SIGTERM, the `pose` command, and the one-line error when ONNX Runtime is missing.
 
-use std::io::{BufRead, BufReader};
-use std::process::{Command, Stdio};
-use std::time::{Duration, Instant};
+use std::process::Command;
+use std::time::Duration;
 
-const BIN: &str = env!("CARGO_BIN_EXE_posebridge");
+use crate::common::process::BIN;
 
 #[test]
 fn missing_onnx_runtime_is_one_clear_line_and_exit_1() {
@@ -101,70 +100,12 @@ fn pose_command_prints_keypoints() {
 
 #[test]
 fn serve_on_defaults_then_drain_on_sigterm() {
-    let mut child = Command::new(BIN)
-        .args([
-            "serve",
-            "--http-addr",
-            "127.0.0.1:0",
-            "--grpc-addr",
-            "127.0.0.1:0",
-            "--teleop-addr",
-            "127.0.0.1:0",
-            "--workers",
-            "1",
-            "--log-format",
-            "json",
-        ])
-        .env("RUST_LOG", "info")
-        .stderr(Stdio::piped())
-        .stdout(Stdio::null())
-        .spawn()
-        .unwrap();
-    let stderr = child.stderr.take().unwrap();
-    let (tx, rx) = std::sync::mpsc::channel();
-    std::thread::spawn(move || {
-        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-            let _ = tx.send(line);
-        }
-    });
-    let deadline = Instant::now() + Duration::from_secs(60);
-    let (mut addr, mut ready) = (None, false);
-    while !(ready && addr.is_some()) {
-        let line = rx
-            .recv_timeout(deadline.saturating_duration_since(Instant::now()))
-            .expect("server starts");
-        // ONNX Runtime may print its own (non-JSON) lines; only ours are parsed.
-        let Ok(v) = serde_json::from_str::<serde_json::Value>(&line) else {
-            continue;
-        };
-        if v["fields"]["message"] == "listening (REST, gRPC, teleop)" {
-            addr = v["fields"]["http"].as_str().map(str::to_string);
-        }
-        ready |= v["fields"]["message"]
-            .as_str()
-            .is_some_and(|m| m.contains("ready"));
-    }
-    let addr = addr.unwrap();
-    let health = http_get(&addr, "/readyz");
+    let mut server = crate::common::process::Process::start(&[]);
+    let health = http_get(&server.http, "/readyz");
     assert!(health.starts_with("HTTP/1.1 200"), "{health}");
-
-    let status = Command::new("kill")
-        .args(["-TERM", &child.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(status.success());
-    let started = Instant::now();
-    loop {
-        if let Some(code) = child.try_wait().unwrap() {
-            assert!(code.success(), "exit after SIGTERM: {code:?}");
-            break;
-        }
-        assert!(
-            started.elapsed() < Duration::from_secs(10),
-            "server did not stop on SIGTERM"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    server.terminate();
+    let (code, _) = server.wait_exit(Duration::from_secs(10));
+    assert!(code.success(), "exit after SIGTERM: {code:?}");
 }
 
 /// A minimal HTTP/1.1 GET, so this test needs no client runtime.

@@ -9,6 +9,8 @@ mod batching;
 mod binary;
 #[allow(dead_code)]
 mod common;
+mod faults;
+mod faults_sigterm;
 mod fuzz_decode;
 mod governor_props;
 mod grpc_python;
@@ -27,5 +29,6 @@ mod labels;
 mod retarget_cases;
 mod security_cost;
 mod slow_clients;
+mod slow_grpc;
 mod teleop_support;
 mod tls;

@@ -24,7 +24,8 @@ pub fn code(e: &EngineError) -> (Code, Option<String>) {
             (Code::ResourceExhausted, None)
         }
         EngineError::DeadlineExceeded { .. } => (Code::DeadlineExceeded, None),
-        EngineError::NotReady => (Code::Unavailable, None),
+        // The runtime failed on this batch: retryable, not the client's fault.
+        EngineError::NotReady | EngineError::InferenceFailed { .. } => (Code::Unavailable, None),
         EngineError::Internal { .. } | EngineError::Runtime(_) | EngineError::Robots(_) => {
             (Code::Internal, None)
         }

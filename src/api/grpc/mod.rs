@@ -7,6 +7,7 @@ pub mod convert;
 pub mod error;
 pub mod inference;
 pub mod teleop;
+pub mod track;
 pub mod wire;
 
 use std::future::Future;
@@ -148,14 +149,18 @@ pub async fn serve_inference(
     >,
     shutdown: CancellationToken,
 ) -> Result<(), tonic::transport::Error> {
-    let limit = engine.config().server.max_body_bytes;
+    let server = engine.config().server.clone();
+    let limit = server.max_body_bytes;
     let metrics = engine.metrics().clone();
+    // A unary message is read before the handler, with the call's slots already taken:
+    // it must arrive at the REST body rate.
+    let rate = Some(crate::server::rest::BodyRate::of(&server));
     let service = pb::inference_server::InferenceServer::new(inference::InferenceService {
         engine,
         teleop: sessions,
     })
     .max_decoding_message_size(limit);
-    builder(auth, health, "posebridge.v1.Inference")
+    builder(auth, health, "posebridge.v1.Inference", &server, rate)
         .add_service(wire::WireErrors::new(service, metrics))
         .serve_with_incoming_shutdown(incoming, shutdown.cancelled_owned())
         .await
@@ -173,31 +178,41 @@ pub async fn serve_teleop(
     >,
     shutdown: CancellationToken,
 ) -> Result<(), tonic::transport::Error> {
-    let limit = engine.config().server.max_body_bytes;
+    let server = engine.config().server.clone();
+    let limit = server.max_body_bytes;
     let metrics = engine.metrics().clone();
     let service = pb::teleop_server::TeleopServer::new(teleop::TeleopService::new(
         sessions,
         shutdown.clone(),
     ))
     .max_decoding_message_size(limit);
-    builder(auth, health, "posebridge.v1.Teleop")
+    // The stream's request is open for the session's life: no body rate (the session's
+    // own config and idle timeouts bound a silent one).
+    builder(auth, health, "posebridge.v1.Teleop", &server, None)
         .add_service(wire::WireErrors::new(service, metrics))
         .serve_with_incoming_shutdown(incoming, shutdown.cancelled_owned())
         .await
 }
 
-/// A server with what every gRPC port has: request spans, the credential check, health
-/// and reflection (v1 and v1alpha, which grpcio's Python client still speaks) listing
-/// `service`'s port only.
+/// A server with what every gRPC port has: HTTP/2 keepalive pings (a peer that stops
+/// answering is dropped), request spans, call tracking for the idle timeout (and the
+/// unary message rate), the credential check, health and reflection (v1 and v1alpha,
+/// which grpcio's Python client still speaks) listing `service`'s port only.
 fn builder(
     auth: auth::AuthLayer,
     health: tonic_health::pb::health_server::HealthServer<
         impl tonic_health::pb::health_server::Health,
     >,
     service: &'static str,
+    server: &crate::config::ServerConfig,
+    unary_rate: Option<crate::server::rest::BodyRate>,
 ) -> tonic::transport::server::Router<
-    tower::layer::util::Stack<auth::AuthLayer, tower::layer::util::Identity>,
+    tower::layer::util::Stack<
+        auth::AuthLayer,
+        tower::layer::util::Stack<track::TrackLayer, tower::layer::util::Identity>,
+    >,
 > {
+    let ms = std::time::Duration::from_millis;
     // The descriptor sets are compiled in; should one not parse, the port serves
     // without reflection rather than not at all.
     let v1 = reflected(service)
@@ -209,7 +224,10 @@ fn builder(
         .inspect_err(|e| tracing::error!(error = %e, "reflection v1alpha unavailable"))
         .ok();
     tonic::transport::Server::builder()
+        .http2_keepalive_interval(Some(ms(server.http2_keepalive_interval_ms)))
+        .http2_keepalive_timeout(Some(ms(server.http2_keepalive_timeout_ms)))
         .trace_fn(request_span)
+        .layer(track::TrackLayer { unary_rate })
         .layer(auth)
         .add_service(health)
         .add_optional_service(v1)

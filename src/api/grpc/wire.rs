@@ -4,7 +4,8 @@
 //! handlers that count calls. This layer sits around a service, recognises those two
 //! answers by the [`tonic::Status`] tonic attaches to them, re-codes them
 //! INVALID_ARGUMENT and RESOURCE_EXHAUSTED, and counts them in
-//! `posebridge_grpc_requests_total`.
+//! `posebridge_grpc_requests_total`; a message cut off for arriving too slowly
+//! (`track::too_slow`, DEADLINE_EXCEEDED) is counted as it is.
 
 use std::sync::Arc;
 use std::task::{Context, Poll};
@@ -65,6 +66,9 @@ pub fn recode(status: &Status) -> Option<Status> {
                 "the request message is over the server's limit (server.max_body_bytes): {}",
                 status.message()
             )))
+        }
+        Code::DeadlineExceeded if status.message().starts_with(super::track::TOO_SLOW) => {
+            Some(status.clone())
         }
         _ => None,
     }

@@ -72,7 +72,9 @@ impl ApiError {
                     EngineError::Overloaded { .. } | EngineError::InFlightFull { .. } => {
                         (StatusCode::TOO_MANY_REQUESTS, None)
                     }
-                    EngineError::DeadlineExceeded { .. } | EngineError::NotReady => {
+                    EngineError::DeadlineExceeded { .. }
+                    | EngineError::NotReady
+                    | EngineError::InferenceFailed { .. } => {
                         (StatusCode::SERVICE_UNAVAILABLE, None)
                     }
                     EngineError::Internal { .. }
@@ -185,7 +187,9 @@ impl IntoResponse for ApiError {
             || matches!(
                 self,
                 ApiError::Engine(
-                    EngineError::NotReady | EngineError::Budget(BudgetError::Exhausted { .. })
+                    EngineError::NotReady
+                        | EngineError::InferenceFailed { .. }
+                        | EngineError::Budget(BudgetError::Exhausted { .. })
                 )
             )
         {

@@ -1,5 +1,8 @@
 //! Shared test helpers: a real server on a loopback port-0 socket.
 
+pub mod h2raw;
+pub mod process;
+
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
