@@ -48,6 +48,11 @@ fn jpeg(space: ColorSpace, progressive: bool) -> Vec<u8> {
     c.finish().unwrap()
 }
 
+/// A 40×24 baseline RGB JPEG.
+pub(crate) fn small_jpeg() -> Vec<u8> {
+    jpeg(ColorSpace::JCS_RGB, false)
+}
+
 fn png(color: png::ColorType, depth: png::BitDepth) -> Vec<u8> {
     let (w, h) = (33u32, 17u32);
     let samples = match color {
@@ -123,15 +128,16 @@ fn check(bytes: &[u8], format: FrameFormat) -> Result<(), TestCaseError> {
     Ok(())
 }
 
+/// A byte-level mutation (also `fuzz_requests`'s).
 #[derive(Clone, Debug)]
-enum Mutation {
+pub(crate) enum Mutation {
     Flip { at: usize, xor: u8 },
     Cut { at: usize },
     Splice { at: usize, run: Vec<u8> },
     Copy { from: usize, to: usize, len: usize },
 }
 
-fn mutation() -> impl Strategy<Value = Mutation> {
+pub(crate) fn mutation() -> impl Strategy<Value = Mutation> {
     prop_oneof![
         (any::<usize>(), 1..=255u8).prop_map(|(at, xor)| Mutation::Flip { at, xor }),
         any::<usize>().prop_map(|at| Mutation::Cut { at }),
@@ -145,7 +151,7 @@ fn mutation() -> impl Strategy<Value = Mutation> {
     ]
 }
 
-fn apply(mut bytes: Vec<u8>, m: &Mutation) -> Vec<u8> {
+pub(crate) fn apply(mut bytes: Vec<u8>, m: &Mutation) -> Vec<u8> {
     if bytes.is_empty() {
         return bytes;
     }

@@ -12,6 +12,7 @@ mod common;
 mod faults;
 mod faults_sigterm;
 mod fuzz_decode;
+mod fuzz_requests;
 mod governor_props;
 mod grpc_python;
 mod grpc_teleop;
