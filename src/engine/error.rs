@@ -31,7 +31,8 @@ pub enum EngineError {
     Internal { message: String },
     /// The inference runtime failed on the batch this request was in; the request can
     /// be retried (the batcher goes on serving).
-    #[error("inference failed: model {model}: {message}; retry")]
+    // The runtime's message names the model already.
+    #[error("inference failed: {message}; retry")]
     InferenceFailed { model: String, message: String },
     /// Loading ONNX Runtime or a model failed (start-up only).
     #[error(transparent)]

@@ -230,7 +230,7 @@ async fn a_failed_inference_batch_gets_503_and_the_batcher_serves_the_next_reque
                 failed += 1;
                 assert_eq!(body["kind"], "inference_failed", "{body}");
                 let error = body["error"].as_str().unwrap();
-                assert!(error.contains("pose_detector"), "{error}");
+                assert!(error.contains("pose_detection"), "{error}");
                 assert_eq!(retry.unwrap(), "1");
             }
             s => panic!("{s}: {body}"),
@@ -268,6 +268,7 @@ async fn a_failed_inference_batch_gets_503_and_the_batcher_serves_the_next_reque
     };
     let e = grpc.analyze_frame(request()).await.unwrap_err();
     assert_eq!(e.code(), Code::Unavailable, "{e:?}");
-    assert_eq!(e.metadata()["posebridge-kind"], "inference_failed");
+    let kind = e.metadata().get("posebridge-kind").unwrap().to_str().unwrap();
+    assert_eq!(kind, "inference_failed");
     grpc.analyze_frame(request()).await.unwrap();
 }

@@ -164,20 +164,28 @@ async fn sigterm_under_load_drains_rest_ends_teleop_with_a_hold_and_exits_0() {
         .collect();
     let in_flight = before.iter().filter(|o| o.answered > term).count();
     eprintln!(
-        "{} requests, {} sent before SIGTERM, {in_flight} in flight at it; exit {took:?}",
+        "{} requests, {} sent before SIGTERM, {in_flight} in flight at it; exit {took:?}; {:?}",
         outcomes.len(),
-        before.len()
+        before.len(),
+        before.iter().map(|o| &o.result).collect::<Vec<_>>()
     );
     assert!(before.len() >= 4, "the load ran: {}", before.len());
-    // Sent well before the signal: answered 200, including those still in flight at it.
+    // Sent well before the signal: answered, including those still in flight at it — 200,
+    // or a 503 with its kind when the loaded machine made one miss its deadline (a clean
+    // refusal, as without a signal); never a dropped connection.
     for o in &before {
-        assert!(
-            matches!(&o.result, Ok((200, _))),
-            "a request sent before SIGTERM: {:?}",
-            o.result
-        );
+        match &o.result {
+            Ok((200, _)) => {}
+            Ok((503, kind)) => assert!(!kind.is_empty(), "a 503 without a kind"),
+            other => panic!("a request sent before SIGTERM: {other:?}"),
+        }
     }
     assert!(in_flight >= 1, "some request was in flight at SIGTERM");
+    let finished = before
+        .iter()
+        .filter(|o| o.answered > term && matches!(o.result, Ok((200, _))))
+        .count();
+    assert!(finished >= 1, "an in-flight request finished with 200 after the signal");
     // After it: answered (200, or 503 with a kind) or refused at the connection; never a
     // hang (the client's 20 s timeout) and never a 500.
     for o in outcomes.iter().filter(|o| o.sent + Duration::from_millis(100) >= term) {

@@ -140,7 +140,7 @@ fn replace_number(text: &[u8], index: usize, token: usize) -> Vec<u8> {
             let j = i + 1
                 + text[i + 1..]
                     .iter()
-                    .take_while(|c| c.is_ascii_digit() || b".eE+-".contains(c))
+                    .take_while(|c| c.is_ascii_digit() || b".eE+-".contains(*c))
                     .count();
             spans.push((i, j));
             i = j;

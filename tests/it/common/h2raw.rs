@@ -26,6 +26,9 @@ pub async fn connect(
 ) -> (h2::client::SendRequest<Bytes>, tokio::task::JoinHandle<()>) {
     let tcp = TcpStream::connect(addr).await.unwrap();
     if reset {
+        // Deprecated because a non-zero linger blocks the thread on drop; zero does not
+        // block, it resets.
+        #[allow(deprecated)]
         tcp.set_linger(Some(Duration::ZERO)).unwrap();
     }
     let (client, connection) = h2::client::handshake(tcp).await.unwrap();
