@@ -9,7 +9,10 @@ mod batching;
 mod binary;
 #[allow(dead_code)]
 mod common;
+mod faults;
+mod faults_sigterm;
 mod fuzz_decode;
+mod fuzz_requests;
 mod governor_props;
 mod grpc_python;
 mod grpc_teleop;
@@ -27,5 +30,6 @@ mod labels;
 mod retarget_cases;
 mod security_cost;
 mod slow_clients;
+mod slow_grpc;
 mod teleop_support;
 mod tls;
