@@ -30,6 +30,9 @@ pub const ROUTES: &[&str] = &[
     "/v1/frames",
     "/v1/keypoints",
     "/v1/robots",
+    "/v1/robots/{robot_id}/frames",
+    "/v1/robots/{robot_id}/keypoints",
+    "/v1/robots/{robot_id}/operate",
     "/v1/models",
     "/healthz",
     "/readyz",
@@ -57,7 +60,15 @@ pub struct Metrics {
     pub teleop_latency: HistogramVec,
     pub teleop_dropped: IntCounterVec,
     pub teleop_events: IntCounterVec,
+    pub operator_attach: IntCounterVec,
+    pub operator_detach: IntCounterVec,
 }
+
+/// Operator attach outcomes, pre-initialised.
+pub const OPERATOR_ATTACH: &[&str] = &["attached", "taken_over", "refused"];
+/// Why operators detached, pre-initialised: they left, another took over, they did not
+/// read their results.
+pub const OPERATOR_DETACH: &[&str] = &["left", "taken_over", "slow"];
 
 /// gRPC methods, pre-initialised with code `ok`.
 pub const GRPC_METHODS: &[&str] = &[
@@ -82,6 +93,8 @@ pub const TELEOP_EVENTS: &[&str] = &[
     "tracking_error",
     "idle_timeout",
     "engaged",
+    "operator_attached",
+    "operator_detached",
 ];
 
 // The series are constants: a bad name, bucket list or a duplicate is a programming error
@@ -227,6 +240,22 @@ impl Metrics {
                 &["kind"],
             )
             .expect("valid counter"),
+            operator_attach: IntCounterVec::new(
+                Opts::new(
+                    "posebridge_operator_attach_total",
+                    "Operator station attach attempts, by result (attached, taken_over, refused).",
+                ),
+                &["result"],
+            )
+            .expect("valid counter"),
+            operator_detach: IntCounterVec::new(
+                Opts::new(
+                    "posebridge_operator_detach_total",
+                    "Operator station detaches, by reason (left, taken_over, slow).",
+                ),
+                &["reason"],
+            )
+            .expect("valid counter"),
             registry,
         };
         let collectors: Vec<Box<dyn prometheus::core::Collector>> = vec![
@@ -248,6 +277,8 @@ impl Metrics {
             Box::new(m.teleop_latency.clone()),
             Box::new(m.teleop_dropped.clone()),
             Box::new(m.teleop_events.clone()),
+            Box::new(m.operator_attach.clone()),
+            Box::new(m.operator_detach.clone()),
         ];
         for c in collectors {
             m.registry.register(c).expect("unique metric names");
@@ -284,6 +315,12 @@ impl Metrics {
         }
         for kind in TELEOP_EVENTS {
             m.teleop_events.with_label_values(&[kind]);
+        }
+        for result in OPERATOR_ATTACH {
+            m.operator_attach.with_label_values(&[result]);
+        }
+        for reason in OPERATOR_DETACH {
+            m.operator_detach.with_label_values(&[reason]);
         }
         for source in crate::ik::fill::JointSource::FILLED {
             m.ik_fills.with_label_values(&[source.as_str()]);

@@ -376,6 +376,24 @@ impl Principal {
         }
     }
 
+    /// Whether this principal may release a stop set by key `set_by`: a stop set by
+    /// another key (a StopAll, another operator's e-stop) is theirs to release, or an
+    /// admin's. The refusal is audited and says why.
+    pub fn may_release(&self, set_by: Option<&str>, robot: &str) -> Result<(), String> {
+        match set_by.filter(|by| Some(*by) != self.key_id()) {
+            Some(by) if !self.allows(&Scope::Admin) => {
+                self.audit(audit::Event::Resume, Some(robot), "refused: not admin");
+                Err(format!(
+                    "resume: the stop was set by key {by:?}; releasing another key's stop needs the admin scope"
+                ))
+            }
+            _ => {
+                self.audit(audit::Event::Resume, Some(robot), "requested");
+                Ok(())
+            }
+        }
+    }
+
     /// Writes an audit line for this principal.
     pub fn audit(&self, event: audit::Event, robot: Option<&str>, detail: &str) {
         audit::record(event, self.key_id(), self.client, robot, detail);

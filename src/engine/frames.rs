@@ -346,7 +346,7 @@ impl Engine {
 }
 
 /// A person: the landmarks scaled from normalised coordinates to pixels, and named.
-fn person(p: &PoseLandmarks, width: u32, height: u32, joints: Vec<Joint>) -> Person {
+pub fn person(p: &PoseLandmarks, width: u32, height: u32, joints: Vec<Joint>) -> Person {
     let (w, h) = (width as f32, height as f32);
     Person {
         score: p.score,

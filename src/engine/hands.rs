@@ -35,6 +35,8 @@ pub enum HandSource {
     /// The body's wrist, index and pinky: the palm detector was skipped.
     Pose,
     PalmDetector,
+    /// The region tracked from the previous frame's landmarks (teleop streams).
+    Tracked,
 }
 
 /// One hand.
@@ -176,8 +178,8 @@ impl Engine {
     }
 }
 
-/// A hand as reported: landmarks scaled from normalised coordinates to pixels, and named.
-pub(super) fn hand(hand: &HandLandmarks, source: HandSource, width: u32, height: u32) -> Hand {
+/// A hand as reported (`source`: where its region came from): landmarks scaled from normalised coordinates to pixels, and named.
+pub fn hand(hand: &HandLandmarks, source: HandSource, width: u32, height: u32) -> Hand {
     let (w, h) = (width as f32, height as f32);
     Hand {
         handedness: hand.handedness,

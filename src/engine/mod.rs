@@ -17,8 +17,8 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 pub use error::EngineError;
-pub use frames::{FrameAnalysis, FrameOptions, Keypoint, Person, StageTimings};
-pub use hands::{Hand, HandKeypoint, HandSource, HandSpec};
+pub use frames::{person, FrameAnalysis, FrameOptions, Keypoint, Person, StageTimings};
+pub use hands::{hand, Hand, HandKeypoint, HandSource, HandSpec};
 pub use keypoints::{IkTimings, KeypointsResult, WorldKeypoint};
 pub use models::{
     runtime_options, ModelInfo, ModelSpec, HAND_LANDMARKS, IK_MLP, IK_MLP_SEQUENCE, MODELS,

@@ -137,9 +137,16 @@ pub async fn serve(
             teleop_health.set(false).await;
         });
     }
+    // One registry of robot sessions for every port: StopAll (unary) latches the robots
+    // the teleop port drives, and operators (REST, WebSocket) attach to its sessions.
+    let sessions = Arc::new(crate::teleop::sessions::Sessions::new(engine.clone()));
     let state = AppState {
         engine: engine.clone(),
         metrics: metrics.clone(),
+        operators: Arc::new(crate::api::http::operator::Operators::new(
+            sessions.clone(),
+            shutdown.clone(),
+        )),
     };
     let router = secured_app(
         state.clone(),
@@ -183,9 +190,6 @@ pub async fn serve(
         per_client: requests_per_client.clone(),
         transport,
     };
-    // One registry of robot sessions for both gRPC ports: StopAll (unary) latches the
-    // robots the teleop port drives.
-    let sessions = Arc::new(crate::teleop::sessions::Sessions::new(engine.clone()));
     let inference = grpc::serve_inference(
         conn::incoming(listeners.grpc, accept(&grpc_tls), shutdown.clone()),
         layer(Transport::Grpc),

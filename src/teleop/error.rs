@@ -21,6 +21,19 @@ pub enum TeleopError {
         /// How to take over, or why not.
         hint: &'static str,
     },
+    /// Another operator station is attached to the robot.
+    #[error(
+        "robot {robot_id} has operator {operator_id} (client {holder:?}) attached since {since}{hint}"
+    )]
+    OperatorHeld {
+        robot_id: String,
+        holder: String,
+        operator_id: String,
+        /// RFC 3339, UTC.
+        since: String,
+        /// How to take over, or why not.
+        hint: &'static str,
+    },
     #[error("{limit} teleop sessions already open; retry later")]
     TooManySessions { limit: usize },
     #[error("{limit} robot ids already known to this server; reuse one")]
@@ -38,6 +51,7 @@ impl TeleopError {
         match self {
             TeleopError::Engine(e) => e.kind(),
             TeleopError::Held { .. } => "robot_held",
+            TeleopError::OperatorHeld { .. } => "already_attached",
             TeleopError::TooManySessions { .. } | TeleopError::TooManyRobots { .. } => "overloaded",
             TeleopError::Busy { .. } => "robot_busy",
         }

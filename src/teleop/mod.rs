@@ -6,6 +6,7 @@ pub mod error;
 pub mod filter;
 pub mod latch;
 pub mod mailbox;
+pub mod operator;
 pub mod perceive;
 pub mod registry;
 pub mod run;

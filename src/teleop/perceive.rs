@@ -21,7 +21,7 @@ use crate::vision::rect::NormRect;
 
 use super::filter::OneEuro;
 use super::settings::SessionSettings;
-use super::types::{SessionEvent, SessionInput, StepLatency};
+use super::types::{SessionEvent, SessionInput, StepLatency, View};
 
 /// What perception keeps between inputs: the tracked ROIs, filters, calibrated bones and
 /// arm histories, the previous frame's joints (for the speed check).
@@ -86,6 +86,8 @@ pub struct Percept {
     /// With a hand robot and a frame: the hand, if seen (`Some(None)`: not seen). `None`
     /// for keypoint inputs, which say nothing about the hand.
     pub hand: Option<Option<Hand>>,
+    /// What was seen, for an operator's display.
+    pub view: Arc<View>,
 }
 
 /// Perception's state for one session.
@@ -230,9 +232,27 @@ impl Perceiver {
         };
         t.previous_joints = arm.as_ref().map(|a| a.joints.clone());
         latency.ik = ms(t0.elapsed());
+        let joints = arm.as_ref().map(|a| a.joints.clone()).unwrap_or_default();
+        let mut view = View {
+            width: seen.as_ref().map_or(0, |s| s.0.width),
+            height: seen.as_ref().map_or(0, |s| s.0.height),
+            person: seen.as_ref().and_then(|(image, person)| {
+                let p = person.as_ref()?;
+                Some(crate::engine::person(
+                    p,
+                    image.width,
+                    image.height,
+                    joints.clone(),
+                ))
+            }),
+            joints,
+            hands: None,
+        };
         let hand = match (&self.settings.hand, seen) {
             (Some(h), Some((image, person))) => {
-                Some(self.hand(h.side, &image, person.as_ref(), deadline).await?)
+                let (hand, shown) = self.hand(h.side, &image, person.as_ref(), deadline).await?;
+                view.hands = Some(shown.into_iter().collect());
+                Some(hand)
             }
             _ => None,
         };
@@ -245,23 +265,26 @@ impl Perceiver {
             arm,
             speed_ok,
             hand,
+            view: Arc::new(view),
         })
     }
 
     /// The operator's hand in this frame: in the ROI tracked from the last frame, else
-    /// from the body's wrist or the palm detector.
+    /// from the body's wrist or the palm detector; and as `POST /v1/frames` shows it.
     async fn hand(
         &mut self,
         side: Side,
         image: &Arc<RgbImage>,
         person: Option<&PoseLandmarks>,
         deadline: Instant,
-    ) -> Result<Option<Hand>, EngineError> {
+    ) -> Result<(Option<Hand>, Option<crate::engine::Hand>), EngineError> {
+        use crate::engine::HandSource;
         use crate::hands::detector::landmarks_to_roi;
         use crate::hands::landmarks::Handedness;
         // MediaPipe labels assume a mirrored image (Handedness::of maps the person's side).
         let label = Handedness::of(side);
         let mut hand: Option<(Vec<[f32; 3]>, Hand)> = None;
+        let mut shown = None;
         let roi = self
             .tracking
             .hand_roi
@@ -274,6 +297,12 @@ impl Perceiver {
             // The tracked ROI holds the hand chosen before: identity comes from tracking,
             // not from re-classifying (the classifier can flip in a tight crop).
             if let Some(h) = found.into_iter().next() {
+                shown = Some(crate::engine::hand(
+                    &h,
+                    HandSource::Tracked,
+                    image.width,
+                    image.height,
+                ));
                 hand = Some((
                     h.landmarks,
                     Hand {
@@ -285,8 +314,9 @@ impl Perceiver {
             }
         }
         if hand.is_none() {
-            let (found, _) = self.engine.locate_hands(image, person, deadline).await?;
+            let (found, source) = self.engine.locate_hands(image, person, deadline).await?;
             hand = found.into_iter().find(|h| h.handedness == label).map(|h| {
+                shown = Some(crate::engine::hand(&h, source, image.width, image.height));
                 (
                     h.landmarks,
                     Hand {
@@ -300,7 +330,7 @@ impl Perceiver {
         self.tracking.hand_roi = hand
             .as_ref()
             .and_then(|(lm, _)| landmarks_to_roi(lm, image.width, image.height));
-        Ok(hand.map(|(_, h)| h))
+        Ok((hand.map(|(_, h)| h), shown))
     }
 }
 

@@ -14,6 +14,8 @@ use tokio_util::sync::CancellationToken;
 
 use super::error::{rfc3339, TeleopError};
 use super::latch::{Latch, StopKind};
+use super::operator::Desk;
+use crate::metrics::Metrics;
 
 /// Who controls a robot.
 #[derive(Clone, Debug)]
@@ -29,6 +31,8 @@ struct Holder {
 /// One robot.
 struct Entry<M> {
     latch: Arc<Latch>,
+    /// Its operator station slot and session tap.
+    desk: Arc<Desk>,
     holder: Mutex<Option<Holder>>,
     /// Locked by the holding session for as long as it runs.
     kept: Arc<tokio::sync::Mutex<M>>,
@@ -44,6 +48,7 @@ pub struct Registry<M> {
     allow_takeover: bool,
     /// How long a takeover waits for the displaced session to let go.
     release_wait: Duration,
+    metrics: Option<Arc<Metrics>>,
 }
 
 /// A request to control a robot.
@@ -81,7 +86,49 @@ impl<M: Default + Send + 'static> Registry<M> {
             max_robots,
             allow_takeover,
             release_wait,
+            metrics: None,
         }
+    }
+
+    /// Counts operator attaches and detaches in `metrics`.
+    pub fn with_metrics(mut self, metrics: Arc<Metrics>) -> Self {
+        self.metrics = Some(metrics);
+        self
+    }
+
+    /// The entry of `robot_id`, made if new (within `max_robots`).
+    fn entry(&self, robot_id: &str) -> Result<Arc<Entry<M>>, TeleopError> {
+        let mut robots = lock(&self.robots);
+        let n = robots.len();
+        if !robots.contains_key(robot_id) && n >= self.max_robots {
+            return Err(TeleopError::TooManyRobots {
+                limit: self.max_robots,
+            });
+        }
+        Ok(robots
+            .entry(robot_id.to_string())
+            .or_insert_with(|| {
+                let latch = Arc::<Latch>::default();
+                Arc::new(Entry {
+                    desk: Arc::new(Desk::new(
+                        robot_id,
+                        latch.clone(),
+                        self.allow_takeover,
+                        self.metrics.clone(),
+                    )),
+                    latch,
+                    holder: Mutex::new(None),
+                    kept: Arc::default(),
+                    displaced_by: Mutex::new(None),
+                })
+            })
+            .clone())
+    }
+
+    /// The operator station slot of `robot_id` (an operator may attach before any
+    /// controller does, so the robot's entry is made if new).
+    pub fn desk(&self, robot_id: &str) -> Result<Arc<Desk>, TeleopError> {
+        Ok(self.entry(robot_id)?.desk.clone())
     }
 
     /// Takes control of `r.robot_id`: refused with [`TeleopError::Held`] while another
@@ -90,24 +137,7 @@ impl<M: Default + Send + 'static> Registry<M> {
         let claim = self.next_claim.fetch_add(1, Ordering::Relaxed);
         let displaced = CancellationToken::new();
         let entry = {
-            let mut robots = lock(&self.robots);
-            let n = robots.len();
-            if !robots.contains_key(r.robot_id) && n >= self.max_robots {
-                return Err(TeleopError::TooManyRobots {
-                    limit: self.max_robots,
-                });
-            }
-            let entry = robots
-                .entry(r.robot_id.to_string())
-                .or_insert_with(|| {
-                    Arc::new(Entry {
-                        latch: Arc::default(),
-                        holder: Mutex::new(None),
-                        kept: Arc::default(),
-                        displaced_by: Mutex::new(None),
-                    })
-                })
-                .clone();
+            let entry = self.entry(r.robot_id)?;
             let mut holder = lock(&entry.holder);
             if let Some(h) = holder.as_ref() {
                 if !(r.take_over && self.allow_takeover) {
@@ -187,6 +217,11 @@ impl<M> Claim<M> {
     /// The robot's stop latch.
     pub fn latch(&self) -> Arc<Latch> {
         self.entry.latch.clone()
+    }
+
+    /// The robot's operator station slot.
+    pub fn desk(&self) -> Arc<Desk> {
+        self.entry.desk.clone()
     }
 
     pub fn robot_id(&self) -> &str {

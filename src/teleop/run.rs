@@ -21,6 +21,7 @@ use tokio_util::sync::CancellationToken;
 
 use super::latch::{Latch, StopKind, Stopped};
 use super::mailbox::Mailbox;
+use super::operator::{Connected, Desk, OperatorInfo, OperatorOutput, OperatorRequest};
 use super::schedule::{Schedule, Slot};
 use super::types::{HoldKind, MeasuredState, SessionEvent, SessionInput, Step};
 use crate::metrics::Metrics;
@@ -65,6 +66,11 @@ pub trait Driver: Send + 'static {
     /// Re-engages from the measured state before the latch is released; refused (with
     /// the message) when no fresh measured state is known.
     fn resume(&mut self, now_us: u64) -> Result<(), String>;
+
+    /// How old the last measured state is, µs (`None`: none was sent).
+    fn state_age_us(&self, _now_us: u64) -> Option<u64> {
+        None
+    }
 }
 
 /// What the transport's reader passes on, besides inputs and e-stops.
@@ -128,6 +134,27 @@ pub struct Handle<X> {
     pub mailbox: Arc<Mailbox<SessionInput>>,
     pub control: mpsc::Sender<Control<X>>,
     pub latch: Arc<Latch>,
+    /// The robot's operator station slot.
+    pub desk: Arc<Desk>,
+}
+
+impl<X> Handle<X> {
+    /// Puts the controller's own input in the mailbox (true: it replaced one), refused
+    /// while an operator is attached: one source of motion at a time.
+    pub fn put(&self, input: SessionInput) -> Result<bool, String> {
+        match self.desk.operator() {
+            Some(o) => Err(refused_while_attached(&o)),
+            None => Ok(self.mailbox.put(input)),
+        }
+    }
+}
+
+fn refused_while_attached(o: &OperatorInfo) -> String {
+    format!(
+        "{}: {} is attached and drives the robot; this stream's frames and keypoints are refused until it detaches (e-stops still work)",
+        "input",
+        o.name()
+    )
 }
 
 /// Microseconds since the Unix epoch, now.
@@ -151,6 +178,8 @@ pub struct Parts<D: Driver, X> {
     /// Who took the robot over, asked once `displaced` fires.
     pub displaced_by: Box<dyn Fn() -> String + Send>,
     pub metrics: Arc<Metrics>,
+    /// The robot's operator station tap ([`Desk::connect`]).
+    pub operator: Connected,
 }
 
 enum Perception<D: Driver> {
@@ -175,6 +204,14 @@ struct Loop<D: Driver, X> {
     pending: Option<D::Percept>,
     last_valid: Instant,
     watchdog_holding: bool,
+    desk: Arc<Desk>,
+    /// The operator attached, as last told to the controller.
+    operator: Option<OperatorInfo>,
+    /// The operator's input in perception, and that of the pending percept.
+    busy_tag: Option<u64>,
+    pending_tag: Option<u64>,
+    /// The last perceived input showed the operator.
+    tracking: bool,
 }
 
 impl<D: Driver, X> Loop<D, X> {
@@ -191,6 +228,9 @@ impl<D: Driver, X> Loop<D, X> {
             .teleop_events
             .with_label_values(&[event.kind()])
             .inc();
+        if self.operator.is_some() && for_operator(&event) {
+            self.desk.send(OperatorOutput::Event(event.clone()));
+        }
         self.send(Output::Event {
             event,
             time_us: now_us(),
@@ -222,17 +262,96 @@ impl<D: Driver, X> Loop<D, X> {
     /// One command on the schedule.
     fn step(&mut self, now: Instant, hold: Option<HoldKind>) -> Result<(), Stop> {
         let slot = self.schedule.take(now);
-        let mut step = self.driver.command(&slot, self.pending.take(), hold);
+        let percept = self.pending.take();
+        let tag = percept.as_ref().and(self.pending_tag.take());
+        let mut step = self.driver.command(&slot, percept, hold);
         self.seq += 1;
         step.seq = self.seq;
         step.execute_at_us = slot.execute_at_us;
         for e in std::mem::take(&mut step.events) {
             self.event(e)?;
         }
+        if let Some(v) = &step.view {
+            self.tracking = v.person.is_some() || !v.joints.is_empty();
+        }
+        let step = Box::new(step);
+        if let Some(tag) = tag {
+            self.desk.send(OperatorOutput::Result {
+                tag,
+                step: Arc::new((*step).clone()),
+            });
+        }
+        self.publish(&step, hold);
         self.send(Output::Step {
-            step: Box::new(step),
-            dropped: self.mailbox.dropped(),
+            step,
+            dropped: self.mailbox.dropped() + self.desk.dropped(),
         })
+    }
+
+    /// The controller's state for its operator (sent on change and at 1 Hz).
+    fn publish(&self, step: &Step, hold: Option<HoldKind>) {
+        if self.operator.is_none() {
+            return;
+        }
+        let stop = self.latch.get();
+        let engaging = crate::robot::retarget::Flag::Engaging.as_str();
+        let age = self.driver.state_age_us(now_us()).map(|a| a / 1000);
+        self.desk.publish(|s| {
+            s.connected = true;
+            s.engaged = !step.command.status.iter().any(|f| f == engaging);
+            s.estopped = stop.is_some();
+            s.estop_reason = stop.map(|s| s.reason);
+            s.holding = hold.is_some();
+            s.tracking = self.tracking;
+            s.state_age_ms = age;
+        });
+    }
+
+    /// Tells the controller who attached or detached.
+    fn operator_changed(&mut self, now: Option<OperatorInfo>) -> Result<(), Stop> {
+        if now == self.operator {
+            return Ok(());
+        }
+        if let Some(old) = self.operator.take() {
+            self.event(SessionEvent::OperatorDetached {
+                operator: old.name(),
+                reason: match &now {
+                    Some(n) => format!("taken over by {}", n.name()),
+                    None => "detached".to_string(),
+                },
+            })?;
+        }
+        if let Some(new) = now {
+            self.event(SessionEvent::OperatorAttached {
+                operator: new.name(),
+            })?;
+            self.operator = Some(new);
+        }
+        Ok(())
+    }
+
+    /// The operator's resume: the controller's checks, the refusal told to the operator.
+    fn operator_request(&mut self, r: Option<OperatorRequest>) -> Result<(), Stop> {
+        match r {
+            // The desk outlives the loop; never here.
+            None => Ok(()),
+            Some(OperatorRequest::Resume) => {
+                if self.latch.get().is_none() {
+                    return Ok(());
+                }
+                match self.driver.resume(now_us()) {
+                    Ok(()) => {
+                        self.latch.clear();
+                        self.event(SessionEvent::Resumed)
+                    }
+                    Err(message) => {
+                        self.desk
+                            .send(OperatorOutput::Rejected { tag: None, message });
+                        Ok(())
+                    }
+                }
+            }
+        }
     }
 
     fn latched(&self, s: &Stopped) -> Result<(), Stop> {
@@ -302,7 +421,9 @@ pub async fn run<D: Driver, X: Send + 'static>(
         displaced,
         displaced_by,
         metrics,
+        operator,
     } = parts;
+    let mut operator = operator;
     let start = Instant::now();
     let schedule = Schedule::new(start, now_us(), config.period, config.execute_delay);
     let mut l = Loop {
@@ -316,12 +437,20 @@ pub async fn run<D: Driver, X: Send + 'static>(
         pending: None,
         last_valid: start,
         watchdog_holding: false,
+        desk: operator.desk().clone(),
+        operator: None,
+        busy_tag: None,
+        pending_tag: None,
+        tracking: false,
     };
     let mut watch = l.latch.watch();
     let mut perception: Perception<D> = Perception::Idle(perceiver);
     let mut next_allowed = start;
-    // A stop latched before the session began is reported first.
+    // A stop latched before the session began is reported first, then an operator
+    // already attached.
     let early = l.latch.get().map_or(Ok(()), |s| l.latched(&s));
+    let present = operator.attached.borrow_and_update().clone();
+    let early = early.and_then(|()| l.operator_changed(present));
     let ended = match early {
         Err(Stop(e)) => e,
         Ok(()) => loop {
@@ -354,9 +483,19 @@ pub async fn run<D: Driver, X: Send + 'static>(
                     l.hold_kind(now, config.hold_timeout).and_then(|hold| l.step(now, hold))
                 }
                 c = control.recv() => l.control(c),
+                r = operator.requests.recv() => l.operator_request(r),
+                changed = operator.attached.changed() => match changed {
+                    Ok(()) => {
+                        let now = operator.attached.borrow_and_update().clone();
+                        l.operator_changed(now)
+                    }
+                    // The desk outlives every session; never here.
+                    Err(_) => Ok(()),
+                },
                 done = poll_busy(&mut perception) => {
                     let (p, result) = done;
                     perception = Perception::Idle(p);
+                    let tag = l.busy_tag.take();
                     match result {
                         Ok(percept) => {
                             l.last_valid = Instant::now();
@@ -364,22 +503,50 @@ pub async fn run<D: Driver, X: Send + 'static>(
                             if l.pending.replace(percept).is_some() {
                                 l.mailbox.count_drop();
                             }
+                            l.pending_tag = tag;
+                            Ok(())
+                        }
+                        Err(message) if tag.is_some() => {
+                            l.desk.send(OperatorOutput::Rejected { tag, message });
                             Ok(())
                         }
                         Err(message) => l.event(SessionEvent::InputRejected { message }),
                     }
                 }
-                _ = l.mailbox.ready(), if idle && !throttled => {
-                    if let Some((input, received)) = l.mailbox.take() {
+                // The operator's input first: while one is attached it is the one source.
+                _ = l.desk.input_ready(), if idle && !throttled => {
+                    if let Some(((input, tag), received)) = l.desk.take_input() {
                         if let Some(interval) = config.min_interval {
                             next_allowed = Instant::now() + interval;
                         }
+                        l.busy_tag = Some(tag);
                         perception = match std::mem::replace(&mut perception, Perception::Gone) {
                             Perception::Idle(p) => Perception::Busy(D::perceive(p, input, received)),
                             other => other,
                         };
                     }
                     Ok(())
+                }
+                _ = l.mailbox.ready(), if idle && !throttled => {
+                    match (l.mailbox.take(), &l.operator) {
+                        // Put before the operator attached: refused all the same.
+                        (Some(_), Some(o)) => {
+                            let message = refused_while_attached(o);
+                            l.event(SessionEvent::InputRejected { message })
+                        }
+                        (Some((input, received)), None) => {
+                            if let Some(interval) = config.min_interval {
+                                next_allowed = Instant::now() + interval;
+                            }
+                            l.busy_tag = None;
+                            perception = match std::mem::replace(&mut perception, Perception::Gone) {
+                                Perception::Idle(p) => Perception::Busy(D::perceive(p, input, received)),
+                                other => other,
+                            };
+                            Ok(())
+                        }
+                        (None, _) => Ok(()),
+                    }
                 }
                 // Rate-limited: wake when the next perception may start (a newer input may
                 // replace the waiting one meanwhile).
@@ -399,6 +566,26 @@ pub async fn run<D: Driver, X: Send + 'static>(
         Perception::Busy(_) | Perception::Gone => None,
     };
     (ended, l.driver, perceiver)
+}
+
+/// Whether the operator hears of a session event: not the controller's own rejections,
+/// nor its takeover (the operator is told the controller left), nor its own attach.
+fn for_operator(e: &SessionEvent) -> bool {
+    match e {
+        SessionEvent::InputRejected { .. }
+        | SessionEvent::TakenOver { .. }
+        | SessionEvent::OperatorAttached { .. }
+        | SessionEvent::OperatorDetached { .. } => false,
+        SessionEvent::TrackingLost
+        | SessionEvent::TrackingFound
+        | SessionEvent::Watchdog
+        | SessionEvent::EStop { .. }
+        | SessionEvent::Resumed
+        | SessionEvent::Shutdown
+        | SessionEvent::TrackingError { .. }
+        | SessionEvent::IdleTimeout
+        | SessionEvent::Engaged => true,
+    }
 }
 
 /// Resolves when the perception in flight is done; never when idle.

@@ -54,6 +54,7 @@ impl Driver for Fake {
             tracked: false,
             latency: StepLatency::default(),
             events: Vec::new(),
+            view: percept.map(|_| Arc::new(crate::teleop::types::View::default())),
         }
     }
 
@@ -75,6 +76,7 @@ impl Driver for Fake {
 }
 
 struct Rig {
+    desk: Arc<crate::teleop::operator::Desk>,
     mailbox: Arc<Mailbox<SessionInput>>,
     control: mpsc::Sender<Control<String>>,
     latch: Arc<Latch>,
@@ -103,6 +105,12 @@ fn rig(config: LoopConfig, out_capacity: usize, resume_ok: bool) -> Rig {
     let (out_tx, out) = mpsc::channel(out_capacity);
     let shutdown = CancellationToken::new();
     let displaced = CancellationToken::new();
+    let desk = Arc::new(crate::teleop::operator::Desk::new(
+        "robot",
+        latch.clone(),
+        true,
+        None,
+    ));
     let parts = Parts {
         driver: Fake {
             calls: calls.clone(),
@@ -117,9 +125,11 @@ fn rig(config: LoopConfig, out_capacity: usize, resume_ok: bool) -> Rig {
         displaced: displaced.clone(),
         displaced_by: Box::new(|| "bob".to_string()),
         metrics: Arc::new(Metrics::new(&[])),
+        operator: desk.connect("controller", "fake", vec!["j".into()]),
     };
     let task = tokio::spawn(async move { run(parts, config).await.0 });
     Rig {
+        desk,
         mailbox,
         control,
         latch,
@@ -457,6 +467,13 @@ fn sent_stream(
             shutdown: CancellationToken::new(),
             displaced: CancellationToken::new(),
             displaced_by: Box::new(String::new),
+            operator: Arc::new(crate::teleop::operator::Desk::new(
+                "robot",
+                latch.clone(),
+                false,
+                None,
+            ))
+            .connect("controller", "fake", vec!["j".into()]),
             metrics: Arc::new(Metrics::new(&[])),
         };
         let task = tokio::spawn(run(parts, config()));
@@ -524,3 +541,6 @@ proptest::proptest! {
         }
     }
 }
+
+#[path = "run_operator_tests.rs"]
+mod operator;

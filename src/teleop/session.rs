@@ -176,7 +176,9 @@ impl Driver for Controller {
         let (mut capture_us, mut latency, mut tracked, mut events) =
             (0, StepLatency::default(), false, Vec::new());
         let mut received = None;
+        let mut view = None;
         if let Some(p) = percept {
+            view = Some(p.view);
             capture_us = p.capture_us;
             received = Some(p.received);
             latency = p.latency;
@@ -242,6 +244,7 @@ impl Driver for Controller {
             tracked,
             latency,
             events,
+            view,
         }
     }
 
@@ -264,6 +267,12 @@ impl Driver for Controller {
                 self.robot.model.joints[i].name
             )
         }))
+    }
+
+    fn state_age_us(&self, now_us: u64) -> Option<u64> {
+        self.measured
+            .as_ref()
+            .map(|m| now_us.saturating_sub(m.received_us))
     }
 
     fn resume(&mut self, now_us: u64) -> Result<(), String> {

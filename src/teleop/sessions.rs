@@ -10,6 +10,7 @@ use tokio_util::sync::CancellationToken;
 
 use super::error::TeleopError;
 use super::mailbox::Mailbox;
+use super::operator::{AttachRequest, Attached};
 use super::perceive::Perceiver;
 use super::registry::{ClaimRequest, Registry};
 use super::run::{run, Handle, LoopConfig, Output, Parts};
@@ -95,7 +96,8 @@ impl Sessions {
         // its next turn of the loop, microseconds unless it is mid-perception).
         let release = Duration::from_millis(engine.config().server.request_timeout_ms + 1_000);
         Self {
-            robots: Registry::new(t.max_robots, t.allow_takeover, release),
+            robots: Registry::new(t.max_robots, t.allow_takeover, release)
+                .with_metrics(engine.metrics().clone()),
             open: Arc::new(AtomicUsize::new(0)),
             engine,
         }
@@ -122,6 +124,33 @@ impl Sessions {
         let ids = self.robots.stop_all(reason, by);
         tracing::warn!(robots = ?ids, reason, "stop all");
         Ok(ids)
+    }
+
+    /// Attaches an operator station to `robot_id` (which no controller need hold yet).
+    pub fn attach(
+        &self,
+        robot_id: &str,
+        request: &AttachRequest<'_>,
+    ) -> Result<Attached, TeleopError> {
+        let attached = self.robots.desk(robot_id)?.attach(request)?;
+        tracing::info!(
+            robot_id,
+            operator = %attached.info.operator_id,
+            client_id = %attached.info.client_id,
+            take_over = request.take_over,
+            "operator attached"
+        );
+        Ok(attached)
+    }
+
+    /// Whether this server allows taking a robot over.
+    pub fn allows_takeover(&self) -> bool {
+        self.engine.config().teleop.allow_takeover
+    }
+
+    /// The engine (robots, configuration).
+    pub fn engine(&self) -> &Arc<Engine> {
+        &self.engine
     }
 
     /// Opens a session for `request` and starts its run loop.
@@ -198,6 +227,13 @@ impl Sessions {
         let tracking = claim.kept.take().map(|k| k.tracking).unwrap_or_default();
         let perceiver = Perceiver::new(engine.clone(), settings.clone(), robot.clone(), tracking);
         let latch = claim.latch();
+        let desk = claim.desk();
+        let joint_names: Vec<String> = robot
+            .model
+            .joint_names()
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
         let estopped = latch.get().is_some();
         let mailbox = Arc::new(Mailbox::default());
         let (control_tx, control) = mpsc::channel(CONTROL_CAPACITY);
@@ -221,6 +257,7 @@ impl Sessions {
             displaced: claim.displaced.clone(),
             displaced_by: claim.displaced_by_reader(),
             metrics: engine.metrics().clone(),
+            operator: desk.connect(&settings.client_id, &settings.robot, joint_names.clone()),
         };
         tracing::info!(
             robot = %settings.robot,
@@ -251,12 +288,7 @@ impl Sessions {
         });
         Ok(Opened {
             session_id,
-            joint_names: robot
-                .model
-                .joint_names()
-                .iter()
-                .map(|s| s.to_string())
-                .collect(),
+            joint_names,
             settings,
             estopped,
             period,
@@ -264,6 +296,7 @@ impl Sessions {
                 mailbox,
                 control: control_tx,
                 latch,
+                desk,
             },
             outputs,
         })

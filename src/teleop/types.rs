@@ -84,9 +84,38 @@ pub enum SessionEvent {
     IdleTimeout,
     /// The operator's pose is reached after a start or resume.
     Engaged,
+    /// An operator station attached to the robot: its inputs drive the session now, and
+    /// the controller's own frames and keypoints are refused.
+    OperatorAttached {
+        operator: String,
+    },
+    /// The operator station detached (`reason` says why).
+    OperatorDetached {
+        operator: String,
+        reason: String,
+    },
 }
 
 impl SessionEvent {
+    /// What a client is told about it, for people.
+    pub fn detail(&self) -> String {
+        match self {
+            SessionEvent::TrackingLost
+            | SessionEvent::TrackingFound
+            | SessionEvent::Resumed
+            | SessionEvent::Engaged => String::new(),
+            SessionEvent::Watchdog => "no valid input; holding".to_string(),
+            SessionEvent::EStop { reason } => reason.clone(),
+            SessionEvent::Shutdown => "server shutting down".to_string(),
+            SessionEvent::InputRejected { message } => message.clone(),
+            SessionEvent::TakenOver { by } => format!("taken over by client {by:?}"),
+            SessionEvent::TrackingError { detail } => detail.clone(),
+            SessionEvent::IdleTimeout => "no valid input; session ended".to_string(),
+            SessionEvent::OperatorAttached { operator } => operator.clone(),
+            SessionEvent::OperatorDetached { operator, reason } => format!("{operator}: {reason}"),
+        }
+    }
+
     /// The metrics label.
     pub fn kind(&self) -> &'static str {
         match self {
@@ -101,6 +130,8 @@ impl SessionEvent {
             SessionEvent::TrackingError { .. } => "tracking_error",
             SessionEvent::IdleTimeout => "idle_timeout",
             SessionEvent::Engaged => "engaged",
+            SessionEvent::OperatorAttached { .. } => "operator_attached",
+            SessionEvent::OperatorDetached { .. } => "operator_detached",
         }
     }
 }
@@ -147,4 +178,21 @@ pub struct Step {
     pub tracked: bool,
     pub latency: StepLatency,
     pub events: Vec<SessionEvent>,
+    /// What perception saw in the step's input (people, hands), for an operator's
+    /// display; `None` for a step between inputs.
+    pub view: Option<std::sync::Arc<View>>,
+}
+
+/// What perception saw in one input, in the shapes of `POST /v1/frames`.
+#[derive(Clone, Debug, Default)]
+pub struct View {
+    /// The image's size; 0 for a keypoints input.
+    pub width: u32,
+    pub height: u32,
+    /// The tracked person of a frame input (image keypoints, filled joints).
+    pub person: Option<crate::engine::Person>,
+    /// The driving arm's filled joints (a keypoints input has no image person).
+    pub joints: Vec<crate::ik::fill::Joint>,
+    /// The operator's hand, when the session drives a robot hand (empty: not seen).
+    pub hands: Option<Vec<crate::engine::Hand>>,
 }

@@ -23,6 +23,13 @@ fn teleop_event_labels_are_the_session_event_kinds() {
         },
         E::IdleTimeout,
         E::Engaged,
+        E::OperatorAttached {
+            operator: String::new(),
+        },
+        E::OperatorDetached {
+            operator: String::new(),
+            reason: String::new(),
+        },
     ];
     // A new variant fails to compile here until it is listed.
     for e in &every {
@@ -37,7 +44,9 @@ fn teleop_event_labels_are_the_session_event_kinds() {
             | E::TakenOver { .. }
             | E::TrackingError { .. }
             | E::IdleTimeout
-            | E::Engaged => {}
+            | E::Engaged
+            | E::OperatorAttached { .. }
+            | E::OperatorDetached { .. } => {}
         }
     }
     let kinds: Vec<&str> = every.iter().map(E::kind).collect();

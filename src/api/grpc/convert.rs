@@ -193,6 +193,7 @@ pub fn frame_analysis(a: &FrameAnalysis) -> pb::AnalyzeFrameResponse {
                     source: match h.source {
                         crate::engine::HandSource::Pose => "pose",
                         crate::engine::HandSource::PalmDetector => "palm_detector",
+                        crate::engine::HandSource::Tracked => "tracked",
                     }
                     .to_string(),
                     keypoints: h

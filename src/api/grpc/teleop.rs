@@ -37,7 +37,7 @@ impl TeleopService {
 pub fn teleop_status(e: &TeleopError) -> Status {
     let code = match e {
         TeleopError::Engine(e) => return status(e),
-        TeleopError::Held { .. } => Code::AlreadyExists,
+        TeleopError::Held { .. } | TeleopError::OperatorHeld { .. } => Code::AlreadyExists,
         TeleopError::TooManySessions { .. } | TeleopError::TooManyRobots { .. } => {
             Code::ResourceExhausted
         }
@@ -317,24 +317,10 @@ async fn read(
             }
             Some(Msg::Heartbeat(h)) => Err(Control::Heartbeat(h.client_time_us)),
             Some(Msg::Resume(_)) => {
-                // A stop set by another key (a StopAll, another operator's e-stop) is
-                // theirs to release, or an admin's.
-                let foreign = handle
-                    .latch
-                    .get()
-                    .and_then(|s| s.by)
-                    .filter(|by| Some(by.as_str()) != principal.key_id());
-                match foreign {
-                    Some(by) if !principal.allows(&crate::auth::Scope::Admin) => {
-                        principal.audit(Event::Resume, Some(&robot_id), "refused: not admin");
-                        Err(Control::Rejected(format!(
-                            "resume: the stop was set by key {by:?}; releasing another key's stop needs the admin scope"
-                        )))
-                    }
-                    _ => {
-                        principal.audit(Event::Resume, Some(&robot_id), "requested");
-                        Err(Control::Resume)
-                    }
+                let set_by = handle.latch.get().and_then(|s| s.by);
+                match principal.may_release(set_by.as_deref(), &robot_id) {
+                    Ok(()) => Err(Control::Resume),
+                    Err(message) => Err(Control::Rejected(message)),
                 }
             }
             Some(Msg::State(s)) => Err(Control::State(state(s))),
@@ -346,8 +332,19 @@ async fn read(
         match input {
             Ok(input) => {
                 let kind = input.kind();
-                if handle.mailbox.put(input) {
-                    metrics.teleop_dropped.with_label_values(&[kind]).inc();
+                match handle.put(input) {
+                    Ok(true) => metrics.teleop_dropped.with_label_values(&[kind]).inc(),
+                    Ok(false) => {}
+                    Err(message) => {
+                        if handle
+                            .control
+                            .send(Control::Rejected(message))
+                            .await
+                            .is_err()
+                        {
+                            return;
+                        }
+                    }
                 }
             }
             Err(c) => {
@@ -362,22 +359,22 @@ async fn read(
 
 fn event(e: &SessionEvent, time_us: u64) -> pb::TeleopReply {
     use pb::session_event::Kind;
-    let (kind, detail) = match e {
-        SessionEvent::TrackingLost => (Kind::TrackingLost, String::new()),
-        SessionEvent::TrackingFound => (Kind::TrackingFound, String::new()),
-        SessionEvent::Watchdog => (Kind::Watchdog, "no valid input; holding".to_string()),
-        SessionEvent::EStop { reason } => (Kind::Estop, reason.clone()),
-        SessionEvent::Resumed => (Kind::Resumed, String::new()),
-        SessionEvent::Shutdown => (Kind::Shutdown, "server shutting down".to_string()),
-        SessionEvent::InputRejected { message } => (Kind::InputRejected, message.clone()),
-        SessionEvent::TakenOver { by } => (Kind::TakenOver, format!("taken over by client {by:?}")),
-        SessionEvent::TrackingError { detail } => (Kind::TrackingError, detail.clone()),
-        SessionEvent::IdleTimeout => (
-            Kind::IdleTimeout,
-            "no valid input; session ended".to_string(),
-        ),
-        SessionEvent::Engaged => (Kind::Engaged, String::new()),
+    let kind = match e {
+        SessionEvent::TrackingLost => Kind::TrackingLost,
+        SessionEvent::TrackingFound => Kind::TrackingFound,
+        SessionEvent::Watchdog => Kind::Watchdog,
+        SessionEvent::EStop { .. } => Kind::Estop,
+        SessionEvent::Resumed => Kind::Resumed,
+        SessionEvent::Shutdown => Kind::Shutdown,
+        SessionEvent::InputRejected { .. } => Kind::InputRejected,
+        SessionEvent::TakenOver { .. } => Kind::TakenOver,
+        SessionEvent::TrackingError { .. } => Kind::TrackingError,
+        SessionEvent::IdleTimeout => Kind::IdleTimeout,
+        SessionEvent::Engaged => Kind::Engaged,
+        SessionEvent::OperatorAttached { .. } => Kind::OperatorAttached,
+        SessionEvent::OperatorDetached { .. } => Kind::OperatorDetached,
     };
+    let detail = e.detail();
     pb::TeleopReply {
         msg: Some(pb::teleop_reply::Msg::Event(pb::SessionEvent {
             kind: kind as i32,

@@ -6,7 +6,7 @@
 
 use std::sync::Arc;
 
-use axum::extract::{MatchedPath, Request, State};
+use axum::extract::{FromRequestParts, MatchedPath, Request, State};
 use axum::http::{header, HeaderValue, StatusCode};
 use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
@@ -31,6 +31,9 @@ pub enum Needs {
     /// Any valid key (the handler checks more).
     Key,
     Scope(Scope),
+    /// A scope, with the key in the header or, for browsers (which cannot set headers on
+    /// a WebSocket), in the first message: without a header the handler authenticates.
+    ScopeOrHello(Scope),
 }
 
 /// The requirement of a matched route (`None`: no route matched) and its path parameters.
@@ -44,9 +47,28 @@ pub enum Needs {
 /// assert_eq!(needs(Some("/v1/models"), &[]), Needs::Key);
 /// assert_eq!(needs(None, &[]), Needs::Key);
 /// assert_eq!(needs(Some("/v1/new-route"), &[]), Needs::Scope(Scope::Admin));
+/// let arm = Scope::Teleop(Some("arm-1".into()));
+/// let params = [("robot_id", "arm-1")];
+/// assert_eq!(needs(Some("/v1/robots/{robot_id}/frames"), &params), Needs::Scope(arm.clone()));
+/// assert_eq!(needs(Some("/v1/robots/{robot_id}/operate"), &params), Needs::ScopeOrHello(arm));
+/// // Without its parameter (the OpenAPI document): any robot's scope.
+/// assert_eq!(needs(Some("/v1/robots/{robot_id}/keypoints"), &[]), Needs::Scope(Scope::Teleop(None)));
 /// ```
-pub fn needs(route: Option<&str>, _params: &[(&str, &str)]) -> Needs {
+pub fn needs(route: Option<&str>, params: &[(&str, &str)]) -> Needs {
+    // Operating a robot is what its controller's Teleop stream needs: `teleop:ROBOT_ID`.
+    let robot = || {
+        Scope::Teleop(
+            params
+                .iter()
+                .find(|(k, _)| *k == "robot_id")
+                .map(|(_, v)| v.to_string()),
+        )
+    };
     match route {
+        Some("/v1/robots/{robot_id}/frames" | "/v1/robots/{robot_id}/keypoints") => {
+            Needs::Scope(robot())
+        }
+        Some("/v1/robots/{robot_id}/operate") => Needs::ScopeOrHello(robot()),
         Some("/healthz" | "/readyz") => Needs::Nothing,
         Some("/v1/frames" | "/v1/keypoints" | "/v1/robots") => Needs::Scope(Scope::Infer),
         // Any key sees the model names; paths and checksums only `admin` (the handler).
@@ -65,17 +87,43 @@ pub fn needs(route: Option<&str>, _params: &[(&str, &str)]) -> Needs {
 }
 
 /// The middleware (`middleware::from_fn_with_state(http_auth, auth::authorize)`).
-pub async fn authorize(
-    State(state): State<HttpAuth>,
-    mut request: Request,
-    next: Next,
-) -> Response {
+pub async fn authorize(State(state): State<HttpAuth>, request: Request, next: Next) -> Response {
     let route = request
         .extensions()
         .get::<MatchedPath>()
         .map(|p| p.as_str().to_string());
-    let needs = needs(route.as_deref(), &[]);
+    let (mut parts, body) = request.into_parts();
+    let params = match axum::extract::RawPathParams::from_request_parts(&mut parts, &()).await {
+        Ok(p) => p
+            .iter()
+            .map(|(k, v)| (k.to_string(), v.to_string()))
+            .collect(),
+        Err(_) => Vec::new(),
+    };
+    let mut request = Request::from_parts(parts, body);
+    let params: Vec<(&str, &str)> = params
+        .iter()
+        .map(|(k, v)| (k.as_str(), v.as_str()))
+        .collect();
+    let needs = needs(route.as_deref(), &params);
     if needs == Needs::Nothing {
+        return next.run(request).await;
+    }
+    let has_credential = request.headers().contains_key(header::AUTHORIZATION)
+        || request
+            .extensions()
+            .get::<PeerInfo>()
+            .is_some_and(|p| p.cert_cn.is_some());
+    if matches!(needs, Needs::ScopeOrHello(_))
+        && !has_credential
+        && state.auth.mode() != crate::auth::Mode::Open
+    {
+        // The handler authenticates the hello's key (and counts the refusals).
+        request
+            .extensions_mut()
+            .insert(crate::api::http::operator::ws::HelloAuth(
+                state.auth.clone(),
+            ));
         return next.run(request).await;
     }
     let peer = request.extensions().get::<PeerInfo>().cloned();
@@ -98,7 +146,7 @@ pub async fn authorize(
         Ok(p) => p,
         Err(e) => return refuse(e),
     };
-    if let Needs::Scope(scope) = &needs {
+    if let Needs::Scope(scope) | Needs::ScopeOrHello(scope) = &needs {
         if let Err(e) = principal.require(scope) {
             return refuse(e);
         }

@@ -37,6 +37,22 @@ pub enum ApiError {
     MalformedJson { message: String },
     #[error("{field}: {message}")]
     JsonShape { field: String, message: String },
+    #[error(transparent)]
+    Teleop(#[from] crate::teleop::error::TeleopError),
+    /// An operator route for a robot no controller holds.
+    #[error("no controller holds robot {robot_id}: start its Teleop stream first; the input drove nothing")]
+    NoController { robot_id: String },
+    /// The operator was detached (taken over) while its request waited.
+    #[error("robot {robot_id}: this operator was detached (another took over); the input may not have driven it")]
+    Detached { robot_id: String },
+    /// The session refused the operator's input.
+    #[error("{field}: {message}")]
+    InputRejected { field: String, message: String },
+    /// No command was built from the input within the request timeout.
+    #[error(
+        "no command from this input within {waited_ms} ms; the robot's watchdog holds it meanwhile"
+    )]
+    NoResult { waited_ms: u64 },
 }
 
 /// The JSON error body.
@@ -57,34 +73,7 @@ impl ApiError {
         let field = |f: &str| Some(f.to_string());
         match self {
             ApiError::Engine(e) => {
-                let (status, field) = match e {
-                    EngineError::Decode(DecodeError::TooManyPixels { .. })
-                    | EngineError::Decode(DecodeError::Empty { .. })
-                    | EngineError::Decode(DecodeError::Undecodable { .. })
-                    | EngineError::Decode(DecodeError::Truncated { .. })
-                    | EngineError::Decode(DecodeError::Corrupt { .. }) => {
-                        (StatusCode::UNPROCESSABLE_ENTITY, field("image"))
-                    }
-                    EngineError::InvalidInput(i) => {
-                        (StatusCode::UNPROCESSABLE_ENTITY, Some(i.field.clone()))
-                    }
-                    EngineError::UnknownRobot { .. } => (StatusCode::NOT_FOUND, field("robot")),
-                    EngineError::Overloaded { .. } | EngineError::InFlightFull { .. } => {
-                        (StatusCode::TOO_MANY_REQUESTS, None)
-                    }
-                    EngineError::DeadlineExceeded { .. } | EngineError::NotReady => {
-                        (StatusCode::SERVICE_UNAVAILABLE, None)
-                    }
-                    EngineError::Internal { .. }
-                    | EngineError::Runtime(_)
-                    | EngineError::Robots(_) => (StatusCode::INTERNAL_SERVER_ERROR, None),
-                    EngineError::Budget(BudgetError::Exhausted { .. }) => {
-                        (StatusCode::SERVICE_UNAVAILABLE, None)
-                    }
-                    EngineError::Budget(BudgetError::TooLarge { .. }) => {
-                        (StatusCode::UNPROCESSABLE_ENTITY, field("image"))
-                    }
-                };
+                let (status, field) = engine_parts(e);
                 (status, e.kind(), field)
             }
             ApiError::UnsupportedMediaType { .. } => (
@@ -128,6 +117,64 @@ impl ApiError {
                 "invalid_input",
                 Some(field.clone()),
             ),
+            ApiError::Teleop(e) => {
+                use crate::teleop::error::TeleopError;
+                let status = match e {
+                    TeleopError::Engine(inner) => {
+                        let (status, field) = engine_parts(inner);
+                        return (status, e.kind(), field);
+                    }
+                    TeleopError::Held { .. } | TeleopError::OperatorHeld { .. } => {
+                        StatusCode::CONFLICT
+                    }
+                    TeleopError::TooManySessions { .. } | TeleopError::TooManyRobots { .. } => {
+                        StatusCode::TOO_MANY_REQUESTS
+                    }
+                    TeleopError::Busy { .. } => StatusCode::SERVICE_UNAVAILABLE,
+                };
+                (status, e.kind(), None)
+            }
+            ApiError::NoController { .. } => (StatusCode::CONFLICT, "no_controller", None),
+            ApiError::Detached { .. } => (StatusCode::CONFLICT, "already_attached", None),
+            ApiError::InputRejected { field, .. } => (
+                StatusCode::UNPROCESSABLE_ENTITY,
+                "input_rejected",
+                Some(field.clone()),
+            ),
+            ApiError::NoResult { .. } => {
+                (StatusCode::SERVICE_UNAVAILABLE, "deadline_exceeded", None)
+            }
+        }
+    }
+}
+
+/// The status and field of an engine error (for its own route and inside a teleop one).
+fn engine_parts(e: &EngineError) -> (StatusCode, Option<String>) {
+    let field = |f: &str| Some(f.to_string());
+    match e {
+        EngineError::Decode(DecodeError::TooManyPixels { .. })
+        | EngineError::Decode(DecodeError::Empty { .. })
+        | EngineError::Decode(DecodeError::Undecodable { .. })
+        | EngineError::Decode(DecodeError::Truncated { .. })
+        | EngineError::Decode(DecodeError::Corrupt { .. }) => {
+            (StatusCode::UNPROCESSABLE_ENTITY, field("image"))
+        }
+        EngineError::InvalidInput(i) => (StatusCode::UNPROCESSABLE_ENTITY, Some(i.field.clone())),
+        EngineError::UnknownRobot { .. } => (StatusCode::NOT_FOUND, field("robot")),
+        EngineError::Overloaded { .. } | EngineError::InFlightFull { .. } => {
+            (StatusCode::TOO_MANY_REQUESTS, None)
+        }
+        EngineError::DeadlineExceeded { .. } | EngineError::NotReady => {
+            (StatusCode::SERVICE_UNAVAILABLE, None)
+        }
+        EngineError::Internal { .. } | EngineError::Runtime(_) | EngineError::Robots(_) => {
+            (StatusCode::INTERNAL_SERVER_ERROR, None)
+        }
+        EngineError::Budget(BudgetError::Exhausted { .. }) => {
+            (StatusCode::SERVICE_UNAVAILABLE, None)
+        }
+        EngineError::Budget(BudgetError::TooLarge { .. }) => {
+            (StatusCode::UNPROCESSABLE_ENTITY, field("image"))
         }
     }
 }

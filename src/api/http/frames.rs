@@ -61,7 +61,8 @@ pub struct FramesQuery {
     pub hand_side: Option<crate::pose::topology::Side>,
 }
 
-fn parse_query(query: &str) -> Result<FramesQuery, ApiError> {
+/// Parses a query string, naming the parameter at fault.
+pub(super) fn parse_query<T: serde::de::DeserializeOwned>(query: &str) -> Result<T, ApiError> {
     let de = serde_urlencoded::Deserializer::new(form_urlencoded::parse(query.as_bytes()));
     serde_path_to_error::deserialize(de).map_err(|e| ApiError::JsonShape {
         field: match e.path().to_string() {
@@ -285,7 +286,7 @@ pub async fn post_frames(
     // Refuse before reading the body when already full (a 429 then costs next to
     // nothing), but admit only once the body is in: a slow uploader holds no slot.
     state.engine.admit()?;
-    let query = parse_query(request.uri().query().unwrap_or(""))?;
+    let query: FramesQuery = parse_query(request.uri().query().unwrap_or(""))?;
     let limit = state.engine.config().server.max_body_bytes;
     let frame = extract_image(request, limit).await?;
     let admission = state.engine.admit()?;

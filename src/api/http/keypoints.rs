@@ -66,6 +66,27 @@ fn parse_value<T: serde::de::DeserializeOwned>(
     })
 }
 
+/// Refuses (415) a body that is not `application/json`.
+pub(super) fn require_json(headers: &axum::http::HeaderMap) -> Result<(), ApiError> {
+    let content_type = headers
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .unwrap_or("");
+    if !content_type
+        .split(';')
+        .next()
+        .unwrap_or("")
+        .trim()
+        .eq_ignore_ascii_case("application/json")
+    {
+        return Err(ApiError::UnsupportedMediaType {
+            got: content_type.to_string(),
+            expected: super::error::KEYPOINTS_TYPES,
+        });
+    }
+    Ok(())
+}
+
 /// Fill occluded arm joints from 3D keypoints.
 #[utoipa::path(
     post,
@@ -87,23 +108,7 @@ pub async fn post_keypoints(
     State(state): State<AppState>,
     request: Request,
 ) -> Result<Json<KeypointsResult>, ApiError> {
-    let content_type = request
-        .headers()
-        .get(header::CONTENT_TYPE)
-        .and_then(|v| v.to_str().ok())
-        .unwrap_or("");
-    if !content_type
-        .split(';')
-        .next()
-        .unwrap_or("")
-        .trim()
-        .eq_ignore_ascii_case("application/json")
-    {
-        return Err(ApiError::UnsupportedMediaType {
-            got: content_type.to_string(),
-            expected: super::error::KEYPOINTS_TYPES,
-        });
-    }
+    require_json(request.headers())?;
     let bytes = read_limited(
         request.into_body(),
         state.engine.config().server.max_body_bytes,

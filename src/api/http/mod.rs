@@ -4,6 +4,7 @@ pub mod auth;
 pub mod error;
 pub mod frames;
 pub mod keypoints;
+pub mod operator;
 pub mod robots;
 
 use std::sync::Arc;
@@ -28,6 +29,8 @@ use error::{ApiError, ErrorBody};
 pub struct AppState {
     pub engine: Arc<Engine>,
     pub metrics: Arc<Metrics>,
+    /// Operator stations: the teleop sessions they attach to, and their REST leases.
+    pub operators: Arc<operator::Operators>,
 }
 
 #[derive(OpenApi)]
@@ -40,6 +43,8 @@ pub struct AppState {
         frames::post_frames,
         keypoints::post_keypoints,
         robots::list_robots,
+        operator::rest::post_robot_frames,
+        operator::rest::post_robot_keypoints,
         healthz,
         readyz,
         list_models
@@ -77,6 +82,16 @@ fn routes(state: AppState, auth: Option<auth::HttpAuth>) -> Router {
         .route("/v1/keypoints", post(keypoints::post_keypoints))
         .route("/v1/models", get(list_models))
         .route("/v1/robots", get(robots::list_robots))
+        .route(
+            "/v1/robots/{robot_id}/frames",
+            post(operator::rest::post_robot_frames),
+        )
+        .route(
+            "/v1/robots/{robot_id}/keypoints",
+            post(operator::rest::post_robot_keypoints),
+        )
+        // Not in the OpenAPI document (a WebSocket); docs/operator.md describes it.
+        .route("/v1/robots/{robot_id}/operate", get(operator::ws::operate))
         .route("/healthz", get(healthz))
         .route("/readyz", get(readyz))
         .route("/metrics", get(metrics))
@@ -235,6 +250,8 @@ mod tests {
         let doc = ApiDoc::openapi();
         let mut routes: Vec<&str> = doc.paths.paths.keys().map(String::as_str).collect();
         routes.push("/metrics");
+        // A WebSocket: documented in docs/operator.md, not in OpenAPI.
+        routes.push("/v1/robots/{robot_id}/operate");
         routes.sort_unstable();
         let mut labels = crate::metrics::ROUTES.to_vec();
         labels.sort_unstable();

@@ -51,6 +51,10 @@ pub async fn serve(config: Config, warm: bool) -> Server {
     let router = app(AppState {
         engine: engine.clone(),
         metrics: metrics.clone(),
+        operators: Arc::new(posebridge::api::http::operator::Operators::new(
+            Arc::new(posebridge::teleop::sessions::Sessions::new(engine.clone())),
+            tokio_util::sync::CancellationToken::new(),
+        )),
     });
     tokio::spawn(async move { axum::serve(listener, router).await.unwrap() });
     Server {
