@@ -149,14 +149,6 @@ impl<X> Handle<X> {
     }
 }
 
-fn refused_while_attached(o: &OperatorInfo) -> String {
-    format!(
-        "{}: {} is attached and drives the robot; this stream's frames and keypoints are refused until it detaches (e-stops still work)",
-        "input",
-        o.name()
-    )
-}
-
 /// Microseconds since the Unix epoch, now.
 pub fn now_us() -> u64 {
     SystemTime::now()
@@ -286,72 +278,6 @@ impl<D: Driver, X> Loop<D, X> {
             step,
             dropped: self.mailbox.dropped() + self.desk.dropped(),
         })
-    }
-
-    /// The controller's state for its operator (sent on change and at 1 Hz).
-    fn publish(&self, step: &Step, hold: Option<HoldKind>) {
-        if self.operator.is_none() {
-            return;
-        }
-        let stop = self.latch.get();
-        let engaging = crate::robot::retarget::Flag::Engaging.as_str();
-        let age = self.driver.state_age_us(now_us()).map(|a| a / 1000);
-        self.desk.publish(|s| {
-            s.connected = true;
-            s.engaged = !step.command.status.iter().any(|f| f == engaging);
-            s.estopped = stop.is_some();
-            s.estop_reason = stop.map(|s| s.reason);
-            s.holding = hold.is_some();
-            s.tracking = self.tracking;
-            s.state_age_ms = age;
-        });
-    }
-
-    /// Tells the controller who attached or detached.
-    fn operator_changed(&mut self, now: Option<OperatorInfo>) -> Result<(), Stop> {
-        if now == self.operator {
-            return Ok(());
-        }
-        if let Some(old) = self.operator.take() {
-            self.event(SessionEvent::OperatorDetached {
-                operator: old.name(),
-                reason: match &now {
-                    Some(n) => format!("taken over by {}", n.name()),
-                    None => "detached".to_string(),
-                },
-            })?;
-        }
-        if let Some(new) = now {
-            self.event(SessionEvent::OperatorAttached {
-                operator: new.name(),
-            })?;
-            self.operator = Some(new);
-        }
-        Ok(())
-    }
-
-    /// The operator's resume: the controller's checks, the refusal told to the operator.
-    fn operator_request(&mut self, r: Option<OperatorRequest>) -> Result<(), Stop> {
-        match r {
-            // The desk outlives the loop; never here.
-            None => Ok(()),
-            Some(OperatorRequest::Resume) => {
-                if self.latch.get().is_none() {
-                    return Ok(());
-                }
-                match self.driver.resume(now_us()) {
-                    Ok(()) => {
-                        self.latch.clear();
-                        self.event(SessionEvent::Resumed)
-                    }
-                    Err(message) => {
-                        self.desk
-                            .send(OperatorOutput::Rejected { tag: None, message });
-                        Ok(())
-                    }
-                }
-            }
-        }
     }
 
     fn latched(&self, s: &Stopped) -> Result<(), Stop> {
@@ -568,26 +494,6 @@ pub async fn run<D: Driver, X: Send + 'static>(
     (ended, l.driver, perceiver)
 }
 
-/// Whether the operator hears of a session event: not the controller's own rejections,
-/// nor its takeover (the operator is told the controller left), nor its own attach.
-fn for_operator(e: &SessionEvent) -> bool {
-    match e {
-        SessionEvent::InputRejected { .. }
-        | SessionEvent::TakenOver { .. }
-        | SessionEvent::OperatorAttached { .. }
-        | SessionEvent::OperatorDetached { .. } => false,
-        SessionEvent::TrackingLost
-        | SessionEvent::TrackingFound
-        | SessionEvent::Watchdog
-        | SessionEvent::EStop { .. }
-        | SessionEvent::Resumed
-        | SessionEvent::Shutdown
-        | SessionEvent::TrackingError { .. }
-        | SessionEvent::IdleTimeout
-        | SessionEvent::Engaged => true,
-    }
-}
-
 /// Resolves when the perception in flight is done; never when idle.
 async fn poll_busy<D: Driver>(p: &mut Perception<D>) -> Perceived<D> {
     match p {
@@ -595,6 +501,10 @@ async fn poll_busy<D: Driver>(p: &mut Perception<D>) -> Perceived<D> {
         Perception::Idle(_) | Perception::Gone => std::future::pending().await,
     }
 }
+
+#[path = "run_operator.rs"]
+mod operator_side;
+use operator_side::{for_operator, refused_while_attached};
 
 #[cfg(test)]
 #[path = "run_tests.rs"]

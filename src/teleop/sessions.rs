@@ -132,6 +132,7 @@ impl Sessions {
         robot_id: &str,
         request: &AttachRequest<'_>,
     ) -> Result<Attached, TeleopError> {
+        super::settings::check_robot_id("robot_id", robot_id).map_err(EngineError::from)?;
         let attached = self.robots.desk(robot_id)?.attach(request)?;
         tracing::info!(
             robot_id,
