@@ -53,11 +53,11 @@ pub struct OperatorKeypoints {
     ),
     responses(
         (status = 200, description = "The keypoints seen and the command the controller was sent.", body = OperatorResponse),
-        (status = 400, description = "Malformed query.", body = ErrorBody),
+        (status = 404, description = "No such route (an empty robot id).", body = ErrorBody),
         (status = 409, description = "Another operator is attached (`already_attached`), or no controller holds the robot (`no_controller`).", body = ErrorBody),
         (status = 413, description = "Body over the size limit.", body = ErrorBody),
         (status = 415, description = "Not JPEG or PNG.", body = ErrorBody),
-        (status = 422, description = "Undecodable image, or a bad query value; `field` names it.", body = ErrorBody),
+        (status = 422, description = "Undecodable image, a bad query value or robot id; `field` names it.", body = ErrorBody),
         (status = 429, description = "Too many robots or sessions.", body = ErrorBody),
         (status = 503, description = "No command within the request timeout, or not ready.", body = ErrorBody),
     ),
@@ -113,6 +113,7 @@ pub async fn post_robot_frames(
     responses(
         (status = 200, description = "The filled joints and the command the controller was sent.", body = OperatorResponse),
         (status = 400, description = "Malformed JSON.", body = ErrorBody),
+        (status = 404, description = "No such route (an empty robot id).", body = ErrorBody),
         (status = 409, description = "Another operator is attached (`already_attached`), or no controller holds the robot (`no_controller`).", body = ErrorBody),
         (status = 413, description = "Body over the size limit.", body = ErrorBody),
         (status = 415, description = "Not application/json.", body = ErrorBody),
