@@ -5,7 +5,7 @@ CARGO ?= cargo
 PYTHON ?= python3
 BIN := target/release/posebridge
 
-.PHONY: setup grpc-venv deploy-venv schemathesis-venv schemathesis openapi verify-deploy build run test lint bench bench-teleop bench-mediapipe models fixtures ik-data ik-data2 ik-train ik-eval clean
+.PHONY: setup console-vendor console-check console-venv console-test-deps bench-console grpc-venv deploy-venv schemathesis-venv schemathesis openapi verify-deploy build run test lint bench bench-teleop bench-mediapipe models fixtures ik-data ik-data2 ik-train ik-eval clean
 
 ## Install the runtimes into .local/ (ONNX Runtime and OpenVINO, from their PyPI wheels)
 ## and nasm (Debian's, for libjpeg-turbo's SIMD decoder) when it is missing.
@@ -23,7 +23,7 @@ run: build
 
 ## Lints, the whole test suite (unit, doc and integration tests on the real models), schemathesis
 ## against the live server (tools/schemathesis.sh) and the deploy checks.
-test: setup grpc-venv deploy-venv schemathesis-venv lint
+test: setup grpc-venv deploy-venv schemathesis-venv console-test-deps console-check lint
 	$(CARGO) test --workspace --locked
 	tools/schemathesis.sh
 	deploy/verify.sh
@@ -57,6 +57,32 @@ tools/.venv-deploy/.done: tools/requirements-deploy.txt
 	$(PYTHON) -m venv tools/.venv-deploy
 	tools/.venv-deploy/bin/pip install -q -r tools/requirements-deploy.txt
 	touch $@
+
+## The operator console's three.js and urdf-loader: `npm ci` (console/package-lock.json) and
+## copy the files it serves, with their licences, into console/vendor/ (committed, so that
+## `cargo build` embeds them without npm). Run after changing console/package.json.
+console-vendor:
+	tools/vendor_console.sh
+
+## The committed console/vendor/ is what the lockfile installs.
+console-check:
+	tools/vendor_console.sh --check
+
+## The console's browser test: Debian's chromium (apt-get, as root) and Playwright for Python
+## pointed at it (no browser download).
+console-test-deps: console-venv
+	@./tools/setup_chromium.sh
+
+console-venv: tools/.venv-console/.done
+
+tools/.venv-console/.done: tools/requirements-console.txt
+	$(PYTHON) -m venv tools/.venv-console
+	PLAYWRIGHT_SKIP_BROWSER_DOWNLOAD=1 tools/.venv-console/bin/pip install -q -r tools/requirements-console.txt
+	touch $@
+
+## Capture-to-command latency of the console in Chromium at 15 and 30 fps (docs/performance.md).
+bench-console: setup console-test-deps
+	$(CARGO) test --release --locked --test it console_browser::latency -- --ignored --nocapture
 
 ## The Python grpcio client the gRPC tests drive (tests/it/grpc_python.rs).
 grpc-venv: tools/.venv-grpc/.done

@@ -142,6 +142,8 @@ pub struct Robot {
     pub mapped: Vec<Option<usize>>,
     /// The chain Cartesian mode solves for (its first joints; see `tip_joint`).
     pub ik_model: Option<RobotModel>,
+    /// The URDF text as loaded, for clients that draw the robot (the operator console).
+    pub urdf: String,
 }
 
 /// One joint as listed.
@@ -313,6 +315,7 @@ impl Robot {
             stop_deceleration,
             mapped,
             ik_model,
+            urdf,
         })
     }
 

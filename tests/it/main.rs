@@ -7,6 +7,7 @@
 mod auth;
 mod batching;
 mod binary;
+mod console_browser;
 #[allow(dead_code)]
 mod common;
 mod fuzz_decode;

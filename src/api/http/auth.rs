@@ -12,6 +12,7 @@ use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
 use axum::Json;
 
+use super::console;
 use super::error::ErrorBody;
 use crate::auth::limits::{ClientLimiter, LimitError};
 use crate::auth::{Auth, AuthError, PeerInfo, Principal, Scope, Transport};
@@ -39,6 +40,8 @@ pub enum Needs {
 /// use posebridge::api::http::auth::{needs, Needs};
 /// use posebridge::auth::Scope;
 /// assert_eq!(needs(Some("/healthz"), &[]), Needs::Nothing);
+/// assert_eq!(needs(Some("/console/{*path}"), &[]), Needs::Nothing);
+/// assert_eq!(needs(Some("/v1/robots/{name}/urdf"), &[]), Needs::Scope(Scope::Infer));
 /// assert_eq!(needs(Some("/v1/frames"), &[]), Needs::Scope(Scope::Infer));
 /// assert_eq!(needs(Some("/metrics"), &[]), Needs::Scope(Scope::Admin));
 /// assert_eq!(needs(Some("/v1/models"), &[]), Needs::Key);
@@ -48,7 +51,12 @@ pub enum Needs {
 pub fn needs(route: Option<&str>, _params: &[(&str, &str)]) -> Needs {
     match route {
         Some("/healthz" | "/readyz") => Needs::Nothing,
-        Some("/v1/frames" | "/v1/keypoints" | "/v1/robots") => Needs::Scope(Scope::Infer),
+        // The operator console's page and scripts: public, so that a browser can load
+        // it and then ask for the key; every API call it makes carries the key.
+        Some(console::INDEX | console::INDEX_SLASH | console::ASSETS) => Needs::Nothing,
+        Some("/v1/frames" | "/v1/keypoints" | "/v1/robots" | "/v1/robots/{name}/urdf") => {
+            Needs::Scope(Scope::Infer)
+        }
         // Any key sees the model names; paths and checksums only `admin` (the handler).
         Some("/v1/models") => Needs::Key,
         // utoipa-swagger-ui's routes.

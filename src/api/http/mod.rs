@@ -1,6 +1,7 @@
 //! The REST API: a thin translation from HTTP to [`Engine`] calls.
 
 pub mod auth;
+pub mod console;
 pub mod error;
 pub mod frames;
 pub mod keypoints;
@@ -40,6 +41,7 @@ pub struct AppState {
         frames::post_frames,
         keypoints::post_keypoints,
         robots::list_robots,
+        robots::robot_urdf,
         healthz,
         readyz,
         list_models
@@ -77,6 +79,8 @@ fn routes(state: AppState, auth: Option<auth::HttpAuth>) -> Router {
         .route("/v1/keypoints", post(keypoints::post_keypoints))
         .route("/v1/models", get(list_models))
         .route("/v1/robots", get(robots::list_robots))
+        .route("/v1/robots/{name}/urdf", get(robots::robot_urdf))
+        .merge(console::routes())
         .route("/healthz", get(healthz))
         .route("/readyz", get(readyz))
         .route("/metrics", get(metrics))

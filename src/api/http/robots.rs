@@ -1,9 +1,13 @@
-//! `GET /v1/robots`: the robots that can be commanded, with their joints and limits.
+//! `GET /v1/robots`: the robots that can be commanded, with their joints and limits;
+//! `GET /v1/robots/{name}/urdf`: one robot's URDF.
 
-use axum::extract::State;
+use axum::extract::{Path, State};
+use axum::http::header;
+use axum::response::{IntoResponse, Response};
 use axum::Json;
 use serde::Serialize;
 
+use super::error::{ApiError, ErrorBody};
 use super::AppState;
 use crate::robot::registry::RobotInfo;
 
@@ -43,4 +47,29 @@ pub async fn list_robots(State(state): State<AppState>) -> Json<RobotsResponse> 
         })
         .collect();
     Json(RobotsResponse { robots, hands })
+}
+
+/// A robot's URDF, as the server loaded it: what the operator console draws the robot
+/// from. The robots shipped carry no meshes (kinematics only), so the URDF is the whole
+/// description; a robot whose URDF names meshes would need them served as well.
+#[utoipa::path(
+    get,
+    path = "/v1/robots/{name}/urdf",
+    params(("name" = String, Path, description = "A robot's name, as `GET /v1/robots` lists it")),
+    responses(
+        (status = 200, description = "The URDF", content_type = "application/xml", body = String),
+        (status = 404, description = "No robot of that name", body = ErrorBody)
+    ),
+    tag = "robots"
+)]
+pub async fn robot_urdf(
+    State(state): State<AppState>,
+    Path(name): Path<String>,
+) -> Result<Response, ApiError> {
+    let robot = state.engine.robot(&name)?;
+    Ok((
+        [(header::CONTENT_TYPE, "application/xml; charset=utf-8")],
+        robot.urdf.clone(),
+    )
+        .into_response())
 }
