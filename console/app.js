@@ -59,9 +59,11 @@ async function loadRobot(name) {
   $('robot').value = name;
   bars.setRobot(robot.joints);
   state.jointNames = robot.joints.map((j) => j.name);
+  setBody('robotJoints', robot.joints.length);
   if (!view) return;
   try {
     view.setUrdf(await api.robotUrdf(name));
+    setBody('robot3d', name);
     $('robot3d-note').textContent = '';
   } catch (e) {
     $('robot3d-note').textContent = `robot model: ${e.message}`;

@@ -281,3 +281,62 @@ async fn the_console_drives_the_robot_and_its_estop_latches_it() {
     b.quit().await;
     let _ = std::fs::remove_dir_all(&work);
 }
+
+/// Standalone preview, no robot session: the page posts its frames to `POST /v1/frames`
+/// and draws the skeleton and the hands it gets back; the 3D view has the robot's URDF.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_console_previews_against_the_stateless_api() {
+    let Some(python) = prerequisites() else {
+        return;
+    };
+    let server = common::serve_all(common::test_config(), true).await;
+    let work = std::env::temp_dir().join(format!("posebridge-preview-{}", std::process::id()));
+    std::fs::create_dir_all(&work).unwrap();
+    let mut b = Browser::launch(&python, &format!("http://{}", server.http), &work).await;
+    b.cmd("goto mode=preview&robot=so101&fps=15&autostart=1").await;
+    let d = b
+        .cmd("wait Number(d.keypointsDrawn) >= 20 && d.command !== undefined && d.robotJoints === '6'")
+        .await;
+    assert_eq!(d["d"]["state"], "preview", "{d:#}");
+    assert_eq!(d["d"]["robot3d"], "so101", "the 3D view loaded the URDF: {d:#}");
+    if let Some(dir) = std::env::var_os("CONSOLE_SCREENSHOTS") {
+        let path = Path::new(&dir).join("console-preview.png");
+        b.cmd(&format!("shot {}", path.display())).await;
+    }
+    b.quit().await;
+    let _ = std::fs::remove_dir_all(&work);
+}
+
+/// Capture-to-command latency as the page measures it (its clock at capture to the result
+/// carrying that `capture_us`), at 15 and 30 fps, side by side in one run. A measurement,
+/// not a check: `make bench-console` (docs/performance.md).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "a measurement: make bench-console"]
+async fn latency() {
+    let Some(python) = prerequisites() else {
+        return;
+    };
+    let server = common::serve_all(common::test_config(), true).await;
+    let _controller = Controller::attach(&server, "so101", "console-1").await;
+    let work = std::env::temp_dir().join(format!("posebridge-console-{}", std::process::id()));
+    std::fs::create_dir_all(&work).unwrap();
+    let mut b = Browser::launch(&python, &format!("http://{}", server.http), &work).await;
+    let seconds = std::env::var("CONSOLE_SECONDS").unwrap_or_else(|_| "20".into());
+    println!("fps | results/s | capture→command median ms | p95 | p99 | n");
+    for fps in [15, 30] {
+        b.cmd(&format!("goto robot_id=console-1&robot=so101&fps={fps}&autostart=1"))
+            .await;
+        b.cmd("wait Number(d.results) >= 10").await;
+        let s = b.cmd(&format!("stats {seconds}")).await;
+        println!(
+            "{fps} | {:.1} | {:.1} | {:.1} | {:.1} | {}",
+            s["per_s"].as_f64().unwrap(),
+            s["median"].as_f64().unwrap(),
+            s["p95"].as_f64().unwrap(),
+            s["p99"].as_f64().unwrap(),
+            s["n"]
+        );
+    }
+    b.quit().await;
+    let _ = std::fs::remove_dir_all(&work);
+}
