@@ -42,9 +42,9 @@ export async function robots() {
   return (await call('/v1/robots')).json();
 }
 
-/** `GET /v1/robots/{name}/urdf`, as text. */
+/** `GET /v1/urdf/{robot}`, as text. */
 export async function robotUrdf(name) {
-  return (await call(`/v1/robots/${encodeURIComponent(name)}/urdf`)).text();
+  return (await call(`/v1/urdf/${encodeURIComponent(name)}`)).text();
 }
 
 /** `POST /v1/frames` (the stateless preview): the JPEG, optionally a robot to command. */

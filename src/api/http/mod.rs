@@ -5,6 +5,7 @@ pub mod console;
 pub mod error;
 pub mod frames;
 pub mod keypoints;
+pub mod operator;
 pub mod robots;
 
 use std::sync::Arc;
@@ -29,6 +30,8 @@ use error::{ApiError, ErrorBody};
 pub struct AppState {
     pub engine: Arc<Engine>,
     pub metrics: Arc<Metrics>,
+    /// Operator stations: the teleop sessions they attach to, and their REST leases.
+    pub operators: Arc<operator::Operators>,
 }
 
 #[derive(OpenApi)]
@@ -42,6 +45,8 @@ pub struct AppState {
         keypoints::post_keypoints,
         robots::list_robots,
         robots::robot_urdf,
+        operator::rest::post_robot_frames,
+        operator::rest::post_robot_keypoints,
         healthz,
         readyz,
         list_models
@@ -79,8 +84,18 @@ fn routes(state: AppState, auth: Option<auth::HttpAuth>) -> Router {
         .route("/v1/keypoints", post(keypoints::post_keypoints))
         .route("/v1/models", get(list_models))
         .route("/v1/robots", get(robots::list_robots))
-        .route("/v1/robots/{name}/urdf", get(robots::robot_urdf))
+        .route("/v1/urdf/{robot}", get(robots::robot_urdf))
         .merge(console::routes())
+        .route(
+            "/v1/robots/{robot_id}/frames",
+            post(operator::rest::post_robot_frames),
+        )
+        .route(
+            "/v1/robots/{robot_id}/keypoints",
+            post(operator::rest::post_robot_keypoints),
+        )
+        // Not in the OpenAPI document (a WebSocket); docs/operator.md describes it.
+        .route("/v1/robots/{robot_id}/operate", get(operator::ws::operate))
         .route("/healthz", get(healthz))
         .route("/readyz", get(readyz))
         .route("/metrics", get(metrics))
@@ -239,6 +254,8 @@ mod tests {
         let doc = ApiDoc::openapi();
         let mut routes: Vec<&str> = doc.paths.paths.keys().map(String::as_str).collect();
         routes.push("/metrics");
+        // A WebSocket: documented in docs/operator.md, not in OpenAPI.
+        routes.push("/v1/robots/{robot_id}/operate");
         routes.sort_unstable();
         let mut labels = crate::metrics::ROUTES.to_vec();
         labels.sort_unstable();

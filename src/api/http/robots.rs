@@ -1,5 +1,5 @@
 //! `GET /v1/robots`: the robots that can be commanded, with their joints and limits;
-//! `GET /v1/robots/{name}/urdf`: one robot's URDF.
+//! `GET /v1/urdf/{robot}`: one robot's URDF.
 
 use axum::extract::{Path, State};
 use axum::http::header;
@@ -54,8 +54,8 @@ pub async fn list_robots(State(state): State<AppState>) -> Json<RobotsResponse> 
 /// description; a robot whose URDF names meshes would need them served as well.
 #[utoipa::path(
     get,
-    path = "/v1/robots/{name}/urdf",
-    params(("name" = String, Path, description = "A robot's name, as `GET /v1/robots` lists it")),
+    path = "/v1/urdf/{robot}",
+    params(("robot" = String, Path, description = "A robot's name, as `GET /v1/robots` lists it (what `?robot=` takes)")),
     responses(
         (status = 200, description = "The URDF", content_type = "application/xml", body = String),
         (status = 404, description = "No robot of that name", body = ErrorBody)
@@ -64,9 +64,9 @@ pub async fn list_robots(State(state): State<AppState>) -> Json<RobotsResponse> 
 )]
 pub async fn robot_urdf(
     State(state): State<AppState>,
-    Path(name): Path<String>,
+    Path(robot): Path<String>,
 ) -> Result<Response, ApiError> {
-    let robot = state.engine.robot(&name)?;
+    let robot = state.engine.robot(&robot)?;
     Ok((
         [(header::CONTENT_TYPE, "application/xml; charset=utf-8")],
         robot.urdf.clone(),
