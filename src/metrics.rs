@@ -30,6 +30,7 @@ pub const ROUTES: &[&str] = &[
     "/v1/frames",
     "/v1/keypoints",
     "/v1/robots",
+    "/v1/urdf/{robot}",
     "/v1/robots/{robot_id}/frames",
     "/v1/robots/{robot_id}/keypoints",
     "/v1/robots/{robot_id}/operate",
