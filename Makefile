@@ -8,11 +8,13 @@ BIN := target/release/posebridge
 .PHONY: setup grpc-venv deploy-venv schemathesis-venv schemathesis openapi verify-deploy build run test lint bench bench-teleop bench-mediapipe models fixtures ik-data ik-data2 ik-train ik-eval clean
 
 ## Install the runtimes into .local/ (ONNX Runtime and OpenVINO, from their PyPI wheels)
-## and nasm (Debian's, for libjpeg-turbo's SIMD decoder) when it is missing.
+## and, from Debian's packages when missing, nasm (for libjpeg-turbo's SIMD decoder) and
+## nginx (the router the cross-replica test runs: tests/it/replicas.rs).
 setup:
 	@./tools/setup_onnxruntime.sh
 	@./tools/setup_openvino.sh
 	@./tools/setup_nasm.sh
+	@./tools/setup_nginx.sh
 
 build: setup
 	$(CARGO) build --release --locked

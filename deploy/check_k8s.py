@@ -2,10 +2,13 @@
 checks the kustomization's resource list, the ServiceMonitor's shape (a CRD, not in the
 core schemas), the ConfigMap's config.toml with `posebridge check-config`, and that every
 memory limit (each Deployment's `limits.memory`, compose's `mem_limit`) equals the
-`memory.limit_mib` the service budgets decoding against.
+`memory.limit_mib` the service budgets decoding against, and that the teleop replicas and
+the router agree on the cluster (check_cluster: one count everywhere, peers in ordinal order,
+plain `hash`, the config valid as each replica gets it).
 Usage: check_k8s.py DIR POSEBRIDGE_BINARY [COMPOSE_FILE]"""
 
 import json
+import os
 import pathlib
 import re
 import subprocess
@@ -30,12 +33,73 @@ def mib(quantity):
     return n * (compose_binary[unit] if unit in compose_binary else UNITS.get(unit, 1 / 2**20))
 
 
-def limit_mib(binary, config=None):
+def checked_config(binary, config=None, env=None):
+    """The effective configuration `posebridge check-config` prints (exits if refused)."""
     cmd = [binary, "check-config"] + (["--config", config] if config else [])
-    r = subprocess.run(cmd, capture_output=True, text=True)
+    r = subprocess.run(cmd, capture_output=True, text=True, env=env)
     if r.returncode != 0:
         sys.exit(f"config is refused: {r.stderr.strip()}")
-    return json.loads(r.stdout)["memory"]["limit_mib"]
+    return json.loads(r.stdout)
+
+
+def limit_mib(binary, config=None):
+    return checked_config(binary, config)["memory"]["limit_mib"]
+
+
+def upstreams(nginx_conf):
+    """{upstream name: (its hash directive, [server addresses])} of an nginx config."""
+    found = {}
+    for m in re.finditer(r"upstream\s+(\S+)\s*\{(.*?)\}", nginx_conf, re.S):
+        body = [line.split("#")[0].strip() for line in m.group(2).splitlines()]
+        hashes = [line for line in body if line.startswith("hash ")]
+        servers = [line.split()[1] for line in body if line.startswith("server ")]
+        found[m.group(1)] = (hashes, servers)
+    return found
+
+
+def check_cluster(base, docs, binary, config_text):
+    """The StatefulSet's replicas = its POSEBRIDGE_CLUSTER_REPLICAS = the router's peers per
+    upstream, which are posebridge-teleop-0..n-1 in order (peer i is replica i), each a
+    Service selecting that pod; the hash is plain (src/teleop/shard.rs is its twin); the
+    ConfigMap's config passes check-config as the last replica gets it."""
+    sts = [d for d in docs if d["kind"] == "StatefulSet"]
+    if len(sts) != 1:
+        sys.exit(f"expected one StatefulSet (the teleop replicas), found {len(sts)}")
+    sts = sts[0]
+    n = sts["spec"]["replicas"]
+    name = sts["metadata"]["name"]
+    env = {e["name"]: e for c in sts["spec"]["template"]["spec"]["containers"] for e in c.get("env", [])}
+    declared = env.get("POSEBRIDGE_CLUSTER_REPLICAS", {}).get("value")
+    if declared != str(n):
+        sys.exit(f"StatefulSet {name}: POSEBRIDGE_CLUSTER_REPLICAS is {declared!r}, spec.replicas {n}")
+    index = env.get("POSEBRIDGE_CLUSTER_ORDINAL", {}).get("valueFrom", {}).get("fieldRef", {}).get("fieldPath")
+    if index != "metadata.labels['apps.kubernetes.io/pod-index']":
+        sys.exit(f"StatefulSet {name}: POSEBRIDGE_CLUSTER_ORDINAL must come from the pod-index label, not {index!r}")
+    conf = (base / "router" / "nginx.conf").read_text()
+    ups = upstreams(conf)
+    if not ups:
+        sys.exit("router/nginx.conf has no upstream")
+    for up, (hashes, servers) in ups.items():
+        if hashes != ["hash $posebridge_robot;"]:
+            sys.exit(f"router upstream {up}: needs exactly `hash $posebridge_robot;` (plain, not consistent), has {hashes}")
+        hosts = [s.rsplit(":", 1)[0] for s in servers]
+        want = [f"{name}-{i}" for i in range(n)]
+        if hosts != want:
+            sys.exit(f"router upstream {up}: peers {hosts}, want {want} (one per replica, in ordinal order)")
+    services = {d["metadata"]["name"]: d for d in docs if d["kind"] == "Service"}
+    for i in range(n):
+        svc = services.get(f"{name}-{i}")
+        want = {"statefulset.kubernetes.io/pod-name": f"{name}-{i}"}
+        if svc is None or svc["spec"].get("selector") != want:
+            sys.exit(f"no Service {name}-{i} selecting pod {name}-{i} (the router's peer {i})")
+    with tempfile.NamedTemporaryFile("w", suffix=".toml") as f:
+        f.write(config_text)
+        f.flush()
+        env_vars = dict(os.environ, POSEBRIDGE_CLUSTER_REPLICAS=str(n), POSEBRIDGE_CLUSTER_ORDINAL=str(n - 1))
+        cluster = checked_config(binary, f.name, env_vars)["cluster"]
+    if cluster != {"replicas": n, "ordinal": n - 1}:
+        sys.exit(f"the last replica's effective [cluster] is {cluster}, want replicas {n}, ordinal {n - 1}")
+    print(f"cluster: {n} replicas, the router's {len(ups)} upstreams list them in ordinal order")
 
 
 def main():
@@ -43,13 +107,18 @@ def main():
     kustomization = yaml.safe_load((base / "kustomization.yaml").read_text())
     checked = 0
     kinds = set()
-    config_limit, memory_limits = None, []
+    config_limit, config_text, memory_limits, docs = None, None, [], []
+    for generator in kustomization.get("configMapGenerator", []):
+        for f in generator.get("files", []):
+            if not (base / f).is_file():
+                sys.exit(f"configMapGenerator {generator['name']} lists {f}, which does not exist")
     for name in kustomization["resources"]:
         path = base / name
         if not path.exists():
             sys.exit(f"kustomization lists {name}, which does not exist")
         for doc in yaml.safe_load_all(path.read_text()):
             kinds.add(doc["kind"])
+            docs.append(doc)
             if doc["apiVersion"].startswith("monitoring.coreos.com/"):
                 ep = doc["spec"]["endpoints"]
                 assert doc["kind"] == "ServiceMonitor" and ep and all("port" in e for e in ep), name
@@ -62,14 +131,19 @@ def main():
                 sys.exit(f"{name}: {doc['kind']} {doc['metadata']['name']}: {e.message} at {list(e.path)}")
             checked += 1
             if doc["kind"] == "ConfigMap":
+                config_text = doc["data"]["config.toml"]
                 with tempfile.NamedTemporaryFile("w", suffix=".toml") as f:
-                    f.write(doc["data"]["config.toml"])
+                    f.write(config_text)
                     f.flush()
                     config_limit = limit_mib(binary, f.name)
-            if doc["kind"] == "Deployment":
+            if doc["kind"] in ("Deployment", "StatefulSet"):
+                # posebridge's containers (the router's nginx has its own budget).
                 for c in doc["spec"]["template"]["spec"]["containers"]:
+                    if c["image"] != "posebridge":
+                        continue
                     memory_limits.append((f"{name} {c['name']}", mib(c["resources"]["limits"]["memory"])))
-    for want in ["Deployment", "Service", "HorizontalPodAutoscaler", "PodDisruptionBudget", "ConfigMap", "ServiceMonitor"]:
+    check_cluster(base, docs, binary, config_text)
+    for want in ["Deployment", "StatefulSet", "Service", "HorizontalPodAutoscaler", "PodDisruptionBudget", "ConfigMap", "ServiceMonitor"]:
         if want not in kinds:
             sys.exit(f"no {want} in the kustomization")
     for where, limit in memory_limits:

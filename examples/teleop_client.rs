@@ -182,11 +182,12 @@ async fn run_stream(k: usize, args: Args, frames: Vec<pb::Image>) -> anyhow::Res
         velocities: vec![0.0; robot.joints.len()],
         time_us: 0,
     };
+    let robot_id = format!("{}-{k}", args.robot);
     let (tx, rx) = mpsc::channel(8);
     tx.send(pb::TeleopRequest {
         msg: Some(Msg::Config(pb::SessionConfig {
             robot: args.robot.clone(),
-            robot_id: format!("{}-{k}", args.robot),
+            robot_id: robot_id.clone(),
             robot_state: Some(home),
             client_id: format!("teleop_client/{k}"),
             detect_every_frame: args.detect_every_frame,
@@ -196,6 +197,11 @@ async fn run_stream(k: usize, args: Args, frames: Vec<pb::Image>) -> anyhow::Res
     })
     .await?;
     let mut request = tonic::Request::new(ReceiverStream::new(rx));
+    // The router in front of several replicas hashes on it (docs/scaling.md); the server
+    // checks it names the SessionConfig's robot_id.
+    request
+        .metadata_mut()
+        .insert(posebridge::api::ROBOT_ID_HEADER, robot_id.parse()?);
     if let Some(token) = &args.token {
         request
             .metadata_mut()

@@ -165,6 +165,12 @@ overrides! {
     /// Log format.
     #[arg(long, env = "POSEBRIDGE_LOG_FORMAT", value_enum)]
     log_format: LogFormat => logging.format,
+    /// Teleop replicas sharing the robots (the router's peer count; `check-config` reads it too).
+    #[arg(long, env = "POSEBRIDGE_CLUSTER_REPLICAS")]
+    cluster_replicas: u32 => cluster.replicas,
+    /// This replica's ordinal, 0..replicas (the StatefulSet pod index).
+    #[arg(long, env = "POSEBRIDGE_CLUSTER_ORDINAL")]
+    cluster_ordinal: u32 => cluster.ordinal,
 }
 
 overrides! {

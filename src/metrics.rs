@@ -30,6 +30,7 @@ pub const ROUTES: &[&str] = &[
     "/v1/frames",
     "/v1/keypoints",
     "/v1/robots",
+    "/v1/robots/{robot_id}/replica",
     "/v1/models",
     "/healthz",
     "/readyz",

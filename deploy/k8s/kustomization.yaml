@@ -14,10 +14,20 @@ resources:
   - api-deployment.yaml
   - api-service.yaml
   - api-hpa.yaml
-  - teleop-deployment.yaml
+  - teleop-statefulset.yaml
   - teleop-service.yaml
+  - router.yaml
   - pdb.yaml
   - servicemonitor.yaml
+# The router's nginx configuration; routing.conf, grpc.conf and rest.conf are also what
+# tests/it/replicas.rs runs a real nginx with.
+configMapGenerator:
+  - name: posebridge-router
+    files:
+      - router/nginx.conf
+      - router/routing.conf
+      - router/grpc.conf
+      - router/rest.conf
 images:
   - name: posebridge
     newName: ghcr.io/posebridge/posebridge

@@ -1,7 +1,9 @@
 # Who can reach which port (docs/security.md): the service ports only from pods labelled
-# posebridge.io/client=true (operator stations, robot bridges, the ingress controller), in
-# any namespace; the operations port (metrics, probes; plain HTTP) only from the monitoring
-# namespace (kubelet probes come from the node and are not subject to NetworkPolicy).
+# posebridge.io/client=true (operator stations, robot bridges, the ingress controller, the
+# router), in any namespace, the teleop port on teleop pods only (policy posebridge-teleop:
+# API pods drive no robots); the operations port (metrics, probes; plain HTTP) only from
+# the monitoring namespace (kubelet probes come from the node and are not subject to
+# NetworkPolicy).
 # posebridge itself opens no connections: all egress is denied.
 apiVersion: networking.k8s.io/v1
 kind: NetworkPolicy
@@ -19,10 +21,59 @@ spec:
       ports:
         - {protocol: TCP, port: 8080}
         - {protocol: TCP, port: 50051}
-        - {protocol: TCP, port: 50052}
     - from:
         - namespaceSelector:
             matchLabels: {kubernetes.io/metadata.name: monitoring}
       ports:
         - {protocol: TCP, port: 9102}
   egress: []
+---
+# The teleop port, on the teleop replicas only. Reached through the router, or directly (a
+# replica refuses another's robots, so a direct client cannot make two pods drive one).
+apiVersion: networking.k8s.io/v1
+kind: NetworkPolicy
+metadata:
+  name: posebridge-teleop
+spec:
+  podSelector:
+    matchLabels: {app.kubernetes.io/name: posebridge, app.kubernetes.io/component: teleop}
+  policyTypes: [Ingress]
+  ingress:
+    - from:
+        - namespaceSelector: {}
+          podSelector:
+            matchLabels: {posebridge.io/client: "true"}
+      ports:
+        - {protocol: TCP, port: 50052}
+---
+# The router: clients in, the teleop replicas and DNS out.
+apiVersion: networking.k8s.io/v1
+kind: NetworkPolicy
+metadata:
+  name: posebridge-router
+spec:
+  podSelector:
+    matchLabels: {app.kubernetes.io/name: posebridge-router, app.kubernetes.io/component: router}
+  policyTypes: [Ingress, Egress]
+  ingress:
+    - from:
+        - namespaceSelector: {}
+          podSelector:
+            matchLabels: {posebridge.io/client: "true"}
+      ports:
+        - {protocol: TCP, port: 8080}
+        - {protocol: TCP, port: 50052}
+  egress:
+    - to:
+        - podSelector:
+            matchLabels: {app.kubernetes.io/name: posebridge, app.kubernetes.io/component: teleop}
+      ports:
+        - {protocol: TCP, port: 8080}
+        - {protocol: TCP, port: 50052}
+    - to:
+        - namespaceSelector: {}
+          podSelector:
+            matchLabels: {k8s-app: kube-dns}
+      ports:
+        - {protocol: UDP, port: 53}
+        - {protocol: TCP, port: 53}

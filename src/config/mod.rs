@@ -31,6 +31,7 @@ pub struct Config {
     pub memory: MemoryConfig,
     pub auth: AuthConfig,
     pub tls: TlsConfig,
+    pub cluster: ClusterConfig,
 }
 
 /// A configuration that cannot be used, naming the field.
@@ -224,6 +225,20 @@ impl Config {
             "teleop.max_robots",
             t.max_robots,
             "must be 1..=100000",
+        )?;
+        let c = &self.cluster;
+        check(
+            (1..=1024).contains(&c.replicas),
+            "cluster.replicas",
+            c.replicas,
+            "must be 1..=1024",
+        )?;
+        // An ordinal outside the cluster would own no robot (or, unchecked, another's).
+        check(
+            c.ordinal < c.replicas,
+            "cluster.ordinal",
+            c.ordinal,
+            "must be 0..cluster.replicas",
         )?;
         let p = &self.pose;
         let unit = |v: f32| (0.0..=1.0).contains(&v);

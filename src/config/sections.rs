@@ -71,6 +71,40 @@ impl Default for TeleopConfig {
     }
 }
 
+/// This replica's place among the teleop replicas that share the robots (docs/scaling.md).
+/// A robot belongs to replica `((crc32(robot_id) >> 16) & 0x7fff) % replicas`, the peer the
+/// router's nginx `hash` picks; sessions and robot-keyed requests for another replica's
+/// robots are refused, naming the owner.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ClusterConfig {
+    /// How many replicas share the robots (the StatefulSet's `replicas`, the router's peer
+    /// count).
+    pub replicas: u32,
+    /// This replica's ordinal, `0..replicas` (the StatefulSet pod index; the manifests set
+    /// it with `POSEBRIDGE_CLUSTER_ORDINAL`).
+    pub ordinal: u32,
+}
+
+impl Default for ClusterConfig {
+    fn default() -> Self {
+        Self {
+            replicas: 1,
+            ordinal: 0,
+        }
+    }
+}
+
+impl ClusterConfig {
+    /// The shard map this replica enforces.
+    pub fn shard(&self) -> crate::teleop::shard::Shard {
+        crate::teleop::shard::Shard {
+            ordinal: self.ordinal,
+            replicas: self.replicas,
+        }
+    }
+}
+
 /// Where robot definitions (`<name>.toml` + URDF) are read from.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]

@@ -30,6 +30,9 @@ pub enum TeleopError {
         "robot {robot_id}: the previous session did not release it within {waited_ms} ms; retry"
     )]
     Busy { robot_id: String, waited_ms: u64 },
+    /// Another replica owns the robot (the cluster's shard map, `[cluster]`).
+    #[error(transparent)]
+    NotOwner(#[from] super::shard::NotOwner),
 }
 
 impl TeleopError {
@@ -40,6 +43,7 @@ impl TeleopError {
             TeleopError::Held { .. } => "robot_held",
             TeleopError::TooManySessions { .. } | TeleopError::TooManyRobots { .. } => "overloaded",
             TeleopError::Busy { .. } => "robot_busy",
+            TeleopError::NotOwner(_) => "wrong_replica",
         }
     }
 }

@@ -13,5 +13,6 @@ pub mod schedule;
 pub mod session;
 pub mod sessions;
 pub mod settings;
+pub mod shard;
 pub mod state;
 pub mod types;

@@ -14,6 +14,7 @@ use tokio_util::sync::CancellationToken;
 
 use super::error::{rfc3339, TeleopError};
 use super::latch::{Latch, StopKind};
+use super::shard::Shard;
 
 /// Who controls a robot.
 #[derive(Clone, Debug)]
@@ -44,6 +45,9 @@ pub struct Registry<M> {
     allow_takeover: bool,
     /// How long a takeover waits for the displaced session to let go.
     release_wait: Duration,
+    /// Which robots are this replica's: a claim for another replica's robot is refused,
+    /// so two replicas never drive one robot.
+    shard: Shard,
 }
 
 /// A request to control a robot.
@@ -81,12 +85,21 @@ impl<M: Default + Send + 'static> Registry<M> {
             max_robots,
             allow_takeover,
             release_wait,
+            shard: Shard::default(),
         }
+    }
+
+    /// The registry of replica `shard.ordinal` of `shard.replicas`: it claims only the
+    /// robots that replica owns.
+    pub fn with_shard(self, shard: Shard) -> Self {
+        Self { shard, ..self }
     }
 
     /// Takes control of `r.robot_id`: refused with [`TeleopError::Held`] while another
     /// session holds it, unless `take_over` is asked and allowed.
     pub async fn claim(&self, r: &ClaimRequest<'_>) -> Result<Claim<M>, TeleopError> {
+        // Before the robot gets an entry: another replica's robot leaves no trace here.
+        self.shard.check(r.robot_id)?;
         let claim = self.next_claim.fetch_add(1, Ordering::Relaxed);
         let displaced = CancellationToken::new();
         let entry = {
@@ -284,5 +297,28 @@ mod tests {
             r.claim(&third).await,
             Err(TeleopError::TooManyRobots { limit: 2 })
         ));
+    }
+
+    #[tokio::test]
+    async fn a_replica_claims_only_its_own_robots_and_keeps_no_entry_for_others() {
+        // "ur5e" belongs to replica 1 of 2 (shard.rs).
+        let mine: Registry<()> =
+            Registry::new(1, false, Duration::from_millis(50)).with_shard(Shard {
+                ordinal: 1,
+                replicas: 2,
+            });
+        let theirs: Registry<()> =
+            Registry::new(1, false, Duration::from_millis(50)).with_shard(Shard {
+                ordinal: 0,
+                replicas: 2,
+            });
+        match theirs.claim(&req("a", false)).await {
+            Err(TeleopError::NotOwner(e)) => {
+                assert_eq!((e.owner, e.ordinal, e.replicas), (1, 0, 2));
+            }
+            other => panic!("expected NotOwner, got {:?}", other.err()),
+        }
+        assert!(theirs.latch("ur5e").is_none(), "no entry was made");
+        assert!(mine.claim(&req("a", false)).await.is_ok());
     }
 }

@@ -15,6 +15,7 @@ use super::registry::{ClaimRequest, Registry};
 use super::run::{run, Handle, LoopConfig, Output, Parts};
 use super::session::{Controller, Kept};
 use super::settings::{SessionRequest, SessionSettings, MAX_REASON};
+use super::shard::Shard;
 use super::state::validate;
 use crate::engine::{Engine, EngineError};
 use crate::request::InvalidInput;
@@ -32,6 +33,7 @@ pub struct Sessions {
     engine: Arc<Engine>,
     robots: Registry<Option<Kept>>,
     open: Arc<AtomicUsize>,
+    shard: Shard,
 }
 
 /// A started session, for its transport.
@@ -94,9 +96,11 @@ impl Sessions {
         // A takeover waits this long for the displaced session to let go (it lets go at
         // its next turn of the loop, microseconds unless it is mid-perception).
         let release = Duration::from_millis(engine.config().server.request_timeout_ms + 1_000);
+        let shard = engine.config().cluster.shard();
         Self {
-            robots: Registry::new(t.max_robots, t.allow_takeover, release),
+            robots: Registry::new(t.max_robots, t.allow_takeover, release).with_shard(shard),
             open: Arc::new(AtomicUsize::new(0)),
+            shard,
             engine,
         }
     }
@@ -104,6 +108,11 @@ impl Sessions {
     /// The server's metrics.
     pub fn metrics(&self) -> Arc<crate::metrics::Metrics> {
         self.engine.metrics().clone()
+    }
+
+    /// Which robots this replica owns (`[cluster]`).
+    pub fn shard(&self) -> Shard {
+        self.shard
     }
 
     /// How long a new stream has to send its configuration.
@@ -136,6 +145,9 @@ impl Sessions {
         }
         let bounds = engine.config().teleop.clone();
         let settings = Arc::new(request.settings(&bounds).map_err(EngineError::from)?);
+        // First of the checks that need the robot id: a client at the wrong replica is told
+        // where to go whatever else is wrong (the registry's claim checks it again).
+        self.shard.check(&settings.robot_id)?;
         let robot = engine.robot(&settings.robot)?.clone();
         let (start, measured_us) = match &request.robot_state {
             Some(s) => (

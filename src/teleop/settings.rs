@@ -16,6 +16,31 @@ pub const MAX_ROBOT_ID: usize = 64;
 /// The longest e-stop or StopAll `reason` (bytes).
 pub const MAX_REASON: usize = 256;
 
+/// Refuses a `robot_id` (named `field`) that is not 1..=[`MAX_ROBOT_ID`] bytes of
+/// `[A-Za-z0-9_.-]`: ids travel in URL paths and headers and key the shard map, so they
+/// stay plain.
+///
+/// ```
+/// use posebridge::teleop::settings::check_robot_id;
+/// assert!(check_robot_id("robot_id", "arm-1.left").is_ok());
+/// assert_eq!(check_robot_id("robot_id", "arm 1").unwrap_err().field, "robot_id");
+/// assert!(check_robot_id("robot_id", "").is_err());
+/// ```
+pub fn check_robot_id(field: &str, robot_id: &str) -> Result<(), InvalidInput> {
+    let ok = (1..=MAX_ROBOT_ID).contains(&robot_id.len())
+        && robot_id
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b"_.-".contains(&b));
+    if ok {
+        Ok(())
+    } else {
+        Err(InvalidInput::new(
+            field,
+            format!("1 to {MAX_ROBOT_ID} bytes of [A-Za-z0-9_.-]"),
+        ))
+    }
+}
+
 /// What a client chose for its session, validated against the server's bounds.
 #[derive(Clone, Debug, PartialEq)]
 pub struct SessionSettings {
@@ -116,15 +141,9 @@ impl SessionRequest {
         } else {
             self.robot_id.clone()
         };
-        let id_ok = robot_id.len() <= MAX_ROBOT_ID
-            && robot_id
-                .bytes()
-                .all(|b| b.is_ascii_alphanumeric() || b"_.-".contains(&b));
-        if !id_ok {
-            return Err(InvalidInput::new(
-                "config.robot_id",
-                format!("at most {MAX_ROBOT_ID} bytes of [A-Za-z0-9_.-]"),
-            ));
+        // Empty only when the robot is too: that is refused as an unknown robot, by name.
+        if !robot_id.is_empty() {
+            check_robot_id("config.robot_id", &robot_id)?;
         }
         let hold = match self.hold_timeout_ms {
             0 => bounds.hold_timeout_ms,

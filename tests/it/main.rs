@@ -24,6 +24,7 @@ mod http_robots;
 mod ik_eval;
 mod jpeg_decode;
 mod labels;
+mod replicas;
 mod retarget_cases;
 mod security_cost;
 mod slow_clients;

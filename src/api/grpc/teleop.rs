@@ -7,6 +7,7 @@ use std::sync::Arc;
 
 use futures::StreamExt;
 use tokio_util::sync::CancellationToken;
+use tonic::metadata::{Ascii, MetadataValue};
 use tonic::{Code, Request, Response, Status, Streaming};
 
 use super::error::{invalid, status};
@@ -42,12 +43,34 @@ pub fn teleop_status(e: &TeleopError) -> Status {
             Code::ResourceExhausted
         }
         TeleopError::Busy { .. } => Code::Unavailable,
+        TeleopError::NotOwner(_) => Code::FailedPrecondition,
     };
     let mut s = Status::new(code, e.to_string());
     if let Ok(kind) = e.kind().parse() {
         s.metadata_mut().insert("posebridge-kind", kind);
     }
+    if let TeleopError::NotOwner(n) = e {
+        let m = s.metadata_mut();
+        m.insert("posebridge-field", MetadataValue::from_static("config.robot_id"));
+        m.insert(crate::api::OWNER_HEADER, MetadataValue::from(n.owner));
+    }
     s
+}
+
+/// Refuses a stream whose `x-posebridge-robot-id` metadata (what the router hashed)
+/// names another robot than its `SessionConfig` (whose empty `robot_id` means the robot's
+/// name): the router would have sent it to the wrong replica's idea of the robot.
+fn check_routing(header: Option<&MetadataValue<Ascii>>, robot_id: &str) -> Result<(), Status> {
+    match header {
+        Some(h) if h.as_encoded_bytes() != robot_id.as_bytes() => Err(invalid(
+            crate::api::ROBOT_ID_HEADER,
+            format!(
+                "{:?} differs from the SessionConfig's robot_id {robot_id:?}; send the same id (the router hashes the metadata)",
+                String::from_utf8_lossy(h.as_encoded_bytes())
+            ),
+        )),
+        _ => Ok(()),
+    }
 }
 
 fn state(s: pb::RobotState) -> MeasuredState {
@@ -126,7 +149,18 @@ impl pb::teleop_server::Teleop for TeleopService {
         request: Request<Streaming<pb::TeleopRequest>>,
     ) -> Result<Response<Self::StreamStream>, Status> {
         let metrics = self.sessions.metrics();
-        observe(&metrics, "Teleop.Stream", self.open(request)).await
+        // Every answer, refusals too, says which replica gave it.
+        let replica = MetadataValue::from(self.sessions.shard().ordinal);
+        match observe(&metrics, "Teleop.Stream", self.open(request)).await {
+            Ok(mut r) => {
+                r.metadata_mut().insert(crate::api::REPLICA_HEADER, replica);
+                Ok(r)
+            }
+            Err(mut s) => {
+                s.metadata_mut().insert(crate::api::REPLICA_HEADER, replica);
+                Err(s)
+            }
+        }
     }
 }
 
@@ -144,6 +178,10 @@ impl TeleopService {
             .get::<crate::auth::Principal>()
             .cloned()
             .ok_or_else(|| super::auth::status(&crate::auth::AuthError::Missing))?;
+        let routed = request
+            .metadata()
+            .get(crate::api::ROBOT_ID_HEADER)
+            .cloned();
         let mut inbound = request.into_inner();
         let first = tokio::time::timeout(config_timeout, inbound.message())
             .await
@@ -164,6 +202,7 @@ impl TeleopService {
             ));
         };
         let request = session_request(config)?;
+        check_routing(routed.as_ref(), effective_robot_id(&request))?;
         let guard = authorize(&principal, &request)?;
         let request_take_over = request.take_over;
         let opened: Opened<Status> = self
@@ -212,11 +251,7 @@ fn authorize(
     principal: &crate::auth::Principal,
     request: &crate::teleop::settings::SessionRequest,
 ) -> Result<SessionGuard, Status> {
-    let robot_id = if request.robot_id.is_empty() {
-        &request.robot
-    } else {
-        &request.robot_id
-    };
+    let robot_id = effective_robot_id(request);
     let refuse = |e: crate::auth::AuthError| super::auth::status(&e);
     principal.require_teleop(robot_id).map_err(refuse)?;
     if request.take_over {
@@ -227,8 +262,17 @@ fn authorize(
     Ok(SessionGuard {
         _permit: principal.admit_session().map_err(refuse)?,
         principal: principal.clone(),
-        robot_id: robot_id.clone(),
+        robot_id: robot_id.to_string(),
     })
+}
+
+/// The robot a configuration is for: its `robot_id`, or the robot's name when empty.
+fn effective_robot_id(request: &SessionRequest) -> &str {
+    if request.robot_id.is_empty() {
+        &request.robot
+    } else {
+        &request.robot_id
+    }
 }
 
 /// A session's hold on its key's session slot; its end is audited when dropped.

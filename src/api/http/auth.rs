@@ -48,7 +48,9 @@ pub enum Needs {
 pub fn needs(route: Option<&str>, _params: &[(&str, &str)]) -> Needs {
     match route {
         Some("/healthz" | "/readyz") => Needs::Nothing,
-        Some("/v1/frames" | "/v1/keypoints" | "/v1/robots") => Needs::Scope(Scope::Infer),
+        Some("/v1/frames" | "/v1/keypoints" | "/v1/robots" | "/v1/robots/{robot_id}/replica") => {
+            Needs::Scope(Scope::Infer)
+        }
         // Any key sees the model names; paths and checksums only `admin` (the handler).
         Some("/v1/models") => Needs::Key,
         // utoipa-swagger-ui's routes.

@@ -37,6 +37,12 @@ pub enum ApiError {
     MalformedJson { message: String },
     #[error("{field}: {message}")]
     JsonShape { field: String, message: String },
+    /// The routing header names another robot than the path.
+    #[error("x-posebridge-robot-id: {header:?} differs from the path's robot_id {path:?}; send the same id (the router hashes the header)")]
+    RobotIdMismatch { header: String, path: String },
+    /// Another replica owns the robot; the response's `x-posebridge-owner` names it.
+    #[error(transparent)]
+    NotOwner(#[from] crate::teleop::shard::NotOwner),
 }
 
 /// The JSON error body.
@@ -128,6 +134,16 @@ impl ApiError {
                 "invalid_input",
                 Some(field.clone()),
             ),
+            ApiError::RobotIdMismatch { .. } => (
+                StatusCode::BAD_REQUEST,
+                "robot_id_mismatch",
+                field(crate::api::ROBOT_ID_HEADER),
+            ),
+            ApiError::NotOwner(_) => (
+                StatusCode::MISDIRECTED_REQUEST,
+                "wrong_replica",
+                field("robot_id"),
+            ),
         }
     }
 }
@@ -181,6 +197,12 @@ impl IntoResponse for ApiError {
             field: field.map(|f| truncate(f, MAX_FIELD_CHARS)),
         };
         let mut response = (status, Json(body)).into_response();
+        if let ApiError::NotOwner(e) = &self {
+            response.headers_mut().insert(
+                crate::api::OWNER_HEADER,
+                HeaderValue::from(e.owner),
+            );
+        }
         if status == StatusCode::TOO_MANY_REQUESTS
             || matches!(
                 self,

@@ -4,6 +4,7 @@ pub mod auth;
 pub mod error;
 pub mod frames;
 pub mod keypoints;
+pub mod replica;
 pub mod robots;
 
 use std::sync::Arc;
@@ -40,6 +41,7 @@ pub struct AppState {
         frames::post_frames,
         keypoints::post_keypoints,
         robots::list_robots,
+        replica::get_replica,
         healthz,
         readyz,
         list_models
@@ -77,6 +79,7 @@ fn routes(state: AppState, auth: Option<auth::HttpAuth>) -> Router {
         .route("/v1/keypoints", post(keypoints::post_keypoints))
         .route("/v1/models", get(list_models))
         .route("/v1/robots", get(robots::list_robots))
+        .route("/v1/robots/{robot_id}/replica", get(replica::get_replica))
         .route("/healthz", get(healthz))
         .route("/readyz", get(readyz))
         .route("/metrics", get(metrics))
@@ -90,6 +93,7 @@ fn routes(state: AppState, auth: Option<auth::HttpAuth>) -> Router {
         None => router,
     };
     router
+        .layer(middleware::from_fn_with_state(state.clone(), replica::route))
         .layer(middleware::from_fn_with_state(state.clone(), track))
         // The frames handler enforces its own, configurable limit with a JSON 413.
         .layer(axum::extract::DefaultBodyLimit::disable())

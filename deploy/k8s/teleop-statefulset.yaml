@@ -1,18 +1,28 @@
-# The teleop stream: long-lived, one robot per stream. On SIGTERM every stream gets a
-# final HOLD and closes, gRPC health turns NOT_SERVING (so no new streams land here), and
-# the process exits well within terminationGracePeriodSeconds. Controllers reconnect to
-# another replica.
+# The teleop replicas: a StatefulSet, so each pod has a fixed ordinal (its pod index) and
+# owns the robots the shard map gives it (docs/scaling.md): a stream or robot-keyed request
+# for another replica's robot is refused naming the owner, so two pods never drive one
+# robot, even for a client that bypasses the router (router.yaml), which hashes the same
+# way. On SIGTERM every stream gets a final HOLD and closes, gRPC health turns NOT_SERVING,
+# and the process exits well within terminationGracePeriodSeconds; the robot's controller
+# reconnects when the pod (same ordinal, same robots) is back. A robot's latch and
+# tracking state are per pod: a restarted pod starts them fresh.
 apiVersion: apps/v1
-kind: Deployment
+kind: StatefulSet
 metadata:
   name: posebridge-teleop
   labels: {app.kubernetes.io/name: posebridge, app.kubernetes.io/component: teleop}
 spec:
+  # = POSEBRIDGE_CLUSTER_REPLICAS below = the router's peers (deploy/check_k8s.py checks).
+  # Changing it moves robots between replicas: see docs/scaling.md before resharding.
   replicas: 2
+  serviceName: posebridge-teleop-pods
+  # All pods at once (ordinals are identities, not a start order); updates one at a time.
+  podManagementPolicy: Parallel
+  updateStrategy:
+    type: RollingUpdate
+    rollingUpdate: {maxUnavailable: 1}
   selector:
     matchLabels: {app.kubernetes.io/name: posebridge, app.kubernetes.io/component: teleop}
-  strategy:
-    rollingUpdate: {maxUnavailable: 0, maxSurge: 1}
   template:
     metadata:
       labels: {app.kubernetes.io/name: posebridge, app.kubernetes.io/component: teleop}
@@ -25,6 +35,12 @@ spec:
           env:
             - name: POSEBRIDGE_CONFIG
               value: /etc/posebridge/config.toml
+            - name: POSEBRIDGE_CLUSTER_REPLICAS
+              value: "2"
+            # The pod index (the StatefulSet's own label, Kubernetes >= 1.28).
+            - name: POSEBRIDGE_CLUSTER_ORDINAL
+              valueFrom:
+                fieldRef: {fieldPath: "metadata.labels['apps.kubernetes.io/pod-index']"}
           ports:
             - {name: http, containerPort: 8080}
             - {name: grpc, containerPort: 50051}

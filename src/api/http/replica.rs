@@ -1,0 +1,144 @@
+//! Robot-keyed REST routes and the cluster: every `/v1/robots/{robot_id}/...` request is
+//! checked against the shard map before its handler runs (another replica's robot: 421
+//! naming the owner), its `x-posebridge-robot-id` header, when sent, must name the path's
+//! robot (400), and every response says which replica answered (`x-posebridge-replica`).
+//! `GET /v1/robots/{robot_id}/replica` tells a client where a robot lives.
+
+use axum::extract::{Path, Request, State};
+use axum::http::HeaderValue;
+use axum::middleware::Next;
+use axum::response::{IntoResponse, Response};
+use axum::Json;
+use serde::Serialize;
+
+use super::error::ApiError;
+use super::AppState;
+use crate::api::{REPLICA_HEADER, ROBOT_ID_HEADER};
+use crate::engine::EngineError;
+use crate::teleop::shard::Shard;
+
+/// The robot id a path is keyed by: the segment after `/v1/robots/`, when there is one.
+///
+/// ```
+/// use posebridge::api::http::replica::path_robot_id;
+/// assert_eq!(path_robot_id("/v1/robots/arm-1/frames"), Some("arm-1"));
+/// assert_eq!(path_robot_id("/v1/robots/arm-1"), Some("arm-1"));
+/// assert_eq!(path_robot_id("/v1/robots"), None);
+/// assert_eq!(path_robot_id("/v1/robots/"), None);
+/// assert_eq!(path_robot_id("/v1/frames"), None);
+/// ```
+pub fn path_robot_id(path: &str) -> Option<&str> {
+    let rest = path.strip_prefix("/v1/robots/")?;
+    let id = rest.split('/').next().unwrap_or(rest);
+    (!id.is_empty()).then_some(id)
+}
+
+/// The checks of a request for `path` with routing header `header`, on replica `shard`.
+/// Requests not keyed by a robot in their path pass (any replica serves them).
+fn check(shard: &Shard, path: &str, header: Option<&HeaderValue>) -> Result<(), ApiError> {
+    let Some(id) = path_robot_id(path) else {
+        return Ok(());
+    };
+    if let Some(h) = header {
+        if h.as_bytes() != id.as_bytes() {
+            return Err(ApiError::RobotIdMismatch {
+                header: String::from_utf8_lossy(h.as_bytes()).into_owned(),
+                path: id.to_string(),
+            });
+        }
+    }
+    // Hashed as the router hashes it: the path segment as sent (valid ids need no
+    // percent-encoding, so the router's decoded `$uri` has the same bytes).
+    shard.check(id)?;
+    Ok(())
+}
+
+/// The middleware (`middleware::from_fn_with_state(state, replica::route)`): outside the
+/// handlers and authentication, so even a refusal says which replica gave it.
+pub async fn route(State(state): State<AppState>, request: Request, next: Next) -> Response {
+    let shard = state.engine.config().cluster.shard();
+    let mut response = match check(
+        &shard,
+        request.uri().path(),
+        request.headers().get(ROBOT_ID_HEADER),
+    ) {
+        Ok(()) => next.run(request).await,
+        Err(e) => e.into_response(),
+    };
+    response
+        .headers_mut()
+        .insert(REPLICA_HEADER, HeaderValue::from(shard.ordinal));
+    response
+}
+
+/// Where a robot lives.
+#[derive(Serialize, utoipa::ToSchema)]
+pub struct ReplicaResponse {
+    pub robot_id: String,
+    /// The replica that answered, which owns the robot.
+    pub replica: u32,
+    /// How many replicas share the robots.
+    pub replicas: u32,
+}
+
+/// The replica that owns a robot (this one: another replica's robot is refused with 421
+/// and `x-posebridge-owner` before this runs).
+#[utoipa::path(
+    get,
+    path = "/v1/robots/{robot_id}/replica",
+    params(("robot_id" = String, Path, description = "1 to 64 bytes of [A-Za-z0-9_.-]")),
+    responses(
+        (status = 200, body = ReplicaResponse),
+        (status = 400, body = super::error::ErrorBody, description = "x-posebridge-robot-id names another robot"),
+        (status = 421, body = super::error::ErrorBody, description = "another replica owns the robot (x-posebridge-owner names it)"),
+        (status = 422, body = super::error::ErrorBody, description = "robot_id is not a valid id")
+    ),
+    tag = "robots"
+)]
+pub async fn get_replica(
+    State(state): State<AppState>,
+    Path(robot_id): Path<String>,
+) -> Result<Json<ReplicaResponse>, ApiError> {
+    crate::teleop::settings::check_robot_id("robot_id", &robot_id)
+        .map_err(EngineError::InvalidInput)?;
+    let shard = state.engine.config().cluster.shard();
+    Ok(Json(ReplicaResponse {
+        robot_id,
+        replica: shard.ordinal,
+        replicas: shard.replicas,
+    }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn robot_keyed_paths_are_checked_and_others_pass() {
+        // "ur5e" belongs to replica 1 of 2 (shard.rs).
+        let zero = Shard {
+            ordinal: 0,
+            replicas: 2,
+        };
+        let one = Shard {
+            ordinal: 1,
+            replicas: 2,
+        };
+        let path = "/v1/robots/ur5e/replica";
+        assert!(check(&one, path, None).is_ok());
+        match check(&zero, path, None) {
+            Err(ApiError::NotOwner(e)) => assert_eq!(e.owner, 1),
+            other => panic!("{:?}", other.err()),
+        }
+        let other = HeaderValue::from_static("so101");
+        let same = HeaderValue::from_static("ur5e");
+        assert!(matches!(
+            check(&one, path, Some(&other)),
+            Err(ApiError::RobotIdMismatch { .. })
+        ));
+        assert!(check(&one, path, Some(&same)).is_ok());
+        // Stateless routes are any replica's, whatever the header says.
+        assert!(check(&zero, "/v1/frames", Some(&same)).is_ok());
+        assert!(check(&zero, "/v1/robots", None).is_ok());
+    }
+}
