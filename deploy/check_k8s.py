@@ -11,6 +11,7 @@ import json
 import os
 import pathlib
 import re
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -57,6 +58,33 @@ def upstreams(nginx_conf):
     return found
 
 
+def nginx_syntax(base):
+    """`nginx -t` on the router's config as the pod gets it: the ConfigMap's files, with the
+    paths moved into a temp dir, the peers' names on loopback (nginx resolves them at
+    start) and a throwaway certificate. Needs nginx (make setup installs it) and openssl."""
+    nginx = shutil.which("nginx") or "/usr/sbin/nginx"
+    if not os.path.exists(nginx):
+        sys.exit("nginx not found: make setup (tools/setup_nginx.sh) installs it")
+    with tempfile.TemporaryDirectory() as d:
+        d = pathlib.Path(d)
+        (d / "conf").mkdir()
+        (d / "tls").mkdir()
+        subprocess.run(["openssl", "req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:P-256", "-nodes",
+                        "-keyout", d / "tls/tls.key", "-out", d / "tls/tls.crt", "-subj", "/CN=posebridge-teleop",
+                        "-days", "1"], check=True, capture_output=True)
+        shutil.copy(d / "tls/tls.crt", d / "tls/ca.crt")
+        for f in (base / "router").glob("*.conf"):
+            text = f.read_text().replace("/tmp/", f"{d}/").replace("/etc/nginx/tls/", f"{d}/tls/")
+            text = text.replace("/etc/nginx/posebridge/", f"{d}/conf/")
+            text = re.sub(r"server posebridge-teleop-\d+:", "server 127.0.0.1:", text)
+            (d / "conf" / f.name).write_text(text)
+        r = subprocess.run([nginx, "-t", "-p", d, "-c", d / "conf/nginx.conf", "-e", d / "error.log"],
+                           capture_output=True, text=True)
+        if r.returncode != 0:
+            sys.exit(f"router/nginx.conf: nginx -t failed: {r.stderr.strip()}")
+    print("router/nginx.conf: nginx -t passes")
+
+
 def check_cluster(base, docs, binary, config_text):
     """The StatefulSet's replicas = its POSEBRIDGE_CLUSTER_REPLICAS = the router's peers per
     upstream, which are posebridge-teleop-0..n-1 in order (peer i is replica i), each a
@@ -99,6 +127,7 @@ def check_cluster(base, docs, binary, config_text):
         cluster = checked_config(binary, f.name, env_vars)["cluster"]
     if cluster != {"replicas": n, "ordinal": n - 1}:
         sys.exit(f"the last replica's effective [cluster] is {cluster}, want replicas {n}, ordinal {n - 1}")
+    nginx_syntax(base)
     print(f"cluster: {n} replicas, the router's {len(ups)} upstreams list them in ordinal order")
 
 

@@ -440,4 +440,18 @@ mod tests {
         c.hands.robot = Some("hand12".to_string());
         assert!(c.validate().is_ok(), "the shipped robot hand is known");
     }
+
+    #[test]
+    fn the_cluster_s_ordinal_must_be_one_of_its_replicas() {
+        let mut c = Config::default();
+        c.cluster.replicas = 2;
+        c.cluster.ordinal = 2;
+        let err = c.validate().unwrap_err().to_string();
+        assert!(err.starts_with("cluster.ordinal = 2"), "{err}");
+        c.cluster.ordinal = 1;
+        assert!(c.validate().is_ok(), "the last ordinal is replicas - 1");
+        c.cluster.replicas = 0;
+        let err = c.validate().unwrap_err().to_string();
+        assert!(err.starts_with("cluster.replicas = 0"), "{err}");
+    }
 }

@@ -87,13 +87,16 @@ fn routes(state: AppState, auth: Option<auth::HttpAuth>) -> Router {
         .merge(utoipa_swagger_ui::SwaggerUi::new("/docs").url("/openapi.json", ApiDoc::openapi()))
         .fallback(error::not_found)
         .method_not_allowed_fallback(error::method_not_allowed);
+    // Robot-keyed paths: after authentication (a client without a key learns nothing),
+    // before the handlers.
+    let router = router.layer(middleware::from_fn_with_state(state.clone(), replica::check));
     // Inside `track`, so refusals are counted and carry a request id like any answer.
     let router = match auth {
         Some(a) => router.layer(middleware::from_fn_with_state(a, auth::authorize)),
         None => router,
     };
     router
-        .layer(middleware::from_fn_with_state(state.clone(), replica::route))
+        .layer(middleware::from_fn_with_state(state.clone(), replica::stamp))
         .layer(middleware::from_fn_with_state(state.clone(), track))
         // The frames handler enforces its own, configurable limit with a JSON 413.
         .layer(axum::extract::DefaultBodyLimit::disable())

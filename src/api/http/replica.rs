@@ -2,6 +2,7 @@
 //! checked against the shard map before its handler runs (another replica's robot: 421
 //! naming the owner), its `x-posebridge-robot-id` header, when sent, must name the path's
 //! robot (400), and every response says which replica answered (`x-posebridge-replica`).
+//! Authentication runs between the two layers.
 //! `GET /v1/robots/{robot_id}/replica` tells a client where a robot lives.
 
 use axum::extract::{Path, Request, State};
@@ -35,7 +36,7 @@ pub fn path_robot_id(path: &str) -> Option<&str> {
 
 /// The checks of a request for `path` with routing header `header`, on replica `shard`.
 /// Requests not keyed by a robot in their path pass (any replica serves them).
-fn check(shard: &Shard, path: &str, header: Option<&HeaderValue>) -> Result<(), ApiError> {
+fn check_request(shard: &Shard, path: &str, header: Option<&HeaderValue>) -> Result<(), ApiError> {
     let Some(id) = path_robot_id(path) else {
         return Ok(());
     };
@@ -53,22 +54,39 @@ fn check(shard: &Shard, path: &str, header: Option<&HeaderValue>) -> Result<(), 
     Ok(())
 }
 
-/// The middleware (`middleware::from_fn_with_state(state, replica::route)`): outside the
-/// handlers and authentication, so even a refusal says which replica gave it.
-pub async fn route(State(state): State<AppState>, request: Request, next: Next) -> Response {
+/// The check (`middleware::from_fn_with_state(state, replica::check)`), inside
+/// authentication: a robot-keyed request for another replica's robot, or whose header
+/// names another robot, never reaches its handler.
+pub async fn check(State(state): State<AppState>, request: Request, next: Next) -> Response {
     let shard = state.engine.config().cluster.shard();
-    let mut response = match check(
+    match check_request(
         &shard,
         request.uri().path(),
         request.headers().get(ROBOT_ID_HEADER),
     ) {
         Ok(()) => next.run(request).await,
         Err(e) => e.into_response(),
-    };
+    }
+}
+
+/// `x-posebridge-replica` on every response (`replica::stamp`, outside authentication, so
+/// refusals say which replica gave them too).
+pub async fn stamp(State(state): State<AppState>, request: Request, next: Next) -> Response {
+    let mut response = next.run(request).await;
+    response.headers_mut().insert(
+        REPLICA_HEADER,
+        HeaderValue::from(state.engine.config().cluster.ordinal),
+    );
     response
-        .headers_mut()
-        .insert(REPLICA_HEADER, HeaderValue::from(shard.ordinal));
-    response
+}
+
+/// A robot-keyed path.
+#[derive(serde::Deserialize, utoipa::IntoParams)]
+#[into_params(parameter_in = Path)]
+pub struct RobotPath {
+    /// The robot (its `robot_id`): 1 to 64 bytes of `[A-Za-z0-9_.-]`.
+    #[param(pattern = r"^[A-Za-z0-9_.-]{1,64}$")]
+    pub robot_id: String,
 }
 
 /// Where a robot lives.
@@ -86,10 +104,11 @@ pub struct ReplicaResponse {
 #[utoipa::path(
     get,
     path = "/v1/robots/{robot_id}/replica",
-    params(("robot_id" = String, Path, description = "1 to 64 bytes of [A-Za-z0-9_.-]")),
+    params(RobotPath),
     responses(
         (status = 200, body = ReplicaResponse),
-        (status = 400, body = super::error::ErrorBody, description = "x-posebridge-robot-id names another robot"),
+        (status = 400, body = super::error::ErrorBody, description = "the x-posebridge-robot-id header (the router's key, optional) names another robot than the path"),
+        (status = 404, body = super::error::ErrorBody, description = "no route (a robot id of dots only is a dot segment clients normalise away)"),
         (status = 421, body = super::error::ErrorBody, description = "another replica owns the robot (x-posebridge-owner names it)"),
         (status = 422, body = super::error::ErrorBody, description = "robot_id is not a valid id")
     ),
@@ -97,7 +116,7 @@ pub struct ReplicaResponse {
 )]
 pub async fn get_replica(
     State(state): State<AppState>,
-    Path(robot_id): Path<String>,
+    Path(RobotPath { robot_id }): Path<RobotPath>,
 ) -> Result<Json<ReplicaResponse>, ApiError> {
     crate::teleop::settings::check_robot_id("robot_id", &robot_id)
         .map_err(EngineError::InvalidInput)?;
@@ -125,20 +144,20 @@ mod tests {
             replicas: 2,
         };
         let path = "/v1/robots/ur5e/replica";
-        assert!(check(&one, path, None).is_ok());
-        match check(&zero, path, None) {
+        assert!(check_request(&one, path, None).is_ok());
+        match check_request(&zero, path, None) {
             Err(ApiError::NotOwner(e)) => assert_eq!(e.owner, 1),
             other => panic!("{:?}", other.err()),
         }
         let other = HeaderValue::from_static("so101");
         let same = HeaderValue::from_static("ur5e");
         assert!(matches!(
-            check(&one, path, Some(&other)),
+            check_request(&one, path, Some(&other)),
             Err(ApiError::RobotIdMismatch { .. })
         ));
-        assert!(check(&one, path, Some(&same)).is_ok());
+        assert!(check_request(&one, path, Some(&same)).is_ok());
         // Stateless routes are any replica's, whatever the header says.
-        assert!(check(&zero, "/v1/frames", Some(&same)).is_ok());
-        assert!(check(&zero, "/v1/robots", None).is_ok());
+        assert!(check_request(&zero, "/v1/frames", Some(&same)).is_ok());
+        assert!(check_request(&zero, "/v1/robots", None).is_ok());
     }
 }
