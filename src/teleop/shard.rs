@@ -112,12 +112,26 @@ mod tests {
         // crc32("123456789") = 0xcbf43926: nginx uses (0xcbf4 & 0x7fff) = 0x4bf4 = 19444.
         let id = "123456789";
         for n in 1..=7u32 {
-            assert_eq!(Shard { ordinal: 0, replicas: n }.owner(id), 19444 % n);
+            assert_eq!(
+                Shard {
+                    ordinal: 0,
+                    replicas: n
+                }
+                .owner(id),
+                19444 % n
+            );
         }
-        // Where the two formulas differ, the 15-bit one is used: 0xcbf43926 % 7 = 4,
-        // 19444 % 7 = 5.
-        assert_eq!(0xcbf4_3926u32 % 7, 4);
-        assert_eq!(Shard { ordinal: 0, replicas: 7 }.owner(id), 5);
+        // Where the two formulas differ, the 15-bit one is used: 0xcbf43926 % 3 = 2,
+        // 19444 % 3 = 1.
+        assert_eq!(0xcbf4_3926u32 % 3, 2);
+        assert_eq!(
+            Shard {
+                ordinal: 0,
+                replicas: 3
+            }
+            .owner(id),
+            1
+        );
     }
 
     #[test]
@@ -126,13 +140,28 @@ mod tests {
         for i in 0..200 {
             let id = format!("arm-{i}");
             let owners: Vec<u32> = (0..replicas)
-                .filter(|&k| Shard { ordinal: k, replicas }.check(&id).is_ok())
+                .filter(|&k| {
+                    Shard {
+                        ordinal: k,
+                        replicas,
+                    }
+                    .check(&id)
+                    .is_ok()
+                })
                 .collect();
             assert_eq!(owners.len(), 1, "{id}");
             let other = (owners[0] + 1) % replicas;
-            let e = Shard { ordinal: other, replicas }.check(&id).unwrap_err();
+            let e = Shard {
+                ordinal: other,
+                replicas,
+            }
+            .check(&id)
+            .unwrap_err();
             assert_eq!(e.owner, owners[0]);
-            assert!(e.to_string().contains(&format!("replica {}", owners[0])), "{e}");
+            assert!(
+                e.to_string().contains(&format!("replica {}", owners[0])),
+                "{e}"
+            );
         }
     }
 }

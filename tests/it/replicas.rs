@@ -58,14 +58,9 @@ impl TempDir {
             .duration_since(std::time::UNIX_EPOCH)
             .unwrap()
             .as_nanos();
-        let dir = std::env::temp_dir().join(format!(
-            "posebridge-{tag}-{}-{nanos}",
-            std::process::id()
-        ));
-        std::fs::DirBuilder::new()
-            .mode(0o700)
-            .create(&dir)
-            .unwrap();
+        let dir =
+            std::env::temp_dir().join(format!("posebridge-{tag}-{}-{nanos}", std::process::id()));
+        std::fs::DirBuilder::new().mode(0o700).create(&dir).unwrap();
         Self(dir)
     }
 }
@@ -306,7 +301,12 @@ async fn operator(http: &reqwest::Client, nginx: &Nginx, robot_id: &str) -> Stri
         .send()
         .await
         .unwrap();
-    assert!(r.status().is_success(), "{} {:?}", r.status(), r.text().await);
+    assert!(
+        r.status().is_success(),
+        "{} {:?}",
+        r.status(),
+        r.text().await
+    );
     header(&r, posebridge::api::REPLICA_HEADER).expect("x-posebridge-replica")
 }
 
@@ -333,7 +333,10 @@ async fn a_robot_s_controller_and_operator_meet_on_its_replica_and_no_other_repl
         let mut c = c;
         c.send(keypoints(-0.1, 1)).await;
         let (command, _) = c.command().await;
-        assert_eq!(command.capture_time_us, 1, "commands come back through nginx");
+        assert_eq!(
+            command.capture_time_us, 1,
+            "commands come back through nginx"
+        );
 
         // The operator, through the router: the same replica.
         assert_eq!(operator(&http, &nginx, &id).await, owner.to_string());

@@ -51,7 +51,10 @@ pub fn teleop_status(e: &TeleopError) -> Status {
     }
     if let TeleopError::NotOwner(n) = e {
         let m = s.metadata_mut();
-        m.insert("posebridge-field", MetadataValue::from_static("config.robot_id"));
+        m.insert(
+            "posebridge-field",
+            MetadataValue::from_static("config.robot_id"),
+        );
         m.insert(crate::api::OWNER_HEADER, MetadataValue::from(n.owner));
     }
     s
@@ -178,10 +181,7 @@ impl TeleopService {
             .get::<crate::auth::Principal>()
             .cloned()
             .ok_or_else(|| super::auth::status(&crate::auth::AuthError::Missing))?;
-        let routed = request
-            .metadata()
-            .get(crate::api::ROBOT_ID_HEADER)
-            .cloned();
+        let routed = request.metadata().get(crate::api::ROBOT_ID_HEADER).cloned();
         let mut inbound = request.into_inner();
         let first = tokio::time::timeout(config_timeout, inbound.message())
             .await

@@ -198,10 +198,9 @@ impl IntoResponse for ApiError {
         };
         let mut response = (status, Json(body)).into_response();
         if let ApiError::NotOwner(e) = &self {
-            response.headers_mut().insert(
-                crate::api::OWNER_HEADER,
-                HeaderValue::from(e.owner),
-            );
+            response
+                .headers_mut()
+                .insert(crate::api::OWNER_HEADER, HeaderValue::from(e.owner));
         }
         if status == StatusCode::TOO_MANY_REQUESTS
             || matches!(

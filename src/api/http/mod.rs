@@ -89,7 +89,10 @@ fn routes(state: AppState, auth: Option<auth::HttpAuth>) -> Router {
         .method_not_allowed_fallback(error::method_not_allowed);
     // Robot-keyed paths: after authentication (a client without a key learns nothing),
     // before the handlers.
-    let router = router.layer(middleware::from_fn_with_state(state.clone(), replica::check));
+    let router = router.layer(middleware::from_fn_with_state(
+        state.clone(),
+        replica::check,
+    ));
     // Inside `track`, so refusals are counted and carry a request id like any answer.
     let router = match auth {
         Some(a) => router.layer(middleware::from_fn_with_state(a, auth::authorize)),
