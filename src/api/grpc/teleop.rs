@@ -60,9 +60,10 @@ pub fn teleop_status(e: &TeleopError) -> Status {
     s
 }
 
-/// Refuses a stream whose `x-posebridge-robot-id` metadata (what the router hashed)
-/// names another robot than its `SessionConfig` (whose empty `robot_id` means the robot's
-/// name): the router would have sent it to the wrong replica's idea of the robot.
+/// Refuses a stream whose `x-posebridge-robot-id` metadata (what the router hashed to pick
+/// the replica) names another robot than its `SessionConfig` (whose empty `robot_id`
+/// means the robot's name): the client's two ids disagree, and which one it meant is not
+/// for the server to guess.
 fn check_routing(header: Option<&MetadataValue<Ascii>>, robot_id: &str) -> Result<(), Status> {
     match header {
         Some(h) if h.as_encoded_bytes() != robot_id.as_bytes() => Err(invalid(
