@@ -34,6 +34,7 @@ pub const ROUTES: &[&str] = &[
     "/v1/robots/{robot_id}/frames",
     "/v1/robots/{robot_id}/keypoints",
     "/v1/robots/{robot_id}/operate",
+    "/v1/robots/{robot_id}/replica",
     "/v1/models",
     "/healthz",
     "/readyz",

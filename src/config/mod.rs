@@ -31,6 +31,7 @@ pub struct Config {
     pub memory: MemoryConfig,
     pub auth: AuthConfig,
     pub tls: TlsConfig,
+    pub cluster: ClusterConfig,
 }
 
 /// A configuration that cannot be used, naming the field.
@@ -224,6 +225,20 @@ impl Config {
             "teleop.max_robots",
             t.max_robots,
             "must be 1..=100000",
+        )?;
+        let c = &self.cluster;
+        check(
+            (1..=1024).contains(&c.replicas),
+            "cluster.replicas",
+            c.replicas,
+            "must be 1..=1024",
+        )?;
+        // An ordinal outside the cluster would own no robot (or, unchecked, another's).
+        check(
+            c.ordinal < c.replicas,
+            "cluster.ordinal",
+            c.ordinal,
+            "must be 0..cluster.replicas",
         )?;
         let p = &self.pose;
         let unit = |v: f32| (0.0..=1.0).contains(&v);
@@ -424,5 +439,19 @@ mod tests {
         assert!(err.starts_with("hands.robot = hand13"), "{err}");
         c.hands.robot = Some("hand12".to_string());
         assert!(c.validate().is_ok(), "the shipped robot hand is known");
+    }
+
+    #[test]
+    fn the_cluster_s_ordinal_must_be_one_of_its_replicas() {
+        let mut c = Config::default();
+        c.cluster.replicas = 2;
+        c.cluster.ordinal = 2;
+        let err = c.validate().unwrap_err().to_string();
+        assert!(err.starts_with("cluster.ordinal = 2"), "{err}");
+        c.cluster.ordinal = 1;
+        assert!(c.validate().is_ok(), "the last ordinal is replicas - 1");
+        c.cluster.replicas = 0;
+        let err = c.validate().unwrap_err().to_string();
+        assert!(err.starts_with("cluster.replicas = 0"), "{err}");
     }
 }

@@ -16,16 +16,18 @@ pub const MAX_ROBOT_ID: usize = 64;
 /// The longest e-stop or StopAll `reason` (bytes).
 pub const MAX_REASON: usize = 256;
 
-/// Refuses a robot id longer than [`MAX_ROBOT_ID`] or not of `[A-Za-z0-9_.-]` (`field`
-/// names where it came from).
+/// Refuses a `robot_id` (named `field`) that is not 1..=[`MAX_ROBOT_ID`] bytes of
+/// `[A-Za-z0-9_.-]`: ids travel in URL paths and headers and key the shard map, so they
+/// stay plain.
 ///
 /// ```
 /// use posebridge::teleop::settings::check_robot_id;
-/// assert!(check_robot_id("robot_id", "cell-3.arm_1").is_ok());
+/// assert!(check_robot_id("robot_id", "arm-1.left").is_ok());
 /// assert_eq!(check_robot_id("robot_id", "arm 1").unwrap_err().field, "robot_id");
+/// assert!(check_robot_id("robot_id", "").is_err());
 /// ```
 pub fn check_robot_id(field: &str, robot_id: &str) -> Result<(), InvalidInput> {
-    let ok = robot_id.len() <= MAX_ROBOT_ID
+    let ok = (1..=MAX_ROBOT_ID).contains(&robot_id.len())
         && robot_id
             .bytes()
             .all(|b| b.is_ascii_alphanumeric() || b"_.-".contains(&b));
@@ -34,7 +36,7 @@ pub fn check_robot_id(field: &str, robot_id: &str) -> Result<(), InvalidInput> {
     } else {
         Err(InvalidInput::new(
             field,
-            format!("at most {MAX_ROBOT_ID} bytes of [A-Za-z0-9_.-]"),
+            format!("1 to {MAX_ROBOT_ID} bytes of [A-Za-z0-9_.-]"),
         ))
     }
 }
@@ -139,7 +141,10 @@ impl SessionRequest {
         } else {
             self.robot_id.clone()
         };
-        check_robot_id("config.robot_id", &robot_id)?;
+        // Empty only when the robot is too: that is refused as an unknown robot, by name.
+        if !robot_id.is_empty() {
+            check_robot_id("config.robot_id", &robot_id)?;
+        }
         let hold = match self.hold_timeout_ms {
             0 => bounds.hold_timeout_ms,
             ms => ms as u64,

@@ -29,6 +29,7 @@ mod ik_eval;
 mod jpeg_decode;
 mod labels;
 mod operator;
+mod replicas;
 mod retarget_cases;
 mod security_cost;
 mod slow_clients;

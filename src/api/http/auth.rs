@@ -76,7 +76,13 @@ pub fn needs(route: Option<&str>, params: &[(&str, &str)]) -> Needs {
         // The operator console's page and scripts: public, so that a browser can load
         // it and then ask for the key; every API call it makes carries the key.
         Some(console::INDEX | console::INDEX_SLASH | console::ASSETS) => Needs::Nothing,
-        Some("/v1/frames" | "/v1/keypoints" | "/v1/robots" | "/v1/urdf/{robot}") => {
+        Some(
+            "/v1/frames"
+            | "/v1/keypoints"
+            | "/v1/robots"
+            | "/v1/urdf/{robot}"
+            | "/v1/robots/{robot_id}/replica",
+        ) => {
             Needs::Scope(Scope::Infer)
         }
         // Any key sees the model names; paths and checksums only `admin` (the handler).

@@ -6,6 +6,7 @@ pub mod error;
 pub mod frames;
 pub mod keypoints;
 pub mod operator;
+pub mod replica;
 pub mod robots;
 
 use std::sync::Arc;
@@ -47,6 +48,7 @@ pub struct AppState {
         robots::robot_urdf,
         operator::rest::post_robot_frames,
         operator::rest::post_robot_keypoints,
+        replica::get_replica,
         healthz,
         readyz,
         list_models
@@ -96,6 +98,7 @@ fn routes(state: AppState, auth: Option<auth::HttpAuth>) -> Router {
         )
         // Not in the OpenAPI document (a WebSocket); docs/operator.md describes it.
         .route("/v1/robots/{robot_id}/operate", get(operator::ws::operate))
+        .route("/v1/robots/{robot_id}/replica", get(replica::get_replica))
         .route("/healthz", get(healthz))
         .route("/readyz", get(readyz))
         .route("/metrics", get(metrics))
@@ -103,12 +106,19 @@ fn routes(state: AppState, auth: Option<auth::HttpAuth>) -> Router {
         .merge(utoipa_swagger_ui::SwaggerUi::new("/docs").url("/openapi.json", ApiDoc::openapi()))
         .fallback(error::not_found)
         .method_not_allowed_fallback(error::method_not_allowed);
+    // Robot-keyed paths: after authentication (a client without a key learns nothing),
+    // before the handlers.
+    let router = router.layer(middleware::from_fn_with_state(
+        state.clone(),
+        replica::check,
+    ));
     // Inside `track`, so refusals are counted and carry a request id like any answer.
     let router = match auth {
         Some(a) => router.layer(middleware::from_fn_with_state(a, auth::authorize)),
         None => router,
     };
     router
+        .layer(middleware::from_fn_with_state(state.clone(), replica::stamp))
         .layer(middleware::from_fn_with_state(state.clone(), track))
         // The frames handler enforces its own, configurable limit with a JSON 413.
         .layer(axum::extract::DefaultBodyLimit::disable())
