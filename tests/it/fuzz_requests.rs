@@ -37,7 +37,16 @@ fn router() -> &'static (tokio::runtime::Runtime, axum::Router) {
             let metrics = Arc::new(Metrics::new(&MODEL_NAMES));
             let engine = Arc::new(Engine::load(&common::test_config(), metrics.clone()).unwrap());
             engine.warm_up().await.unwrap();
-            app(AppState { engine, metrics })
+            let sessions = Arc::new(posebridge::teleop::sessions::Sessions::new(engine.clone()));
+            let operators = Arc::new(posebridge::api::http::operator::Operators::new(
+                sessions,
+                tokio_util::sync::CancellationToken::new(),
+            ));
+            app(AppState {
+                engine,
+                metrics,
+                operators,
+            })
         });
         (rt, router)
     })

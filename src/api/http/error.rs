@@ -147,6 +147,9 @@ impl ApiError {
                         StatusCode::TOO_MANY_REQUESTS
                     }
                     TeleopError::Busy { .. } => StatusCode::SERVICE_UNAVAILABLE,
+                    TeleopError::NotOwner(_) => {
+                        return (StatusCode::MISDIRECTED_REQUEST, e.kind(), field("robot_id"));
+                    }
                 };
                 (status, e.kind(), None)
             }
