@@ -45,21 +45,55 @@ pub struct RoiTimings {
     pub queue: Duration,
 }
 
-/// Decodes one landmark-model run from its outputs (take them with [`output`]): `Ok(None)`
-/// when the presence flag is below `min_presence` or the outputs are not the expected size.
-pub type DecodeRun<T> =
-    fn(&mut ItemResult, &NormRect, &Padding, f32) -> Result<Option<T>, PipelineError>;
+/// One landmark-model run, for its model's decode.
+pub struct Run {
+    /// The outputs the model reads, in its order, taken out of the batch item.
+    pub outputs: Vec<Vec<f32>>,
+    /// The landmark model's presence flag (output 1 in both models; 0 if empty).
+    pub flag: f32,
+    /// The ROI the model ran on, and the padding its crop added.
+    pub roi: NormRect,
+    pub padding: Padding,
+    /// `min_tracking_confidence`: below it, the run found nothing.
+    pub min_presence: f32,
+}
 
-/// What one MediaPipe landmark model adds to the shared core: its ROI rule and its decode.
+/// What one MediaPipe landmark model adds to the shared core: its ROI rule, its input and
+/// its decode.
 pub struct LandmarkModel<T> {
     /// The detector's name in error messages.
-    pub detector: &'static str,
+    detector: &'static str,
+    /// The landmark model's name in error messages.
+    landmarks: &'static str,
+    /// How many outputs its decode reads.
+    outputs: usize,
     /// The landmark ROI of a detection in a `width` × `height` frame.
-    pub roi: fn(&Detection, u32, u32) -> NormRect,
+    roi: fn(&Detection, u32, u32) -> NormRect,
     /// The landmark model's input tensor for a ROI, and the padding it added.
-    pub preprocess: fn(&RgbImage, &NormRect) -> (Vec<f32>, Padding),
-    /// One run's result ([`DecodeRun`]).
-    pub decode: DecodeRun<T>,
+    preprocess: fn(&RgbImage, &NormRect) -> (Vec<f32>, Padding),
+    /// One run's result: `None` when the flag is below `min_presence` or the outputs are
+    /// not the expected size.
+    decode: fn(&Run) -> Option<T>,
+}
+
+impl<T> LandmarkModel<T> {
+    /// A model whose landmark stage reads `outputs` (names, in the batcher's order).
+    pub const fn new(
+        names: [&'static str; 2],
+        outputs: &'static [&'static str],
+        roi: fn(&Detection, u32, u32) -> NormRect,
+        preprocess: fn(&RgbImage, &NormRect) -> (Vec<f32>, Padding),
+        decode: fn(&Run) -> Option<T>,
+    ) -> Self {
+        Self {
+            detector: names[0],
+            landmarks: names[1],
+            outputs: outputs.len(),
+            roi,
+            preprocess,
+            decode,
+        }
+    }
 }
 
 /// A detector and a landmark model behind their batchers.
@@ -81,7 +115,7 @@ pub(crate) async fn blocking<T: Send + 'static>(
 }
 
 /// Takes output `i` out of `item` (no copy).
-pub fn output(item: &mut ItemResult, i: usize, model: &str) -> Result<Vec<f32>, PipelineError> {
+fn output(item: &mut ItemResult, i: usize, model: &str) -> Result<Vec<f32>, PipelineError> {
     item.outputs
         .get_mut(i)
         .map(std::mem::take)
@@ -161,14 +195,27 @@ impl<T: Send + 'static> RoiPipeline<T> {
     ) -> Result<Vec<T>, PipelineError> {
         let started = Instant::now();
         let min_presence = self.options.min_presence_confidence;
-        let (preprocess, decode) = (self.model.preprocess, self.model.decode);
+        let model = self.model;
         let runs = rois.into_iter().map(|roi| {
             let img = image.clone();
             async move {
-                let (tensor, padding) = blocking(move || preprocess(&img, &roi)).await?;
+                let (tensor, padding) = blocking(move || (model.preprocess)(&img, &roi)).await?;
                 let mut item = self.landmarks.infer(tensor, deadline).await?;
-                let found = decode(&mut item, &roi, &padding, min_presence)?;
-                Ok::<_, PipelineError>((found, item.queue_wait))
+                let outputs = (0..model.outputs)
+                    .map(|i| output(&mut item, i, model.landmarks))
+                    .collect::<Result<Vec<_>, _>>()?;
+                let run = Run {
+                    flag: outputs
+                        .get(1)
+                        .and_then(|f| f.first())
+                        .copied()
+                        .unwrap_or(0.0),
+                    outputs,
+                    roi,
+                    padding,
+                    min_presence,
+                };
+                Ok::<_, PipelineError>(((model.decode)(&run), item.queue_wait))
             }
         });
         let mut found = Vec::new();

@@ -1,9 +1,9 @@
 //! The transport-neutral core: loads the models, runs requests through the pipelines, and
 //! reports errors as one enum that the HTTP and gRPC layers map to their status codes.
 //!
-//! One struct, its `impl` split by request path: [`models`] (the model table and loading),
-//! [`frames`] (decode, pose, fill, command), [`keypoints`] (the fill and the stateless
-//! robot command), [`hands`] (hands and robot-hand commands), [`error`].
+//! One struct, its `impl` split by request path: `models` (the model table and loading),
+//! `frames` (decode, pose, fill, command), `keypoints` (the fill and the stateless
+//! robot command), `hands` (hands and robot-hand commands), `error`.
 
 mod error;
 mod frames;

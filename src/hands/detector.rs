@@ -92,7 +92,7 @@ const FROM_LANDMARKS_TRANSFORM: RectTransform = RectTransform {
 /// The next hand ROI from a hand's landmarks (normalised image coordinates), as
 /// `hand_landmark_landmarks_to_roi.pbtxt` computes it: rotated so that the wrist → the
 /// mean of the index, middle and ring MCPs points up; the rotated bounding box of
-/// [`ROI_LANDMARKS`]; ×2, shifted a tenth towards the fingers, squared. Streams track hands
+/// `ROI_LANDMARKS`; ×2, shifted a tenth towards the fingers, squared. Streams track hands
 /// with it, and a ROI placed from the body is refined with it.
 pub fn landmarks_to_roi(lm: &[[f32; 3]], width: u32, height: u32) -> Option<NormRect> {
     if lm.len() != super::topology::HAND_LANDMARKS {

@@ -1,9 +1,7 @@
 //! The palm detector and the hand landmark model: the shared detector → ROI → landmarks
 //! core ([`crate::roi`]) with MediaPipe Hands' ROI rule and decode.
 
-use crate::batch::ItemResult;
-use crate::roi::{output, LandmarkModel, PipelineError, RoiPipeline};
-use crate::vision::rect::{NormRect, Padding};
+use crate::roi::{LandmarkModel, RoiPipeline, Run};
 
 use super::detector::palm_to_roi;
 use super::landmarks::{self, HandLandmarks};
@@ -15,26 +13,22 @@ pub const HAND_OUTPUTS: &[&str] = &["landmarks", "hand_flag", "handedness", "wor
 
 /// MediaPipe Hands' part of the pipeline: the ROI from a palm's box and its wrist →
 /// middle-finger keypoints, the landmark model's four outputs.
-pub static MEDIAPIPE_HAND: LandmarkModel<HandLandmarks> = LandmarkModel {
-    detector: "palm",
-    roi: palm_to_roi,
-    preprocess: landmarks::preprocess,
+pub static MEDIAPIPE_HAND: LandmarkModel<HandLandmarks> = LandmarkModel::new(
+    ["palm", "hand"],
+    HAND_OUTPUTS,
+    palm_to_roi,
+    landmarks::preprocess,
     decode,
-};
+);
 
-fn decode(
-    item: &mut ItemResult,
-    roi: &NormRect,
-    padding: &Padding,
-    min_presence: f32,
-) -> Result<Option<HandLandmarks>, PipelineError> {
-    let mut take = |i| output(item, i, "hand");
-    let (lms, flag, side, world) = (take(0)?, take(1)?, take(2)?, take(3)?);
-    // An empty flag counts as no hand; an empty handedness (NaN) is refused by decode.
-    let flag = flag.first().copied().unwrap_or(0.0);
-    let side = side.first().copied().unwrap_or(f32::NAN);
-    let hand = landmarks::decode(&lms, flag, side, &world, roi, padding, min_presence);
-    Ok(hand)
+fn decode(run: &Run) -> Option<HandLandmarks> {
+    let [lms, _, handedness, world] = run.outputs.as_slice() else {
+        return None;
+    };
+    // An empty handedness (NaN) is refused by decode, as an empty flag (0) is.
+    let side = handedness.first().copied().unwrap_or(f32::NAN);
+    let (roi, padding) = (&run.roi, &run.padding);
+    landmarks::decode(lms, run.flag, side, world, roi, padding, run.min_presence)
 }
 
 /// The palm detector and the hand landmark model behind their batchers; `in_rois` runs

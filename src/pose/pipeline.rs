@@ -4,10 +4,9 @@
 use std::sync::Arc;
 use std::time::Instant;
 
-use crate::batch::ItemResult;
-use crate::roi::{output, LandmarkModel, PipelineError, RoiPipeline, RoiTimings};
+use crate::roi::{LandmarkModel, PipelineError, RoiPipeline, RoiTimings, Run};
 use crate::vision::image::RgbImage;
-use crate::vision::rect::{NormRect, Padding};
+use crate::vision::rect::NormRect;
 
 use super::detector::{alignment_roi, detection_to_roi};
 use super::landmarks::{self, PoseLandmarks, RawLandmarks};
@@ -19,29 +18,25 @@ pub const LANDMARK_OUTPUTS: &[&str] = &["landmarks", "pose_flag", "heatmap", "wo
 
 /// BlazePose's part of the pipeline: the ROI from the detector's hip and scale keypoints,
 /// the landmark model's four outputs.
-pub static BLAZEPOSE: LandmarkModel<PoseLandmarks> = LandmarkModel {
-    detector: "detector",
-    roi: detection_to_roi,
-    preprocess: landmarks::preprocess,
+pub static BLAZEPOSE: LandmarkModel<PoseLandmarks> = LandmarkModel::new(
+    ["detector", "landmarks"],
+    LANDMARK_OUTPUTS,
+    detection_to_roi,
+    landmarks::preprocess,
     decode,
-};
+);
 
-fn decode(
-    item: &mut ItemResult,
-    roi: &NormRect,
-    padding: &Padding,
-    min_presence: f32,
-) -> Result<Option<PoseLandmarks>, PipelineError> {
-    let mut take = |i| output(item, i, "landmarks");
-    let (lms, flag, heat, world) = (take(0)?, take(1)?, take(2)?, take(3)?);
-    let raw = RawLandmarks {
-        landmarks: &lms,
-        // An empty flag output counts as nobody.
-        flag: flag.first().copied().unwrap_or(0.0),
-        heatmap: &heat,
-        world: &world,
+fn decode(run: &Run) -> Option<PoseLandmarks> {
+    let [lms, _, heat, world] = run.outputs.as_slice() else {
+        return None;
     };
-    Ok(landmarks::decode(&raw, roi, padding, min_presence))
+    let raw = RawLandmarks {
+        landmarks: lms,
+        flag: run.flag,
+        heatmap: heat,
+        world,
+    };
+    landmarks::decode(&raw, &run.roi, &run.padding, run.min_presence)
 }
 
 /// The detector and landmark models behind their batchers.

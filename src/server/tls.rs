@@ -208,7 +208,7 @@ fn read_key(path: &Path) -> Result<PrivateKeyDer<'static>, TlsError> {
 }
 
 /// The subject common name of a DER certificate (the first CN), read with a minimal DER
-/// walk: Certificate → tbsCertificate → [version] serial signature issuer validity
+/// walk: Certificate → tbsCertificate → \[version\] serial signature issuer validity
 /// subject. Any malformed length gives `None`, never a panic.
 pub fn subject_cn(der: &[u8]) -> Option<String> {
     let (_, cert, _) = tlv(der)?;

@@ -1,7 +1,7 @@
 //! OpenVINO on the CPU through its C API (`libopenvino_c.so`, loaded at run time from the
 //! PyPI `openvino` wheel that `make setup` unpacks into `.local/openvino/lib`).
 //!
-//! A small FFI of our own ([`ffi`]) rather than the `openvino` crate: the dozen calls used
+//! A small FFI of our own (`ffi`) rather than the `openvino` crate: the dozen calls used
 //! here resolve through `libloading` (already built for `ort`), so the backend adds no
 //! crate, no build script and no pinning of the crate's API level to the wheel's.
 //!
