@@ -87,7 +87,9 @@ impl Attack {
         for _ in 0..args.slow_uploaders {
             let (stopped, counters) = (stopped.clone(), counters.clone());
             let trickle = Duration::from_millis(args.trickle_ms);
-            tasks.push(tokio::spawn(slow_uploader(http, trickle, stopped, counters)));
+            tasks.push(tokio::spawn(slow_uploader(
+                http, trickle, stopped, counters,
+            )));
         }
         for k in 0..args.idle_sessions {
             let config = pb::SessionConfig {

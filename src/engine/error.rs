@@ -75,10 +75,11 @@ impl From<BatchError> for EngineError {
             BatchError::Backend { model, message } => {
                 EngineError::InferenceFailed { model, message }
             }
-            e @ (BatchError::InputSize { .. }
-            | BatchError::Stopped { .. }) => EngineError::Internal {
-                message: e.to_string(),
-            },
+            e @ (BatchError::InputSize { .. } | BatchError::Stopped { .. }) => {
+                EngineError::Internal {
+                    message: e.to_string(),
+                }
+            }
         }
     }
 }

@@ -119,7 +119,13 @@ pub struct Conn {
 }
 
 impl Conn {
-    fn new(io: Io, info: PeerInfo, idle: Option<Duration>, slot: Permit, total: OwnedSemaphorePermit) -> Self {
+    fn new(
+        io: Io,
+        info: PeerInfo,
+        idle: Option<Duration>,
+        slot: Permit,
+        total: OwnedSemaphorePermit,
+    ) -> Self {
         Self {
             io,
             info,
@@ -288,7 +294,8 @@ pub fn incoming(
                         cert_cn: None,
                         tls: false,
                     };
-                    let conn = Conn::new(Io::Plain(stream), info, options.idle_timeout, slot, total);
+                    let conn =
+                        Conn::new(Io::Plain(stream), info, options.idle_timeout, slot, total);
                     if tx.send(Ok(conn)).await.is_err() {
                         return;
                     }

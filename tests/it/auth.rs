@@ -497,8 +497,6 @@ fn keys_create_prints_the_token_once_and_stores_only_its_hash() {
 /// secret.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_audit_log_has_one_line_per_event_and_no_secret() {
-    use std::io::{BufRead, BufReader};
-    use std::process::{Command, Stdio};
     let dir = TempDir::new("audit");
     let keys = dir.0.join("keys.toml");
     let tokens = keys_file(&keys, &[("rc", &[Scope::Teleop(None)], none)]);
@@ -511,49 +509,21 @@ async fn the_audit_log_has_one_line_per_event_and_no_secret() {
         ),
     )
     .unwrap();
-    let mut child = Command::new(env!("CARGO_BIN_EXE_posebridge"))
-        .args([
-            "serve",
-            "--http-addr",
-            "127.0.0.1:0",
-            "--grpc-addr",
-            "127.0.0.1:0",
-        ])
-        .args([
-            "--teleop-addr",
-            "127.0.0.1:0",
-            "--workers",
-            "1",
-            "--log-format",
-            "json",
-        ])
-        .env("POSEBRIDGE_CONFIG", &config)
-        .env("RUST_LOG", "info")
-        .stderr(Stdio::piped())
-        .stdout(Stdio::null())
-        .spawn()
-        .unwrap();
-    let (tx, rx) = std::sync::mpsc::channel::<serde_json::Value>();
-    let stderr = child.stderr.take().unwrap();
-    std::thread::spawn(move || {
-        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-            if let Ok(v) = serde_json::from_str(&line) {
-                let _ = tx.send(v);
-            }
-        }
-    });
+    let server = crate::common::process::Process::start_with(
+        &[],
+        &[("POSEBRIDGE_CONFIG", config.as_os_str())],
+    );
+    let (http, teleop) = (server.http.clone(), server.teleop.clone());
     let next = |want: &dyn Fn(&serde_json::Value) -> bool| loop {
-        let v = rx
+        let line = server
+            .log
             .recv_timeout(std::time::Duration::from_secs(60))
             .expect("the line comes");
-        if want(&v) {
-            return v;
+        match serde_json::from_str(&line) {
+            Ok(v) if want(&v) => return v,
+            _ => {}
         }
     };
-    let listening = next(&|v| v["fields"]["message"] == "listening (REST, gRPC, teleop)");
-    let http = listening["fields"]["http"].as_str().unwrap().to_string();
-    let teleop = listening["fields"]["teleop"].as_str().unwrap().to_string();
-    next(&|v| v["fields"]["message"] == "models warm; ready");
     let audit = |v: &serde_json::Value| v["target"] == "posebridge::audit";
 
     let r = reqwest::Client::new()
@@ -608,8 +578,7 @@ async fn the_audit_log_has_one_line_per_event_and_no_secret() {
     assert_eq!(line["fields"]["event"], "session_end", "{line}");
     let secret = tokens["rc"].rsplit('.').next().unwrap().to_string();
     assert!(!line.to_string().contains(&secret));
-    let _ = child.kill();
-    let _ = child.wait();
+    drop(server);
 }
 
 /// An `estop` key stops a session it does not own (StopAll); a key without `estop` cannot,

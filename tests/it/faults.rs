@@ -243,15 +243,7 @@ async fn a_failed_inference_batch_gets_503_and_the_batcher_serves_the_next_reque
         let r = post().await.unwrap();
         assert_eq!(r.status(), 200);
     }
-    let text = common::metrics_text(
-        &client,
-        &common::Server {
-            addr: server.http,
-            engine: server.engine.clone(),
-            metrics: server.metrics.clone(),
-        },
-    )
-    .await;
+    let text = common::metrics_at(server.http).await;
     let line = "posebridge_rejections_total{reason=\"inference_error\"}";
     assert_eq!(common::metric_value(&text, line), Some(1.0), "{line}");
 
@@ -268,7 +260,12 @@ async fn a_failed_inference_batch_gets_503_and_the_batcher_serves_the_next_reque
     };
     let e = grpc.analyze_frame(request()).await.unwrap_err();
     assert_eq!(e.code(), Code::Unavailable, "{e:?}");
-    let kind = e.metadata().get("posebridge-kind").unwrap().to_str().unwrap();
+    let kind = e
+        .metadata()
+        .get("posebridge-kind")
+        .unwrap()
+        .to_str()
+        .unwrap();
     assert_eq!(kind, "inference_failed");
     grpc.analyze_frame(request()).await.unwrap();
 }

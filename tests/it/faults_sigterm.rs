@@ -154,7 +154,10 @@ async fn sigterm_under_load_drains_rest_ends_teleop_with_a_hold_and_exits_0() {
     for (k, s) in streams.into_iter().enumerate() {
         let end = s.await.unwrap();
         assert!(end.shutdown_event, "stream {k}: no Shutdown event: {end:?}");
-        assert!(end.last_held, "stream {k}: the last command is no HOLD: {end:?}");
+        assert!(
+            end.last_held,
+            "stream {k}: the last command is no HOLD: {end:?}"
+        );
         assert_eq!(end.end, Some(Ok(())), "stream {k} did not end cleanly");
     }
     let outcomes = outcomes.lock().unwrap();
@@ -185,10 +188,16 @@ async fn sigterm_under_load_drains_rest_ends_teleop_with_a_hold_and_exits_0() {
         .iter()
         .filter(|o| o.answered > term && matches!(o.result, Ok((200, _))))
         .count();
-    assert!(finished >= 1, "an in-flight request finished with 200 after the signal");
+    assert!(
+        finished >= 1,
+        "an in-flight request finished with 200 after the signal"
+    );
     // After it: answered (200, or 503 with a kind) or refused at the connection; never a
     // hang (the client's 20 s timeout) and never a 500.
-    for o in outcomes.iter().filter(|o| o.sent + Duration::from_millis(100) >= term) {
+    for o in outcomes
+        .iter()
+        .filter(|o| o.sent + Duration::from_millis(100) >= term)
+    {
         match &o.result {
             Ok((200, _)) => {}
             Ok((503, kind)) => assert!(!kind.is_empty(), "a 503 without a kind"),

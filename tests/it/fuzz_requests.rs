@@ -72,7 +72,11 @@ fn check_answer(status: u16, body: &[u8]) -> Result<(), TestCaseError> {
         .map_err(|e| TestCaseError::fail(format!("{status}: not JSON ({e})")))?;
     if status != 200 {
         prop_assert!(body.len() <= 2048, "a {}-byte refusal", body.len());
-        prop_assert!(json["kind"].is_string() && json["error"].is_string(), "{}", json);
+        prop_assert!(
+            json["kind"].is_string() && json["error"].is_string(),
+            "{}",
+            json
+        );
     }
     Ok(())
 }
@@ -100,7 +104,11 @@ fn json_seeds() -> &'static [Vec<u8>] {
             {"name": "left_elbow", "x": 0.22, "y": -0.25, "z": -0.05, "visibility": 0.1},
             {"name": "left_wrist", "x": 0.3, "y": -0.02, "z": -0.15, "visibility": 0.97},
         ]);
-        seeds.push(serde_json::json!({"keypoints": arm}).to_string().into_bytes());
+        seeds.push(
+            serde_json::json!({"keypoints": arm})
+                .to_string()
+                .into_bytes(),
+        );
         seeds.push(
             serde_json::json!({"keypoints": arm, "robot": "ur5e", "timestamp": 1.1, "previous": {
                 "positions": [0.0, -1.5, 1.5, 0.0, 0.0, 0.0],
@@ -126,8 +134,23 @@ fn multipart_seed(previous: bool) -> Vec<u8> {
 
 /// Values a number in a JSON body is replaced by.
 const TOKENS: &[&str] = &[
-    "1e308", "-1e308", "1e999", "-0", "0", "5e-324", "123456789012345678901234567890", "NaN",
-    "Infinity", "null", "true", "\"x\"", "[]", "{}", "[1e308]", "{\"a\":[{}]}", "-",
+    "1e308",
+    "-1e308",
+    "1e999",
+    "-0",
+    "0",
+    "5e-324",
+    "123456789012345678901234567890",
+    "NaN",
+    "Infinity",
+    "null",
+    "true",
+    "\"x\"",
+    "[]",
+    "{}",
+    "[1e308]",
+    "{\"a\":[{}]}",
+    "-",
 ];
 
 /// The `index`-th number of `text` (wrapping) replaced by `TOKENS[token]`.
@@ -137,7 +160,8 @@ fn replace_number(text: &[u8], index: usize, token: usize) -> Vec<u8> {
     while i < text.len() {
         let starts = text[i].is_ascii_digit() || (text[i] == b'-' && i + 1 < text.len());
         if starts {
-            let j = i + 1
+            let j = i
+                + 1
                 + text[i + 1..]
                     .iter()
                     .take_while(|c| c.is_ascii_digit() || b".eE+-".contains(*c))
@@ -151,7 +175,12 @@ fn replace_number(text: &[u8], index: usize, token: usize) -> Vec<u8> {
     let Some(&(a, b)) = spans.get(index % spans.len().max(1)) else {
         return text.to_vec();
     };
-    [&text[..a], TOKENS[token % TOKENS.len()].as_bytes(), &text[b..]].concat()
+    [
+        &text[..a],
+        TOKENS[token % TOKENS.len()].as_bytes(),
+        &text[b..],
+    ]
+    .concat()
 }
 
 #[derive(Clone, Debug)]
@@ -241,9 +270,17 @@ proptest! {
 #[test]
 fn the_seeds_are_answered_as_the_corpus_says() {
     // A valid seed gets 200: the harness reaches past the parsers.
-    let (status, body) = send("/v1/keypoints", "application/json", json_seeds().last().unwrap().clone());
+    let (status, body) = send(
+        "/v1/keypoints",
+        "application/json",
+        json_seeds().last().unwrap().clone(),
+    );
     assert_eq!(status, 200, "{}", String::from_utf8_lossy(&body));
-    let (status, body) = send("/v1/frames", "multipart/form-data; boundary=XyZ", multipart_seed(false));
+    let (status, body) = send(
+        "/v1/frames",
+        "multipart/form-data; boundary=XyZ",
+        multipart_seed(false),
+    );
     assert_eq!(status, 200, "{}", String::from_utf8_lossy(&body));
     assert!(replace_number(b"{\"x\": 1.5}", 0, 0) == b"{\"x\": 1e308}");
 }

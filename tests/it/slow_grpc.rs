@@ -47,7 +47,10 @@ async fn trickled_unary_messages_are_cut_and_free_the_slots_they_held() {
         let trickle = tokio::spawn(async move {
             for _ in 0..100 {
                 tokio::time::sleep(Duration::from_millis(200)).await;
-                if send.send_data(bytes::Bytes::from_static(b"x"), false).is_err() {
+                if send
+                    .send_data(bytes::Bytes::from_static(b"x"), false)
+                    .is_err()
+                {
                     return;
                 }
             }
@@ -59,7 +62,11 @@ async fn trickled_unary_messages_are_cut_and_free_the_slots_they_held() {
         .await
         .unwrap();
     let e = grpc.analyze_frame(analyze_request()).await.unwrap_err();
-    assert_eq!(e.code(), Code::ResourceExhausted, "the slots are held: {e:?}");
+    assert_eq!(
+        e.code(),
+        Code::ResourceExhausted,
+        "the slots are held: {e:?}"
+    );
     // Past the grace (1 s) at far under 4 kB/s: each is cut with DEADLINE_EXCEEDED and
     // kind body_too_slow, well before its 100 kB could have trickled in (8 minutes).
     let started = Instant::now();
@@ -71,16 +78,15 @@ async fn trickled_unary_messages_are_cut_and_free_the_slots_they_held() {
         assert_eq!(kind, "body_too_slow");
         trickle.abort();
     }
-    assert!(started.elapsed() < Duration::from_secs(3), "{:?}", started.elapsed());
+    assert!(
+        started.elapsed() < Duration::from_secs(3),
+        "{:?}",
+        started.elapsed()
+    );
     // The slots are free again.
     let r = grpc.analyze_frame(analyze_request()).await.unwrap();
     assert!(!r.into_inner().people.is_empty());
-    let text = reqwest::get(format!("http://{}/metrics", server.http))
-        .await
-        .unwrap()
-        .text()
-        .await
-        .unwrap();
+    let text = common::metrics_at(server.http).await;
     let line = "posebridge_grpc_requests_total{code=\"deadline_exceeded\",method=\"AnalyzeFrame\"}";
     assert_eq!(common::metric_value(&text, line), Some(4.0), "{line}");
 }

@@ -29,7 +29,10 @@ impl<S> tower::Layer<S> for TrackLayer {
     type Service = Track<S>;
 
     fn layer(&self, inner: S) -> Self::Service {
-        Track { inner, layer: *self }
+        Track {
+            inner,
+            layer: *self,
+        }
     }
 }
 
@@ -58,8 +61,10 @@ pub fn too_slow(e: &BodyTooSlow) -> Status {
     let mut s = Status::deadline_exceeded(format!(
         "{TOO_SLOW} (server.body_min_bytes_per_s after server.body_grace_ms): {e}"
     ));
-    s.metadata_mut()
-        .insert("posebridge-kind", tonic::metadata::MetadataValue::from_static("body_too_slow"));
+    s.metadata_mut().insert(
+        "posebridge-kind",
+        tonic::metadata::MetadataValue::from_static("body_too_slow"),
+    );
     s
 }
 

@@ -73,5 +73,8 @@ pub async fn status(response: h2::client::ResponseFuture) -> (String, String) {
         let _ = data;
     }
     let trailers = body.trailers().await.unwrap().unwrap_or_default();
-    (get(&trailers, "grpc-status"), get(&trailers, "posebridge-kind"))
+    (
+        get(&trailers, "grpc-status"),
+        get(&trailers, "posebridge-kind"),
+    )
 }

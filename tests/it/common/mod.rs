@@ -170,6 +170,16 @@ pub async fn serve_all(config: Config, warm: bool) -> FullServer {
     }
 }
 
+/// The `/metrics` text of the REST listener at `addr` (no key).
+pub async fn metrics_at(addr: SocketAddr) -> String {
+    reqwest::get(format!("http://{addr}/metrics"))
+        .await
+        .unwrap()
+        .text()
+        .await
+        .unwrap()
+}
+
 /// The value of a metric line (`name{labels} value`) in `/metrics` text.
 pub fn metric_value(text: &str, series: &str) -> Option<f64> {
     text.lines()

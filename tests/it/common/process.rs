@@ -22,6 +22,11 @@ impl Process {
     /// `posebridge serve` on loopback port 0 with one worker and `extra` flags, once it
     /// says it is ready (60 s at most).
     pub fn start(extra: &[&str]) -> Self {
+        Self::start_with(extra, &[])
+    }
+
+    /// [`Process::start`] with environment variables (e.g. `POSEBRIDGE_CONFIG`).
+    pub fn start_with(extra: &[&str], env: &[(&str, &std::ffi::OsStr)]) -> Self {
         let mut child = Command::new(BIN)
             .args([
                 "serve",
@@ -37,6 +42,7 @@ impl Process {
                 "json",
             ])
             .args(extra)
+            .envs(env.iter().copied())
             .env("RUST_LOG", "info")
             .stderr(Stdio::piped())
             .stdout(Stdio::null())
