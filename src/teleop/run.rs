@@ -291,6 +291,21 @@ impl<D: Driver, X> Loop<D, X> {
         }
     }
 
+    /// Re-engages from the measured state and releases the latch (if set), as the
+    /// controller's and the operator's resume both do; the inner error is the refusal.
+    fn resume(&mut self) -> Result<Result<(), String>, Stop> {
+        if self.latch.get().is_none() {
+            return Ok(Ok(()));
+        }
+        match self.driver.resume(now_us()) {
+            Ok(()) => {
+                self.latch.clear();
+                self.event(SessionEvent::Resumed).map(Ok)
+            }
+            Err(message) => Ok(Err(message)),
+        }
+    }
+
     fn control(&mut self, c: Option<Control<X>>) -> Result<(), Stop> {
         match c {
             None | Some(Control::Closed(None)) => Err(Stop(Ended::ClientLeft)),
@@ -299,18 +314,10 @@ impl<D: Driver, X> Loop<D, X> {
                 let _ = self.send(Output::Failed(x));
                 Err(Stop(Ended::ClientLeft))
             }
-            Some(Control::Resume) => {
-                if self.latch.get().is_none() {
-                    return Ok(());
-                }
-                match self.driver.resume(now_us()) {
-                    Ok(()) => {
-                        self.latch.clear();
-                        self.event(SessionEvent::Resumed)
-                    }
-                    Err(message) => self.event(SessionEvent::InputRejected { message }),
-                }
-            }
+            Some(Control::Resume) => match self.resume()? {
+                Ok(()) => Ok(()),
+                Err(message) => self.event(SessionEvent::InputRejected { message }),
+            },
             Some(Control::Heartbeat(client_time_us)) => self.send(Output::Heartbeat {
                 client_time_us,
                 server_time_us: now_us(),

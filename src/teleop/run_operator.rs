@@ -5,7 +5,7 @@ use super::*;
 
 impl<D: Driver, X> Loop<D, X> {
     /// The controller's state for its operator (sent on change and at 1 Hz).
-    fn publish(&self, step: &Step, hold: Option<HoldKind>) {
+    pub(super) fn publish(&self, step: &Step, hold: Option<HoldKind>) {
         if self.operator.is_none() {
             return;
         }
@@ -24,7 +24,7 @@ impl<D: Driver, X> Loop<D, X> {
     }
 
     /// Tells the controller who attached or detached.
-    fn operator_changed(&mut self, now: Option<OperatorInfo>) -> Result<(), Stop> {
+    pub(super) fn operator_changed(&mut self, now: Option<OperatorInfo>) -> Result<(), Stop> {
         if now == self.operator {
             return Ok(());
         }
@@ -47,25 +47,16 @@ impl<D: Driver, X> Loop<D, X> {
     }
 
     /// The operator's resume: the controller's checks, the refusal told to the operator.
-    fn operator_request(&mut self, r: Option<OperatorRequest>) -> Result<(), Stop> {
+    pub(super) fn operator_request(&mut self, r: Option<OperatorRequest>) -> Result<(), Stop> {
         match r {
             // The desk outlives the loop; never here.
             None => Ok(()),
             Some(OperatorRequest::Resume) => {
-                if self.latch.get().is_none() {
-                    return Ok(());
+                if let Err(message) = self.resume()? {
+                    self.desk
+                        .send(OperatorOutput::Rejected { tag: None, message });
                 }
-                match self.driver.resume(now_us()) {
-                    Ok(()) => {
-                        self.latch.clear();
-                        self.event(SessionEvent::Resumed)
-                    }
-                    Err(message) => {
-                        self.desk
-                            .send(OperatorOutput::Rejected { tag: None, message });
-                        Ok(())
-                    }
-                }
+                Ok(())
             }
         }
     }
