@@ -52,20 +52,11 @@ impl<D: Driver, X> Loop<D, X> {
             // The desk outlives the loop; never here.
             None => Ok(()),
             Some(OperatorRequest::Resume) => {
-                if self.latch.get().is_none() {
-                    return Ok(());
+                if let Err(message) = self.resume()? {
+                    self.desk
+                        .send(OperatorOutput::Rejected { tag: None, message });
                 }
-                match self.driver.resume(now_us()) {
-                    Ok(()) => {
-                        self.latch.clear();
-                        self.event(SessionEvent::Resumed)
-                    }
-                    Err(message) => {
-                        self.desk
-                            .send(OperatorOutput::Rejected { tag: None, message });
-                        Ok(())
-                    }
-                }
+                Ok(())
             }
         }
     }
