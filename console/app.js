@@ -102,10 +102,13 @@ function onMessage(msg) {
       state.error = null;
       state.jointNames = msg.joint_names || state.jointNames;
       event(`attached to ${msg.robot_id} (${msg.robot}) as ${msg.operator_id}`);
-      loadRobot(msg.robot);
+      if (msg.robot) loadRobot(msg.robot);
       break;
     case 'controller':
       state.controller = msg;
+      // The robot is the controller's: it may come (or change) after the attach.
+      if (msg.joint_names && msg.joint_names.length) state.jointNames = msg.joint_names;
+      if (msg.robot) loadRobot(msg.robot);
       break;
     case 'result':
       showResult(msg, msg.capture_us);
@@ -255,10 +258,15 @@ function init() {
   $('resume').onclick = () => { if (state.operator) { state.operator.resume(); event('resume sent'); } };
   $('robot').onchange = () => loadRobot($('robot').value);
   $('api-key').onchange = () => { api.setApiKey($('api-key').value.trim()); state.error = null; loadRobots(); };
+  const typing = () => ['INPUT', 'SELECT', 'TEXTAREA'].includes(document.activeElement && document.activeElement.tagName);
+  // Capture phase, and keyup swallowed too: a focused button (Resume!) must never take
+  // the space bar as a click.
   window.addEventListener('keydown', (e) => {
-    const typing = ['INPUT', 'SELECT', 'TEXTAREA'].includes(document.activeElement && document.activeElement.tagName);
-    if (e.code === 'Space' && !typing) { e.preventDefault(); estop(); }
-  });
+    if (e.code === 'Space' && !typing()) { e.preventDefault(); e.stopPropagation(); estop(); }
+  }, true);
+  window.addEventListener('keyup', (e) => {
+    if (e.code === 'Space' && !typing()) { e.preventDefault(); e.stopPropagation(); }
+  }, true);
   render();
   listCameras().catch(() => {});
   loadRobots().then(() => { if (params.get('autostart') === '1') start(); });

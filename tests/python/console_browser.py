@@ -12,6 +12,7 @@ reads one command per line on stdin and answers each with one JSON line on stdou
     key KEY               press a key on the page (e.g. Space)
     shot PATH             a screenshot of the page
     stats SECONDS         capture-to-command latencies (ms) over the next SECONDS
+    logs                  the page's last console messages
     quit
 
 Every answer carries `ok` and the page's dataset; a failed wait answers ok=false with the
@@ -61,6 +62,9 @@ def main() -> None:
     ap.add_argument("--frames", required=True, type=pathlib.Path)
     ap.add_argument("--work", type=pathlib.Path, default=None)
     ap.add_argument("--chromium", default="/usr/bin/chromium")
+    # Developing the page: serve console/*.js|css|html from this directory instead of the
+    # binary's embedded copies (no rebuild per edit). The tests never pass it.
+    ap.add_argument("--assets-from", type=pathlib.Path, default=None)
     args = ap.parse_args()
     work = args.work or pathlib.Path(tempfile.mkdtemp(prefix="console-"))
     video = work / "camera.y4m"
@@ -79,6 +83,15 @@ def main() -> None:
             viewport={"width": 1400, "height": 900},
         )
         page = context.pages[0] if context.pages else context.new_page()
+        if args.assets_from:
+            def local(route):
+                name = route.request.url.split("/console", 1)[1].split("?", 1)[0].lstrip("/") or "index.html"
+                path = args.assets_from / name
+                if name.startswith("vendor/") or not path.is_file():
+                    return route.continue_()
+                kind = {"js": "text/javascript", "css": "text/css", "html": "text/html"}.get(path.suffix[1:], "text/plain")
+                route.fulfill(status=200, body=path.read_bytes(), content_type=kind)
+            page.route("**/console**", local)
         logs = []
         page.on("console", lambda m: logs.append(f"{m.type}: {m.text}"))
         page.on("pageerror", lambda e: logs.append(f"pageerror: {e}"))
@@ -105,6 +118,9 @@ def main() -> None:
                     q = lambda f: ms[min(len(ms) - 1, int(f * len(ms)))] if ms else None
                     answer(ok=bool(ms), n=len(ms), per_s=len(ms) / float(arg),
                            median=statistics.median(ms) if ms else None, p95=q(0.95), p99=q(0.99), d=dataset())
+                    continue
+                elif cmd == "logs":
+                    answer(ok=True, logs=logs[-50:], d=dataset())
                     continue
                 elif cmd == "quit":
                     break
