@@ -86,7 +86,7 @@ impl Browser {
         let stdin = child.stdin.take().unwrap();
         let lines = BufReader::new(child.stdout.take().unwrap()).lines();
         let mut b = Browser {
-            child: child,
+            child,
             stdin,
             lines,
         };
@@ -240,7 +240,14 @@ async fn the_console_drives_the_robot_and_its_estop_latches_it() {
     let d = b
         .cmd("wait Number(d.keypointsDrawn) >= 20 && d.command !== undefined")
         .await;
-    assert!(d["d"]["keypointsDrawn"].as_str().unwrap().parse::<u32>().unwrap() >= 20);
+    assert!(
+        d["d"]["keypointsDrawn"]
+            .as_str()
+            .unwrap()
+            .parse::<u32>()
+            .unwrap()
+            >= 20
+    );
     controller
         .until("commands for the page's frames that change", |s| {
             let page: Vec<&pb::JointCommand> = s.commands.iter().filter(|c| from_page(c)).collect();
@@ -254,7 +261,10 @@ async fn the_console_drives_the_robot_and_its_estop_latches_it() {
     }
 
     // The button latches the robot's stop: the page says so, the controller's stream too.
-    for (how, release) in [("click estop", "click resume"), ("key Space", "click resume")] {
+    for (how, release) in [
+        ("click estop", "click resume"),
+        ("key Space", "click resume"),
+    ] {
         let before = controller.count();
         let stops = controller.estop_events();
         b.cmd(how).await;
@@ -293,12 +303,16 @@ async fn the_console_previews_against_the_stateless_api() {
     let work = std::env::temp_dir().join(format!("posebridge-preview-{}", std::process::id()));
     std::fs::create_dir_all(&work).unwrap();
     let mut b = Browser::launch(&python, &format!("http://{}", server.http), &work).await;
-    b.cmd("goto mode=preview&robot=so101&fps=15&autostart=1").await;
+    b.cmd("goto mode=preview&robot=so101&fps=15&autostart=1")
+        .await;
     let d = b
         .cmd("wait Number(d.keypointsDrawn) >= 20 && d.command !== undefined && d.robotJoints === '6'")
         .await;
     assert_eq!(d["d"]["state"], "preview", "{d:#}");
-    assert_eq!(d["d"]["robot3d"], "so101", "the 3D view loaded the URDF: {d:#}");
+    assert_eq!(
+        d["d"]["robot3d"], "so101",
+        "the 3D view loaded the URDF: {d:#}"
+    );
     if let Some(dir) = std::env::var_os("CONSOLE_SCREENSHOTS") {
         let path = Path::new(&dir).join("console-preview.png");
         b.cmd(&format!("shot {}", path.display())).await;
@@ -324,8 +338,10 @@ async fn latency() {
     let seconds = std::env::var("CONSOLE_SECONDS").unwrap_or_else(|_| "20".into());
     println!("fps | results/s | capture→command median ms | p95 | p99 | n");
     for fps in [15, 30] {
-        b.cmd(&format!("goto robot_id=console-1&robot=so101&fps={fps}&autostart=1"))
-            .await;
+        b.cmd(&format!(
+            "goto robot_id=console-1&robot=so101&fps={fps}&autostart=1"
+        ))
+        .await;
         b.cmd("wait Number(d.results) >= 10").await;
         let s = b.cmd(&format!("stats {seconds}")).await;
         println!(

@@ -7,9 +7,9 @@
 mod auth;
 mod batching;
 mod binary;
-mod console_browser;
 #[allow(dead_code)]
 mod common;
+mod console_browser;
 mod fuzz_decode;
 mod governor_props;
 mod grpc_python;
