@@ -29,6 +29,8 @@ const CHROMIUM: &str = "/usr/bin/chromium";
 /// The browser driver, one command line in and one JSON line out.
 struct Browser {
     child: Child,
+    /// The driver's scratch directory (the .y4m, the browser profile).
+    work: PathBuf,
     stdin: ChildStdin,
     lines: Lines<BufReader<ChildStdout>>,
 }
@@ -87,6 +89,7 @@ impl Browser {
         let lines = BufReader::new(child.stdout.take().unwrap()).lines();
         let mut b = Browser {
             child,
+            work: work.to_path_buf(),
             stdin,
             lines,
         };
@@ -109,6 +112,7 @@ impl Browser {
         let _ = self.stdin.write_all(b"quit\n").await;
         let _ = self.stdin.flush().await;
         let _ = tokio::time::timeout(Duration::from_secs(20), self.child.wait()).await;
+        let _ = std::fs::remove_dir_all(&self.work);
     }
 
     /// Runs one driver command; the answer's `d` is the page's dataset.
@@ -222,16 +226,22 @@ fn from_page(c: &pb::JointCommand) -> bool {
     c.capture_time_us > 1_000_000_000_000_000
 }
 
+/// The real server and the browser driver pointed at it, or `None` when the test skips.
+async fn setup(name: &str) -> Option<(common::FullServer, Browser)> {
+    let python = prerequisites()?;
+    let server = common::serve_all(common::test_config(), true).await;
+    let work = std::env::temp_dir().join(format!("posebridge-{name}-{}", std::process::id()));
+    std::fs::create_dir_all(&work).unwrap();
+    let b = Browser::launch(&python, &format!("http://{}", server.http), &work).await;
+    Some((server, b))
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_console_drives_the_robot_and_its_estop_latches_it() {
-    let Some(python) = prerequisites() else {
+    let Some((server, mut b)) = setup("console").await else {
         return;
     };
-    let server = common::serve_all(common::test_config(), true).await;
     let controller = Controller::attach(&server, "so101", "console-1").await;
-    let work = std::env::temp_dir().join(format!("posebridge-console-{}", std::process::id()));
-    std::fs::create_dir_all(&work).unwrap();
-    let mut b = Browser::launch(&python, &format!("http://{}", server.http), &work).await;
     b.cmd("goto robot_id=console-1&robot=so101&fps=15&autostart=1")
         .await;
 
@@ -255,7 +265,7 @@ async fn the_console_drives_the_robot_and_its_estop_latches_it() {
         })
         .await;
     if let Some(dir) = std::env::var_os("CONSOLE_SCREENSHOTS") {
-        b.cmd("wait d.state === 'engaged'").await;
+        b.cmd("wait Number(d.results) >= 30").await;
         let path = Path::new(&dir).join("console.png");
         b.cmd(&format!("shot {}", path.display())).await;
     }
@@ -289,20 +299,15 @@ async fn the_console_drives_the_robot_and_its_estop_latches_it() {
     let _ = tokio::time::timeout(Duration::from_secs(10), server.done).await;
     b.cmd("wait d.state === 'disconnected'").await;
     b.quit().await;
-    let _ = std::fs::remove_dir_all(&work);
 }
 
 /// Standalone preview, no robot session: the page posts its frames to `POST /v1/frames`
 /// and draws the skeleton and the hands it gets back; the 3D view has the robot's URDF.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_console_previews_against_the_stateless_api() {
-    let Some(python) = prerequisites() else {
+    let Some((server, mut b)) = setup("preview").await else {
         return;
     };
-    let server = common::serve_all(common::test_config(), true).await;
-    let work = std::env::temp_dir().join(format!("posebridge-preview-{}", std::process::id()));
-    std::fs::create_dir_all(&work).unwrap();
-    let mut b = Browser::launch(&python, &format!("http://{}", server.http), &work).await;
     b.cmd("goto mode=preview&robot=so101&fps=15&autostart=1")
         .await;
     let d = b
@@ -318,7 +323,6 @@ async fn the_console_previews_against_the_stateless_api() {
         b.cmd(&format!("shot {}", path.display())).await;
     }
     b.quit().await;
-    let _ = std::fs::remove_dir_all(&work);
 }
 
 /// Capture-to-command latency as the page measures it (its clock at capture to the result
@@ -327,14 +331,10 @@ async fn the_console_previews_against_the_stateless_api() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 #[ignore = "a measurement: make bench-console"]
 async fn latency() {
-    let Some(python) = prerequisites() else {
+    let Some((server, mut b)) = setup("latency").await else {
         return;
     };
-    let server = common::serve_all(common::test_config(), true).await;
     let _controller = Controller::attach(&server, "so101", "console-1").await;
-    let work = std::env::temp_dir().join(format!("posebridge-console-{}", std::process::id()));
-    std::fs::create_dir_all(&work).unwrap();
-    let mut b = Browser::launch(&python, &format!("http://{}", server.http), &work).await;
     let seconds = std::env::var("CONSOLE_SECONDS").unwrap_or_else(|_| "20".into());
     println!("fps | results/s | capture→command median ms | p95 | p99 | n");
     for fps in [15, 30] {
@@ -354,5 +354,4 @@ async fn latency() {
         );
     }
     b.quit().await;
-    let _ = std::fs::remove_dir_all(&work);
 }
