@@ -46,8 +46,9 @@ function render() {
   banner.textContent = text;
   setBody('state', cls);
   panels.showController($('controller'), state.controller);
-  $('estop').disabled = state.mode !== 'operate' || !state.connected;
-  $('resume').disabled = $('estop').disabled;
+  // The e-stop is never disabled (an operator must not have to read it first); without a
+  // session it says so in the events. Resume needs the session.
+  $('resume').disabled = state.mode !== 'operate' || !state.connected;
 }
 
 function event(text) { panels.logEvent($('events'), text); }
@@ -208,7 +209,8 @@ function stop() {
 }
 
 function estop() {
-  if (state.operator) { state.operator.estop('operator button'); event('e-stop sent'); }
+  if (state.operator && state.connected) { state.operator.estop('operator button'); event('e-stop sent'); }
+  else event('e-stop: not attached to a robot, nothing sent');
 }
 
 async function listCameras() {
