@@ -140,9 +140,12 @@ function onMessage(msg) {
 function connect() {
   state.reconnect = null;
   if (!state.running) return;
-  state.operator = new api.Operator($('robot-id').value.trim(), {
+  // Messages from a socket this page has since replaced (Stop, Start) are dropped: its
+  // late `closed` must not tear down the new one.
+  const op = new api.Operator($('robot-id').value.trim(), {
     hands: $('hands').checked, takeOver: $('take-over').checked,
-  }, onMessage);
+  }, (msg) => { if (state.operator === op) onMessage(msg); });
+  state.operator = op;
 }
 
 async function tick() {

@@ -86,8 +86,8 @@ export function showLatency(root, stages, captureToCommandMs) {
  */
 export function bannerState({ connected, error, preview, controller }) {
   if (error) return ['error', error];
-  if (preview) return ['preview', 'preview (no robot)'];
   if (!connected) return ['disconnected', 'disconnected'];
+  if (preview) return ['preview', 'preview (no robot)'];
   const c = controller;
   if (!c) return ['waiting', 'waiting for controller'];
   if (c.estopped) return ['estopped', `e-stopped${c.estop_reason ? `: ${c.estop_reason}` : ''}`];
