@@ -305,7 +305,7 @@ async fn the_console_drives_the_robot_and_its_estop_latches_it() {
 /// and draws the skeleton and the hands it gets back; the 3D view has the robot's URDF.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_console_previews_against_the_stateless_api() {
-    let Some((server, mut b)) = setup("preview").await else {
+    let Some((_server, mut b)) = setup("preview").await else {
         return;
     };
     b.cmd("goto mode=preview&robot=so101&fps=15&autostart=1")
