@@ -46,8 +46,9 @@ function render() {
   banner.textContent = text;
   setBody('state', cls);
   panels.showController($('controller'), state.controller);
-  $('estop').disabled = state.mode !== 'operate' || !state.connected;
-  $('resume').disabled = $('estop').disabled;
+  // The e-stop is never disabled (an operator must not have to read it first); without a
+  // session it says so in the events. Resume needs the session.
+  $('resume').disabled = state.mode !== 'operate' || !state.connected;
 }
 
 function event(text) { panels.logEvent($('events'), text); }
@@ -102,10 +103,13 @@ function onMessage(msg) {
       state.error = null;
       state.jointNames = msg.joint_names || state.jointNames;
       event(`attached to ${msg.robot_id} (${msg.robot}) as ${msg.operator_id}`);
-      loadRobot(msg.robot);
+      if (msg.robot) loadRobot(msg.robot);
       break;
     case 'controller':
       state.controller = msg;
+      // The robot is the controller's: it may come (or change) after the attach.
+      if (msg.joint_names && msg.joint_names.length) state.jointNames = msg.joint_names;
+      if (msg.robot) loadRobot(msg.robot);
       break;
     case 'result':
       showResult(msg, msg.capture_us);
@@ -136,9 +140,12 @@ function onMessage(msg) {
 function connect() {
   state.reconnect = null;
   if (!state.running) return;
-  state.operator = new api.Operator($('robot-id').value.trim(), {
+  // Messages from a socket this page has since replaced (Stop, Start) are dropped: its
+  // late `closed` must not tear down the new one.
+  const op = new api.Operator($('robot-id').value.trim(), {
     hands: $('hands').checked, takeOver: $('take-over').checked,
-  }, onMessage);
+  }, (msg) => { if (state.operator === op) onMessage(msg); });
+  state.operator = op;
 }
 
 async function tick() {
@@ -205,7 +212,8 @@ function stop() {
 }
 
 function estop() {
-  if (state.operator) { state.operator.estop('operator button'); event('e-stop sent'); }
+  if (state.operator && state.connected) { state.operator.estop('operator button'); event('e-stop sent'); }
+  else event('e-stop: not attached to a robot, nothing sent');
 }
 
 async function listCameras() {
@@ -255,10 +263,15 @@ function init() {
   $('resume').onclick = () => { if (state.operator) { state.operator.resume(); event('resume sent'); } };
   $('robot').onchange = () => loadRobot($('robot').value);
   $('api-key').onchange = () => { api.setApiKey($('api-key').value.trim()); state.error = null; loadRobots(); };
+  const typing = () => ['INPUT', 'SELECT', 'TEXTAREA'].includes(document.activeElement && document.activeElement.tagName);
+  // Capture phase, and keyup swallowed too: a focused button (Resume!) must never take
+  // the space bar as a click.
   window.addEventListener('keydown', (e) => {
-    const typing = ['INPUT', 'SELECT', 'TEXTAREA'].includes(document.activeElement && document.activeElement.tagName);
-    if (e.code === 'Space' && !typing) { e.preventDefault(); estop(); }
-  });
+    if (e.code === 'Space' && !typing()) { e.preventDefault(); e.stopPropagation(); estop(); }
+  }, true);
+  window.addEventListener('keyup', (e) => {
+    if (e.code === 'Space' && !typing()) { e.preventDefault(); e.stopPropagation(); }
+  }, true);
   render();
   listCameras().catch(() => {});
   loadRobots().then(() => { if (params.get('autostart') === '1') start(); });

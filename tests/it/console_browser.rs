@@ -29,6 +29,8 @@ const CHROMIUM: &str = "/usr/bin/chromium";
 /// The browser driver, one command line in and one JSON line out.
 struct Browser {
     child: Child,
+    /// The driver's scratch directory (the .y4m, the browser profile).
+    work: PathBuf,
     stdin: ChildStdin,
     lines: Lines<BufReader<ChildStdout>>,
 }
@@ -86,7 +88,8 @@ impl Browser {
         let stdin = child.stdin.take().unwrap();
         let lines = BufReader::new(child.stdout.take().unwrap()).lines();
         let mut b = Browser {
-            child: child,
+            child,
+            work: work.to_path_buf(),
             stdin,
             lines,
         };
@@ -109,6 +112,7 @@ impl Browser {
         let _ = self.stdin.write_all(b"quit\n").await;
         let _ = self.stdin.flush().await;
         let _ = tokio::time::timeout(Duration::from_secs(20), self.child.wait()).await;
+        let _ = std::fs::remove_dir_all(&self.work);
     }
 
     /// Runs one driver command; the answer's `d` is the page's dataset.
@@ -222,16 +226,22 @@ fn from_page(c: &pb::JointCommand) -> bool {
     c.capture_time_us > 1_000_000_000_000_000
 }
 
+/// The real server and the browser driver pointed at it, or `None` when the test skips.
+async fn setup(name: &str) -> Option<(common::FullServer, Browser)> {
+    let python = prerequisites()?;
+    let server = common::serve_all(common::test_config(), true).await;
+    let work = std::env::temp_dir().join(format!("posebridge-{name}-{}", std::process::id()));
+    std::fs::create_dir_all(&work).unwrap();
+    let b = Browser::launch(&python, &format!("http://{}", server.http), &work).await;
+    Some((server, b))
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_console_drives_the_robot_and_its_estop_latches_it() {
-    let Some(python) = prerequisites() else {
+    let Some((server, mut b)) = setup("console").await else {
         return;
     };
-    let server = common::serve_all(common::test_config(), true).await;
     let controller = Controller::attach(&server, "so101", "console-1").await;
-    let work = std::env::temp_dir().join(format!("posebridge-console-{}", std::process::id()));
-    std::fs::create_dir_all(&work).unwrap();
-    let mut b = Browser::launch(&python, &format!("http://{}", server.http), &work).await;
     b.cmd("goto robot_id=console-1&robot=so101&fps=15&autostart=1")
         .await;
 
@@ -240,7 +250,14 @@ async fn the_console_drives_the_robot_and_its_estop_latches_it() {
     let d = b
         .cmd("wait Number(d.keypointsDrawn) >= 20 && d.command !== undefined")
         .await;
-    assert!(d["d"]["keypointsDrawn"].as_str().unwrap().parse::<u32>().unwrap() >= 20);
+    assert!(
+        d["d"]["keypointsDrawn"]
+            .as_str()
+            .unwrap()
+            .parse::<u32>()
+            .unwrap()
+            >= 20
+    );
     controller
         .until("commands for the page's frames that change", |s| {
             let page: Vec<&pb::JointCommand> = s.commands.iter().filter(|c| from_page(c)).collect();
@@ -248,13 +265,16 @@ async fn the_console_drives_the_robot_and_its_estop_latches_it() {
         })
         .await;
     if let Some(dir) = std::env::var_os("CONSOLE_SCREENSHOTS") {
-        b.cmd("wait d.state === 'engaged'").await;
+        b.cmd("wait Number(d.results) >= 30").await;
         let path = Path::new(&dir).join("console.png");
         b.cmd(&format!("shot {}", path.display())).await;
     }
 
     // The button latches the robot's stop: the page says so, the controller's stream too.
-    for (how, release) in [("click estop", "click resume"), ("key Space", "click resume")] {
+    for (how, release) in [
+        ("click estop", "click resume"),
+        ("key Space", "click resume"),
+    ] {
         let before = controller.count();
         let stops = controller.estop_events();
         b.cmd(how).await;
@@ -279,32 +299,30 @@ async fn the_console_drives_the_robot_and_its_estop_latches_it() {
     let _ = tokio::time::timeout(Duration::from_secs(10), server.done).await;
     b.cmd("wait d.state === 'disconnected'").await;
     b.quit().await;
-    let _ = std::fs::remove_dir_all(&work);
 }
 
 /// Standalone preview, no robot session: the page posts its frames to `POST /v1/frames`
 /// and draws the skeleton and the hands it gets back; the 3D view has the robot's URDF.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_console_previews_against_the_stateless_api() {
-    let Some(python) = prerequisites() else {
+    let Some((_server, mut b)) = setup("preview").await else {
         return;
     };
-    let server = common::serve_all(common::test_config(), true).await;
-    let work = std::env::temp_dir().join(format!("posebridge-preview-{}", std::process::id()));
-    std::fs::create_dir_all(&work).unwrap();
-    let mut b = Browser::launch(&python, &format!("http://{}", server.http), &work).await;
-    b.cmd("goto mode=preview&robot=so101&fps=15&autostart=1").await;
+    b.cmd("goto mode=preview&robot=so101&fps=15&autostart=1")
+        .await;
     let d = b
         .cmd("wait Number(d.keypointsDrawn) >= 20 && d.command !== undefined && d.robotJoints === '6'")
         .await;
     assert_eq!(d["d"]["state"], "preview", "{d:#}");
-    assert_eq!(d["d"]["robot3d"], "so101", "the 3D view loaded the URDF: {d:#}");
+    assert_eq!(
+        d["d"]["robot3d"], "so101",
+        "the 3D view loaded the URDF: {d:#}"
+    );
     if let Some(dir) = std::env::var_os("CONSOLE_SCREENSHOTS") {
         let path = Path::new(&dir).join("console-preview.png");
         b.cmd(&format!("shot {}", path.display())).await;
     }
     b.quit().await;
-    let _ = std::fs::remove_dir_all(&work);
 }
 
 /// Capture-to-command latency as the page measures it (its clock at capture to the result
@@ -313,19 +331,17 @@ async fn the_console_previews_against_the_stateless_api() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 #[ignore = "a measurement: make bench-console"]
 async fn latency() {
-    let Some(python) = prerequisites() else {
+    let Some((server, mut b)) = setup("latency").await else {
         return;
     };
-    let server = common::serve_all(common::test_config(), true).await;
     let _controller = Controller::attach(&server, "so101", "console-1").await;
-    let work = std::env::temp_dir().join(format!("posebridge-console-{}", std::process::id()));
-    std::fs::create_dir_all(&work).unwrap();
-    let mut b = Browser::launch(&python, &format!("http://{}", server.http), &work).await;
     let seconds = std::env::var("CONSOLE_SECONDS").unwrap_or_else(|_| "20".into());
     println!("fps | results/s | capture→command median ms | p95 | p99 | n");
     for fps in [15, 30] {
-        b.cmd(&format!("goto robot_id=console-1&robot=so101&fps={fps}&autostart=1"))
-            .await;
+        b.cmd(&format!(
+            "goto robot_id=console-1&robot=so101&fps={fps}&autostart=1"
+        ))
+        .await;
         b.cmd("wait Number(d.results) >= 10").await;
         let s = b.cmd(&format!("stats {seconds}")).await;
         println!(
@@ -338,5 +354,4 @@ async fn latency() {
         );
     }
     b.quit().await;
-    let _ = std::fs::remove_dir_all(&work);
 }

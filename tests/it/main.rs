@@ -7,9 +7,9 @@
 mod auth;
 mod batching;
 mod binary;
-mod console_browser;
 #[allow(dead_code)]
 mod common;
+mod console_browser;
 mod faults;
 mod faults_sigterm;
 mod fuzz_decode;
