@@ -5,7 +5,7 @@ CARGO ?= cargo
 PYTHON ?= python3
 BIN := target/release/posebridge
 
-.PHONY: setup grpc-venv deploy-venv schemathesis-venv schemathesis openapi verify-deploy build run test lint bench bench-teleop bench-mediapipe models fixtures ik-data ik-data2 ik-train ik-eval clean
+.PHONY: setup grpc-venv ros2-venv deploy-venv schemathesis-venv schemathesis openapi verify-deploy build run test lint bench bench-teleop bench-mediapipe models fixtures ik-data ik-data2 ik-train ik-eval clean
 
 ## Install the runtimes into .local/ (ONNX Runtime and OpenVINO, from their PyPI wheels)
 ## and nasm (Debian's, for libjpeg-turbo's SIMD decoder) when it is missing.
@@ -23,7 +23,7 @@ run: build
 
 ## Lints, the whole test suite (unit, doc and integration tests on the real models), schemathesis
 ## against the live server (tools/schemathesis.sh) and the deploy checks.
-test: setup grpc-venv deploy-venv schemathesis-venv lint
+test: setup grpc-venv ros2-venv deploy-venv schemathesis-venv lint
 	$(CARGO) test --workspace --locked
 	tools/schemathesis.sh
 	deploy/verify.sh
@@ -64,6 +64,14 @@ grpc-venv: tools/.venv-grpc/.done
 tools/.venv-grpc/.done: tools/requirements-grpc.txt
 	$(PYTHON) -m venv tools/.venv-grpc
 	tools/.venv-grpc/bin/pip install -q -r tools/requirements-grpc.txt
+	touch $@
+
+## The Cyclone DDS peer the ROS 2 bridge's tests talk to (posebridge-ros2/tests/dds.rs).
+ros2-venv: tools/.venv-ros2/.done
+
+tools/.venv-ros2/.done: tools/requirements-ros2.txt
+	$(PYTHON) -m venv tools/.venv-ros2
+	tools/.venv-ros2/bin/pip install -q -r tools/requirements-ros2.txt
 	touch $@
 
 ## Formatting (rustfmt.toml) and clippy (clippy.toml), warnings as errors.
