@@ -357,20 +357,7 @@ fn command(
         return None;
     }
     let tfs = ahead as u64;
-    let trajectory = JointTrajectory {
-        header: Header {
-            stamp: Time::from_micros(now),
-            frame_id: String::new(),
-        },
-        joint_names: map.theirs().to_vec(),
-        points: vec![JointTrajectoryPoint {
-            positions: c.positions.clone(),
-            velocities: c.velocities.clone(),
-            accelerations: Vec::new(),
-            effort: Vec::new(),
-            time_from_start: msgs::Duration::from_micros(tfs),
-        }],
-    };
+    let trajectory = one_point(map, now, c.positions.clone(), c.velocities.clone(), tfs);
     match ros.trajectory.publish(trajectory) {
         Ok(()) => {
             status.published += 1;
@@ -402,23 +389,40 @@ fn echo_command(c: &pb::JointCommand, published: Option<(u64, u64)>, bridge_us: 
     println!("{line}");
 }
 
-/// One hold at the measured positions, at rest, one control period ahead.
-fn final_hold(s: &Settings, ros: &Ros, map: &JointMap, m: &Measured, period_us: u64) {
-    let now = msgs::now_us();
-    let hold = JointTrajectory {
+/// A trajectory of one point, `tfs_us` after `now_us`, in the controller's names.
+fn one_point(
+    map: &JointMap,
+    now_us: u64,
+    positions: Vec<f64>,
+    velocities: Vec<f64>,
+    tfs_us: u64,
+) -> JointTrajectory {
+    JointTrajectory {
         header: Header {
-            stamp: Time::from_micros(now),
+            stamp: Time::from_micros(now_us),
             frame_id: String::new(),
         },
         joint_names: map.theirs().to_vec(),
         points: vec![JointTrajectoryPoint {
-            positions: m.positions.clone(),
-            velocities: vec![0.0; m.positions.len()],
+            positions,
+            velocities,
             accelerations: Vec::new(),
             effort: Vec::new(),
-            time_from_start: msgs::Duration::from_micros(period_us),
+            time_from_start: msgs::Duration::from_micros(tfs_us),
         }],
-    };
+    }
+}
+
+/// One hold at the measured positions, at rest, one control period ahead.
+fn final_hold(s: &Settings, ros: &Ros, map: &JointMap, m: &Measured, period_us: u64) {
+    let now = msgs::now_us();
+    let hold = one_point(
+        map,
+        now,
+        m.positions.clone(),
+        vec![0.0; m.positions.len()],
+        period_us,
+    );
     if let Err(e) = ros.trajectory.publish(hold) {
         tracing::error!("final hold not published: {e:?}");
     }

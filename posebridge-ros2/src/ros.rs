@@ -85,6 +85,35 @@ fn name(field: &'static str, s: &str) -> Result<Name, BridgeError> {
     })
 }
 
+/// A publisher on `topic` (named by option `field` in errors).
+fn publisher<M: serde::Serialize>(
+    node: &mut Node,
+    field: &'static str,
+    topic: &str,
+    ty: MessageTypeName,
+    qos: QosProfile,
+) -> Result<Publisher<M>, BridgeError> {
+    let t = node
+        .create_topic(&name(field, topic)?, ty, &qos)
+        .map_err(|e| BridgeError::ros(format!("topic {topic}"), e))?;
+    node.create_publisher(&t, Some(qos))
+        .map_err(|e| BridgeError::ros(format!("the publisher on {topic}"), e))
+}
+
+/// A sensor-side subscription (SENSOR_QOS).
+fn subscription<M: 'static>(
+    node: &mut Node,
+    field: &'static str,
+    topic: &str,
+    ty: MessageTypeName,
+) -> Result<Subscription<M>, BridgeError> {
+    let t = node
+        .create_topic(&name(field, topic)?, ty, &SENSOR_QOS)
+        .map_err(|e| BridgeError::ros(format!("topic {topic}"), e))?;
+    node.create_subscription(&t, Some(SENSOR_QOS))
+        .map_err(|e| BridgeError::ros(format!("the subscription to {topic}"), e))
+}
+
 impl Ros {
     /// Joins the DDS domain and creates every endpoint.
     pub fn new(c: &RosConfig) -> Result<Self, BridgeError> {
@@ -100,58 +129,33 @@ impl Ros {
             .new_node(node_name, NodeOptions::new().enable_rosout(false))
             .map_err(|e| BridgeError::ros("the node", e))?;
 
-        let topic = |node: &mut Node, field, s: &str, pkg, ty, qos: &QosProfile| {
-            node.create_topic(&name(field, s)?, MessageTypeName::new(pkg, ty), qos)
-                .map_err(|e| BridgeError::ros(format!("topic {s}"), e))
-        };
-        let t = topic(
+        let trajectory = publisher(
             &mut node,
             "--trajectory-topic",
             &c.trajectory_topic,
-            "trajectory_msgs",
-            "JointTrajectory",
-            &TRAJECTORY_QOS,
+            MessageTypeName::new("trajectory_msgs", "JointTrajectory"),
+            TRAJECTORY_QOS,
         )?;
-        let trajectory = node
-            .create_publisher(&t, Some(TRAJECTORY_QOS))
-            .map_err(|e| BridgeError::ros("the trajectory publisher", e))?;
-        let t = topic(
+        let status = publisher(
             &mut node,
             "--status-topic",
             &c.status_topic,
-            "std_msgs",
-            "String",
-            &RELIABLE_QOS,
+            MessageTypeName::new("std_msgs", "String"),
+            RELIABLE_QOS,
         )?;
-        let status = node
-            .create_publisher(&t, Some(RELIABLE_QOS))
-            .map_err(|e| BridgeError::ros("the status publisher", e))?;
-        let t = topic(
+        let joint_states = subscription(
             &mut node,
             "--joint-states-topic",
             &c.joint_states_topic,
-            "sensor_msgs",
-            "JointState",
-            &SENSOR_QOS,
+            MessageTypeName::new("sensor_msgs", "JointState"),
         )?;
-        let joint_states = node
-            .create_subscription(&t, Some(SENSOR_QOS))
-            .map_err(|e| BridgeError::ros("the joint state subscription", e))?;
         let image = match &c.image_topic {
-            Some(s) => {
-                let t = topic(
-                    &mut node,
-                    "--image-topic",
-                    s,
-                    "sensor_msgs",
-                    "CompressedImage",
-                    &SENSOR_QOS,
-                )?;
-                Some(
-                    node.create_subscription(&t, Some(SENSOR_QOS))
-                        .map_err(|e| BridgeError::ros("the image subscription", e))?,
-                )
-            }
+            Some(s) => Some(subscription(
+                &mut node,
+                "--image-topic",
+                s,
+                MessageTypeName::new("sensor_msgs", "CompressedImage"),
+            )?),
             None => None,
         };
         let trigger = ServiceTypeName::new("std_srvs", "Trigger");
