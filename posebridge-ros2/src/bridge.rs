@@ -45,6 +45,10 @@ pub struct Settings {
     pub echo: bool,
     /// The joint-state topic, for messages.
     pub joint_states_topic: String,
+    /// The e-stop service, for messages.
+    pub estop_service: String,
+    /// The resume service, for messages.
+    pub resume_service: String,
     /// posebridge's endpoints.
     pub teleop: TeleopConfig,
 }
@@ -138,7 +142,10 @@ pub async fn run(
     let period_us = started.period_us.max(1);
 
     let mut clock = Clock::default();
+    // A burst at the start, so the first commands find the clock placed by the fastest
+    // of several round trips; then one a second (on the 100 ms tick).
     heartbeat(&tx);
+    let mut burst = 5u32;
     let mut images = ros.image.as_ref().map(|i| Box::pin(i.async_stream()));
     let mut estops = pin!(ros.estop.receive_request_stream());
     let mut resumes = pin!(ros.resume.receive_request_stream());
@@ -173,7 +180,7 @@ pub async fn run(
                             latencies.push(bridge_us);
                         }
                         if s.echo {
-                            echo_command(&c, published, bridge_us);
+                            echo_command(&c, published, bridge_us, clock.offset_us());
                         }
                         let estopped = c.status.iter().any(|f| f == "estop");
                         let changed = status.flags != c.status || status.estopped != estopped;
@@ -204,6 +211,7 @@ pub async fn run(
                     pb::teleop_reply::Msg::Heartbeat(ack) => {
                         clock.observe(ack.client_time_us, ack.server_time_us, msgs::now_us());
                         status.clock_offset_us = clock.offset_us();
+                        status.clock_rtt_us = clock.rtt_us();
                     }
                     pb::teleop_reply::Msg::Started(_) => {}
                 }
@@ -237,6 +245,7 @@ pub async fn run(
                 }
             }
             Some(next) = estops.next() => if let Ok((id, _)) = next {
+                tracing::warn!("e-stop requested on {}", s.estop_service);
                 let reason = "ROS 2 e-stop service".to_string();
                 // An e-stop must go up even if the channel is momentarily full.
                 if tx.send(request(Msg::Estop(pb::EStop { reason }))).await.is_err() {
@@ -245,6 +254,7 @@ pub async fn run(
                 pending_estop.push(Pending { id, since: Instant::now() });
             },
             Some(next) = resumes.next() => if let Ok((id, _)) = next {
+                tracing::info!("resume requested on {}", s.resume_service);
                 if tx.send(request(Msg::Resume(pb::Resume {}))).await.is_err() {
                     break Some("the request channel closed".into());
                 }
@@ -252,6 +262,10 @@ pub async fn run(
             },
             _ = tick.tick() => {
                 ticks += 1;
+                if burst > 0 {
+                    burst -= 1;
+                    heartbeat(&tx);
+                }
                 if ticks % 10 == 0 {
                     heartbeat(&tx);
                     publish_status(ros, &status);
@@ -370,7 +384,12 @@ fn command(
     }
 }
 
-fn echo_command(c: &pb::JointCommand, published: Option<(u64, u64)>, bridge_us: u64) {
+fn echo_command(
+    c: &pb::JointCommand,
+    published: Option<(u64, u64)>,
+    bridge_us: u64,
+    clock_offset_us: Option<i64>,
+) {
     let line = serde_json::json!({
         "command": {
             "seq": c.seq,
@@ -384,6 +403,7 @@ fn echo_command(c: &pb::JointCommand, published: Option<(u64, u64)>, bridge_us: 
             "stamp_us": published.map(|p| p.0),
             "time_from_start_us": published.map(|p| p.1),
             "bridge_us": bridge_us,
+            "clock_offset_us": clock_offset_us,
         }
     });
     println!("{line}");

@@ -1,17 +1,20 @@
 //! The server's clock as seen from here, from heartbeat round trips: commands carry
 //! their execution time on the server's clock, trajectories need it on this one.
 
-/// Offset estimate (server minus local, microseconds), kept from the round trips least
-/// disturbed by queueing.
+use std::collections::VecDeque;
+
+/// Offset estimate (server minus local, microseconds) from the fastest of the recent
+/// round trips: queueing delays one direction more than the other, and the fastest round
+/// trip bounds that error best (by half its length).
 #[derive(Debug, Clone, Default)]
 pub struct Clock {
-    offset: Option<i64>,
-    best_rtt: Option<u64>,
+    /// (round trip, offset) of the last `WINDOW` heartbeats.
+    samples: VecDeque<(u64, i64)>,
 }
 
-/// A round trip within this much of the best one seen still updates the offset (so a
-/// drifting clock is followed); a slower one is queueing noise and is ignored.
-const RTT_SLACK_US: u64 = 500;
+/// Heartbeats kept: at one a second, the best of the last half minute, so a drifting
+/// clock is followed.
+const WINDOW: usize = 32;
 
 impl Clock {
     /// One heartbeat: sent at `sent_us` (local), stamped `server_us` by the server, back
@@ -20,17 +23,25 @@ impl Clock {
         let Some(rtt) = now_us.checked_sub(sent_us) else {
             return;
         };
-        let best = self.best_rtt.map_or(rtt, |b| b.min(rtt));
-        self.best_rtt = Some(best);
-        if rtt <= best.saturating_mul(2) + RTT_SLACK_US {
-            let midpoint = sent_us + rtt / 2;
-            self.offset = Some(server_us as i64 - midpoint as i64);
+        let midpoint = sent_us + rtt / 2;
+        if self.samples.len() == WINDOW {
+            self.samples.pop_front();
         }
+        self.samples
+            .push_back((rtt, server_us as i64 - midpoint as i64));
     }
 
     /// Server minus local, once a heartbeat has come back.
     pub fn offset_us(&self) -> Option<i64> {
-        self.offset
+        self.samples
+            .iter()
+            .min_by_key(|(rtt, _)| *rtt)
+            .map(|(_, offset)| *offset)
+    }
+
+    /// The round trip behind the estimate (its error is at most half of it).
+    pub fn rtt_us(&self) -> Option<u64> {
+        self.samples.iter().map(|(rtt, _)| *rtt).min()
     }
 }
 
@@ -39,18 +50,27 @@ mod tests {
     use super::*;
 
     #[test]
-    fn the_offset_is_the_server_stamp_against_the_round_trip_midpoint() {
+    fn the_fastest_round_trip_sets_the_offset() {
         let mut c = Clock::default();
         assert_eq!(c.offset_us(), None);
         c.observe(1_000, 6_100, 1_200);
         assert_eq!(c.offset_us(), Some(5_000));
-        // A slow round trip does not move it.
-        c.observe(2_000, 9_000, 12_000);
+        // A slow round trip (its reply queued) does not move it.
+        c.observe(2_000, 7_050, 12_000);
         assert_eq!(c.offset_us(), Some(5_000));
-        // A fast one does.
-        c.observe(3_000, 8_050, 3_100);
-        assert_eq!(c.offset_us(), Some(5_000));
-        c.observe(4_000, 9_150, 4_100);
+        // A faster one does.
+        c.observe(3_000, 8_150, 3_100);
         assert_eq!(c.offset_us(), Some(5_100));
+        assert_eq!(c.rtt_us(), Some(100));
+    }
+
+    #[test]
+    fn old_samples_leave_the_window() {
+        let mut c = Clock::default();
+        c.observe(0, 5_000, 10);
+        for i in 1..=WINDOW as u64 {
+            c.observe(i * 1_000, i * 1_000 + 7_000 + 50, i * 1_000 + 100);
+        }
+        assert_eq!(c.offset_us(), Some(7_000));
     }
 }

@@ -113,13 +113,17 @@ struct Args {
     echo_commands: bool,
 }
 
+/// RustDDS logs every locator change at info and its shutdown at error; RUST_LOG
+/// (e.g. `info,rustdds=info`) brings them back.
+const DEFAULT_LOG: &str = "info,rustdds=off,ros2_client=warn";
+
 #[tokio::main]
 async fn main() -> ExitCode {
     tracing_subscriber::fmt()
         .with_writer(std::io::stderr)
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(DEFAULT_LOG)),
         )
         .init();
     let args = Args::parse();
@@ -172,6 +176,8 @@ async fn run(args: Args) -> Result<bridge::Summary, BridgeError> {
         speed_scale: args.speed_scale,
         echo: args.echo_commands,
         joint_states_topic: args.joint_states_topic,
+        estop_service: args.estop_service,
+        resume_service: args.resume_service,
         teleop: TeleopConfig {
             teleop: args.teleop,
             inference: args.inference,

@@ -18,11 +18,6 @@ pub struct Time {
 }
 
 impl Time {
-    /// This machine's wall clock (what ROS 2's `now()` is without simulated time).
-    pub fn now() -> Self {
-        Self::from_micros(now_us())
-    }
-
     /// From microseconds since the Unix epoch.
     pub fn from_micros(us: u64) -> Self {
         let sec = i32::try_from(us / 1_000_000).unwrap_or(i32::MAX);

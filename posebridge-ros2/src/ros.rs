@@ -159,7 +159,7 @@ impl Ros {
             None => None,
         };
         let trigger = ServiceTypeName::new("std_srvs", "Trigger");
-        let mut server = |node: &mut Node, field, s: &str| {
+        let server = |node: &mut Node, field, s: &str| {
             node.create_server(
                 c.service_mapping,
                 &name(field, s)?,

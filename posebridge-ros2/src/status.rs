@@ -49,6 +49,8 @@ pub struct Status {
     pub rejected_states: u64,
     /// Server clock minus this machine's, microseconds (from heartbeats).
     pub clock_offset_us: Option<i64>,
+    /// The round trip behind that offset (its error is at most half of it).
+    pub clock_rtt_us: Option<u64>,
 }
 
 impl Status {
@@ -68,6 +70,7 @@ impl Status {
             unsynced: 0,
             rejected_states: 0,
             clock_offset_us: None,
+            clock_rtt_us: None,
         }
     }
 

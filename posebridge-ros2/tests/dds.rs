@@ -26,15 +26,8 @@ use tokio::sync::mpsc;
 use tokio::task::JoinHandle;
 
 const BRIDGE: &str = env!("CARGO_BIN_EXE_posebridge-ros2");
-const OURS: [&str; 6] = [
-    "shoulder_pan",
-    "shoulder_lift",
-    "elbow_flex",
-    "wrist_flex",
-    "wrist_roll",
-    "gripper",
-];
-/// The controller's names: two renamed through --joint-map, the rest the same.
+/// The controller's names for so101's joints (shoulder_pan, shoulder_lift, elbow_flex,
+/// wrist_flex, wrist_roll, gripper): two renamed through --joint-map, the rest the same.
 const THEIRS: [&str; 6] = [
     "arm_pan",
     "arm_lift",
@@ -281,7 +274,12 @@ fn commands(lines: &[Value]) -> Vec<&Value> {
 async fn trajectories_states_estop_and_stream_loss_over_dds() {
     let d = domain(0);
     let t0 = posebridge_now_us();
-    let server = common::serve_all(common::test_config(), true).await;
+    // Commands execute 200 ms after their period (20 ms by default): slack for a loaded
+    // 2-core test machine, where a command reaching the bridge after its execution time
+    // is (rightly) not published.
+    let mut config = common::test_config();
+    config.teleop.execute_delay_ms = 200;
+    let server = common::serve_all(config, true).await;
     let proxy = Proxy::start(server.teleop).await;
     let robot_id = format!("ros2-it-{}", std::process::id());
     let image = root().join("tests/fixtures/pose/astronaut.jpg");
@@ -341,11 +339,13 @@ async fn trajectories_states_estop_and_stream_loss_over_dds() {
         // Positions and velocities exactly as the stream sent them.
         assert_eq!(f64s(&t["positions"]), f64s(&c["positions"]));
         assert_eq!(f64s(&t["velocities"]), f64s(&c["velocities"]));
-        // stamp + time_from_start is the command's execution time (same host: the
-        // heartbeat clock offset is within a round trip of zero).
-        let exec = c["execute_at_us"].as_u64().unwrap();
-        assert!((stamp + tfs).abs_diff(exec) < 2_000, "stamp {stamp} + {tfs} vs {exec}");
-        assert!(tfs > 0 && tfs < 100_000, "time_from_start {tfs} µs");
+        // stamp + time_from_start is the command's execution time, on this clock: the
+        // server's less the offset the heartbeats measured (same host: near zero).
+        let exec = c["execute_at_us"].as_u64().unwrap() as i64;
+        let offset = c["clock_offset_us"].as_i64().unwrap();
+        assert_eq!((stamp + tfs) as i64, exec - offset, "stamp {stamp} + {tfs} vs {exec} - {offset}");
+        assert!(offset.abs() < 50_000, "one host, one clock: offset {offset} µs");
+        assert!(tfs > 0 && tfs < 300_000, "time_from_start {tfs} µs");
         assert!(stamp + tfs > last_exec, "execution times increase");
         last_exec = stamp + tfs;
         end_to_end.push(t["recv_us"].as_u64().unwrap() - c["sent_time_us"].as_u64().unwrap());

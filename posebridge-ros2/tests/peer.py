@@ -3,7 +3,7 @@ wheel ships libddsc) with the ROS 2 message types declared as IDL structs under 
 DDS names, on ROS 2's `rt/` / `rq/` / `rr/` topics. No ROS install.
 
 It plays the robot: publishes sensor_msgs/JointState (starting at --start, then wherever
-the last trajectory said: it executes each command exactly), optionally camera frames as
+each trajectory's point said, at the point's time), optionally camera frames as
 sensor_msgs/CompressedImage, and records every trajectory_msgs/JointTrajectory and status
 message as JSON lines on stdout. Commands on stdin: `estop`, `resume` (std_srvs/Trigger
 calls), `images off`, `quit`.
@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from cyclonedds.core import Policy, Qos
 from cyclonedds.domain import DomainParticipant
 from cyclonedds.idl import IdlStruct
+from cyclonedds.internal import InvalidSample
 from cyclonedds.idl.types import float64, int32, sequence, uint8, uint32
 from cyclonedds.pub import DataWriter
 from cyclonedds.sub import DataReader
@@ -167,7 +168,8 @@ def main():
                 reply = None
                 while reply is None and time.time() < deadline:
                     for r in rr.take(N=1):
-                        reply = r
+                        if not isinstance(r, InvalidSample):
+                            reply = r
                     time.sleep(0.002)
                 emit({"t": cmd, "sent_us": sent, "recv_us": now_us(),
                       "success": None if reply is None else bool(reply.success),
@@ -182,9 +184,12 @@ def main():
     threading.Thread(target=commands, daemon=True).start()
     emit({"t": "ready", "us": now_us()})
     next_js = next_img = time.time()
+    schedule = []
     while not state["quit"]:
         t = time.time()
         for tr in traj_r.take(N=100):
+            if isinstance(tr, InvalidSample):  # a writer went away: no data
+                continue
             recv = now_us()
             p = tr.points[0] if tr.points else None
             emit({
@@ -196,9 +201,16 @@ def main():
                 "tfs_us": (p.time_from_start.sec * 1_000_000 + p.time_from_start.nanosec // 1000) if p else None,
             })
             if p:
-                # The simulated robot executes the command exactly.
-                current = list(p.positions)
+                # The simulated robot executes each point exactly, at its time.
+                due = tr.header.stamp.sec * 1_000_000 + tr.header.stamp.nanosec // 1000 + \
+                    p.time_from_start.sec * 1_000_000 + p.time_from_start.nanosec // 1000
+                # Points are due in order: the stream's execution times increase.
+                schedule.append((due, list(p.positions)))
+        while schedule and schedule[0][0] <= now_us():
+            current = schedule.pop(0)[1]
         for s in status_r.take(N=100):
+            if isinstance(s, InvalidSample):
+                continue
             emit({"t": "status", "recv_us": now_us(), "status": json.loads(s.data)})
         if t >= next_js:
             next_js += 1.0 / a.js_hz
