@@ -74,6 +74,9 @@ struct Pending {
     since: Instant,
 }
 
+/// Flag changes are published at most this often (a latch change at once).
+const STATUS_MIN_INTERVAL: Duration = Duration::from_millis(100);
+
 /// A confirmation not seen this long is answered `success: false`.
 const CONFIRM_TIMEOUT: Duration = Duration::from_secs(1);
 
@@ -157,11 +160,13 @@ pub async fn run(
     let mut commands = 0u64;
     let mut tick = tokio::time::interval(Duration::from_millis(100));
     let mut ticks = 0u64;
+    let mut last_status = Instant::now();
     let mut shutdown = pin!(shutdown);
 
     let ended = loop {
+        // Unbiased: under load the replies are always ready, and a fixed order would
+        // starve whatever came after them (an e-stop request, the joint states).
         tokio::select! {
-            biased;
             () = &mut shutdown => break None,
             reply = replies.next() => {
                 let received = Instant::now();
@@ -183,7 +188,10 @@ pub async fn run(
                             echo_command(&c, published, bridge_us, clock.offset_us());
                         }
                         let estopped = c.status.iter().any(|f| f == "estop");
-                        let changed = status.flags != c.status || status.estopped != estopped;
+                        // A latch change goes out at once; other flag changes at most
+                        // every 100 ms (they can change every period).
+                        let changed = status.estopped != estopped
+                            || (status.flags != c.status && last_status.elapsed() >= STATUS_MIN_INTERVAL);
                         status.seq = c.seq;
                         status.flags = c.status;
                         status.estopped = estopped;
@@ -192,6 +200,7 @@ pub async fn run(
                         }
                         if changed {
                             publish_status(ros, &status);
+                            last_status = Instant::now();
                         }
                     }
                     pb::teleop_reply::Msg::Event(e) => {

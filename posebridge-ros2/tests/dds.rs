@@ -129,8 +129,7 @@ fn bridge(domain: u16, teleop: &str, grpc: &str, robot_id: &str, extra: &[&str])
         .args(["--joint-map", JOINT_MAP, "--echo-commands"])
         .args(["--state-wait-s", "20"])
         .args(extra)
-        .env("ROS_DOMAIN_ID", domain.to_string())
-        .env("RUST_LOG", "info");
+        .env("ROS_DOMAIN_ID", domain.to_string());
     spawn(cmd)
 }
 
@@ -283,7 +282,13 @@ async fn trajectories_states_estop_and_stream_loss_over_dds() {
     let proxy = Proxy::start(server.teleop).await;
     let robot_id = format!("ros2-it-{}", std::process::id());
     let image = root().join("tests/fixtures/pose/astronaut.jpg");
-    let mut robot = peer(d, &THEIRS, &["--image", image.to_str().unwrap()]);
+    // 5 frames/s: enough to show frames reaching the session, little load on a shared
+    // machine (the server in this process is an unoptimised build).
+    let mut robot = peer(
+        d,
+        &THEIRS,
+        &["--image", image.to_str().unwrap(), "--image-hz", "5"],
+    );
     let mut pl = Vec::new();
     until(&mut robot, &mut pl, 20, "the peer's start", |v| v["t"] == "ready").await;
     let mut b = bridge(
@@ -326,7 +331,15 @@ async fn trajectories_states_estop_and_stream_loss_over_dds() {
         })
         .collect();
     let trajs = kind(&pl, "traj");
-    assert!(trajs.len() >= 50, "only {} trajectories arrived", trajs.len());
+    let statuses = kind(&pl, "status");
+    assert!(
+        trajs.len() >= 50,
+        "only {} trajectories arrived; {} commands, {} published; last status {:?}",
+        trajs.len(),
+        cmds.len(),
+        cmds.iter().filter(|c| c["published"] == true).count(),
+        statuses.last()
+    );
     let mut end_to_end = Vec::new();
     let mut last_exec = 0;
     for t in &trajs {
@@ -436,7 +449,7 @@ fn posebridge_now_us() -> u64 {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_joint_name_mismatch_refuses_to_start() {
     let d = domain(1);
-    let server = common::serve_all(common::test_config(), false).await;
+    let server = common::serve_all(common::test_config(), true).await;
     let robot_id = format!("ros2-mismatch-{}", std::process::id());
     // The controller calls the gripper "jaw": no mapping says so.
     let mut names = THEIRS;
