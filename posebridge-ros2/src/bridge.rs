@@ -9,8 +9,8 @@ use std::pin::pin;
 use std::time::{Duration, Instant};
 
 use futures::StreamExt;
-use posebridge::api::grpc::pb;
 use pb::teleop_request::Msg;
+use posebridge::api::grpc::pb;
 use ros2_client::RmwRequestId;
 use tokio::sync::mpsc;
 

@@ -19,7 +19,9 @@ pub enum JointError {
         entry: String,
     },
     /// A `--joint-map` entry naming a joint the robot does not have.
-    #[error("--joint-map names {joint:?}, which robot {robot} does not have (its joints: {ours:?})")]
+    #[error(
+        "--joint-map names {joint:?}, which robot {robot} does not have (its joints: {ours:?})"
+    )]
     MapUnknownJoint {
         /// The unknown name.
         joint: String,

@@ -115,7 +115,7 @@ struct Args {
 
 /// RustDDS logs every locator change at info and its shutdown at error; RUST_LOG
 /// (e.g. `info,rustdds=info`) brings them back.
-const DEFAULT_LOG: &str = "info,rustdds=off,ros2_client=warn";
+const DEFAULT_LOG: &str = "info,rustdds=off,ros2_client=warn,ros2_client::service::wrappers=error";
 
 #[tokio::main]
 async fn main() -> ExitCode {

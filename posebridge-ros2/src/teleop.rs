@@ -35,7 +35,8 @@ async fn channel(url: &str, ca: &Option<PathBuf>) -> Result<Channel, BridgeError
         url: url.to_string(),
         detail,
     };
-    let mut endpoint = Endpoint::from_shared(url.to_string()).map_err(|e| connect(e.to_string()))?;
+    let mut endpoint =
+        Endpoint::from_shared(url.to_string()).map_err(|e| connect(e.to_string()))?;
     if let Some(path) = ca {
         let pem = std::fs::read(path).map_err(|e| BridgeError::Ca {
             path: path.display().to_string(),
@@ -64,7 +65,8 @@ fn authorized<T>(message: T, token: &Option<String>) -> Result<tonic::Request<T>
 
 /// The robot's joints, from ListRobots.
 pub async fn robot(c: &TeleopConfig, robot: &str) -> Result<RobotInfo, BridgeError> {
-    let mut client = pb::inference_client::InferenceClient::new(channel(&c.inference, &c.ca).await?);
+    let mut client =
+        pb::inference_client::InferenceClient::new(channel(&c.inference, &c.ca).await?);
     let robots = client
         .list_robots(authorized(pb::ListRobotsRequest {}, &c.token)?)
         .await
@@ -108,11 +110,9 @@ pub async fn open(c: &TeleopConfig, config: pb::SessionConfig) -> Result<Stream,
     let first = pb::TeleopRequest {
         msg: Some(pb::teleop_request::Msg::Config(config)),
     };
-    tx.send(first)
-        .await
-        .map_err(|_| BridgeError::StreamLost {
-            detail: "the request channel closed before the config was sent".into(),
-        })?;
+    tx.send(first).await.map_err(|_| BridgeError::StreamLost {
+        detail: "the request channel closed before the config was sent".into(),
+    })?;
     let refused = |status| BridgeError::Refused {
         status: Box::new(status),
     };

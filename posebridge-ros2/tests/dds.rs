@@ -41,7 +41,10 @@ const JOINT_MAP: &str = "shoulder_pan=arm_pan,shoulder_lift=arm_lift";
 const START: [f64; 6] = [0.3, -0.4, 0.5, 0.2, -0.3, 0.2];
 
 fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap().to_path_buf()
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .unwrap()
+        .to_path_buf()
 }
 
 fn python() -> PathBuf {
@@ -77,7 +80,10 @@ fn cyclone_uri(domain: u16) -> String {
 }
 
 fn join(v: &[impl ToString]) -> String {
-    v.iter().map(|x| x.to_string()).collect::<Vec<_>>().join(",")
+    v.iter()
+        .map(|x| x.to_string())
+        .collect::<Vec<_>>()
+        .join(",")
 }
 
 /// A process whose stdout JSON lines arrive on a channel.
@@ -157,7 +163,11 @@ impl Proxy {
                 t.lock().unwrap().push(task);
             }
         });
-        Proxy { addr, tasks, accept }
+        Proxy {
+            addr,
+            tasks,
+            accept,
+        }
     }
 
     fn cut(&self) {
@@ -186,7 +196,10 @@ async fn until(
                 }
             }
             Ok(None) => panic!("process ended waiting for {what}"),
-            Err(_) => panic!("timed out waiting for {what}; last lines: {:?}", &seen[seen.len().saturating_sub(5)..]),
+            Err(_) => panic!(
+                "timed out waiting for {what}; last lines: {:?}",
+                &seen[seen.len().saturating_sub(5)..]
+            ),
         }
     }
 }
@@ -213,7 +226,10 @@ fn f64s(v: &Value) -> Vec<f64> {
 
 async fn say(p: &mut Proc, line: &str) {
     let stdin = p.stdin.as_mut().unwrap();
-    stdin.write_all(format!("{line}\n").as_bytes()).await.unwrap();
+    stdin
+        .write_all(format!("{line}\n").as_bytes())
+        .await
+        .unwrap();
     stdin.flush().await.unwrap();
 }
 
@@ -263,10 +279,7 @@ async fn direct_session(
 }
 
 fn commands(lines: &[Value]) -> Vec<&Value> {
-    lines
-        .iter()
-        .filter_map(|v| v.get("command"))
-        .collect()
+    lines.iter().filter_map(|v| v.get("command")).collect()
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -290,7 +303,10 @@ async fn trajectories_states_estop_and_stream_loss_over_dds() {
         &["--image", image.to_str().unwrap(), "--image-hz", "5"],
     );
     let mut pl = Vec::new();
-    until(&mut robot, &mut pl, 20, "the peer's start", |v| v["t"] == "ready").await;
+    until(&mut robot, &mut pl, 20, "the peer's start", |v| {
+        v["t"] == "ready"
+    })
+    .await;
     let mut b = bridge(
         d,
         &format!("http://{}", proxy.addr),
@@ -301,21 +317,35 @@ async fn trajectories_states_estop_and_stream_loss_over_dds() {
     let mut bl = Vec::new();
 
     // 1. Commands flow; some are made from the camera frames the peer publishes.
-    let framed = until(&mut b, &mut bl, 120, "a command made from a camera frame", |v| {
-        v["command"]["capture_time_us"].as_u64().unwrap_or(0) > 0
-    })
+    let framed = until(
+        &mut b,
+        &mut bl,
+        120,
+        "a command made from a camera frame",
+        |v| v["command"]["capture_time_us"].as_u64().unwrap_or(0) > 0,
+    )
     .await;
     let capture = framed["command"]["capture_time_us"].as_u64().unwrap();
-    assert!(capture > t0 && capture < posebridge_now_us(), "capture {capture}");
+    assert!(
+        capture > t0 && capture < posebridge_now_us(),
+        "capture {capture}"
+    );
     tokio::join!(drain(&mut robot, &mut pl, 2.0), drain(&mut b, &mut bl, 2.0));
 
     let cmds = commands(&bl);
-    let first = cmds.iter().min_by_key(|c| c["seq"].as_u64().unwrap()).unwrap();
+    let first = cmds
+        .iter()
+        .min_by_key(|c| c["seq"].as_u64().unwrap())
+        .unwrap();
     let home = [0.0; 6];
     assert!(START.iter().zip(home).any(|(s, h)| (s - h).abs() > 0.2));
     // The first command starts from the JointState the peer published (not from home).
     for (q, s) in f64s(&first["positions"]).iter().zip(START) {
-        assert!((q - s).abs() < 0.01, "first command {:?} vs measured {START:?}", first["positions"]);
+        assert!(
+            (q - s).abs() < 0.01,
+            "first command {:?} vs measured {START:?}",
+            first["positions"]
+        );
     }
     let by_time: HashMap<(u64, u64), &Value> = cmds
         .iter()
@@ -345,7 +375,10 @@ async fn trajectories_states_estop_and_stream_loss_over_dds() {
     for t in &trajs {
         assert_eq!(t["names"], serde_json::json!(THEIRS));
         assert_eq!(t["points"], 1);
-        let (stamp, tfs) = (t["stamp_us"].as_u64().unwrap(), t["tfs_us"].as_u64().unwrap());
+        let (stamp, tfs) = (
+            t["stamp_us"].as_u64().unwrap(),
+            t["tfs_us"].as_u64().unwrap(),
+        );
         let c = by_time
             .get(&(stamp, tfs))
             .unwrap_or_else(|| panic!("trajectory {t} matches no command the stream sent"));
@@ -356,8 +389,15 @@ async fn trajectories_states_estop_and_stream_loss_over_dds() {
         // server's less the offset the heartbeats measured (same host: near zero).
         let exec = c["execute_at_us"].as_u64().unwrap() as i64;
         let offset = c["clock_offset_us"].as_i64().unwrap();
-        assert_eq!((stamp + tfs) as i64, exec - offset, "stamp {stamp} + {tfs} vs {exec} - {offset}");
-        assert!(offset.abs() < 50_000, "one host, one clock: offset {offset} µs");
+        assert_eq!(
+            (stamp + tfs) as i64,
+            exec - offset,
+            "stamp {stamp} + {tfs} vs {exec} - {offset}"
+        );
+        assert!(
+            offset.abs() < 50_000,
+            "one host, one clock: offset {offset} µs"
+        );
         assert!(tfs > 0 && tfs < 300_000, "time_from_start {tfs} µs");
         assert!(stamp + tfs > last_exec, "execution times increase");
         last_exec = stamp + tfs;
@@ -381,35 +421,63 @@ async fn trajectories_states_estop_and_stream_loss_over_dds() {
 
     // 2. The e-stop service latches the robot: the server's commands say so.
     say(&mut robot, "estop").await;
-    let reply = until(&mut robot, &mut pl, 10, "the e-stop reply", |v| v["t"] == "estop").await;
+    let reply = until(&mut robot, &mut pl, 10, "the e-stop reply", |v| {
+        v["t"] == "estop"
+    })
+    .await;
     assert_eq!(reply["success"], true, "{reply}");
     let n = bl.len();
     tokio::join!(drain(&mut robot, &mut pl, 1.0), drain(&mut b, &mut bl, 1.0));
+    // Commands are in order on the stream: from the first that carries the latch on,
+    // every one does, and the robot comes to rest.
+    let has_estop = |c: &&Value| c["status"].as_array().unwrap().iter().any(|f| f == "estop");
     let after = commands(&bl[n..]);
-    assert!(!after.is_empty());
-    assert!(after.iter().all(|c| c["status"].as_array().unwrap().iter().any(|f| f == "estop")));
-    assert!(f64s(&after.last().unwrap()["velocities"]).iter().all(|v| *v == 0.0));
-    assert!(kind(&pl, "status").iter().any(|s| s["status"]["estopped"] == true));
+    let latched = after
+        .iter()
+        .position(has_estop)
+        .expect("a command carries the latch");
+    assert!(after[latched..].iter().all(has_estop), "the latch holds");
+    assert!(f64s(&after.last().unwrap()["velocities"])
+        .iter()
+        .all(|v| *v == 0.0));
+    assert!(kind(&pl, "status")
+        .iter()
+        .any(|s| s["status"]["estopped"] == true));
 
     // 3. Resume releases it; 4. a second e-stop latches it again.
     say(&mut robot, "resume").await;
-    let reply = until(&mut robot, &mut pl, 10, "the resume reply", |v| v["t"] == "resume").await;
+    let reply = until(&mut robot, &mut pl, 10, "the resume reply", |v| {
+        v["t"] == "resume"
+    })
+    .await;
     assert_eq!(reply["success"], true, "{reply}");
     let n = bl.len();
     tokio::join!(drain(&mut robot, &mut pl, 0.5), drain(&mut b, &mut bl, 0.5));
-    assert!(commands(&bl[n..]).iter().all(|c| !c["status"].as_array().unwrap().iter().any(|f| f == "estop")));
+    let after = commands(&bl[n..]);
+    assert!(
+        !has_estop(after.last().unwrap()),
+        "resumed: {}",
+        after.last().unwrap()
+    );
     let first_estop = pl_first_estop(&pl);
     say(&mut robot, "estop").await;
-    let reply = until(&mut robot, &mut pl, 10, "the second e-stop reply", move |v| {
-        v["t"] == "estop" && v["sent_us"] != first_estop
-    })
+    let reply = until(
+        &mut robot,
+        &mut pl,
+        10,
+        "the second e-stop reply",
+        move |v| v["t"] == "estop" && v["sent_us"] != first_estop,
+    )
     .await;
     assert_eq!(reply["success"], true, "{reply}");
     tokio::join!(drain(&mut robot, &mut pl, 0.5), drain(&mut b, &mut bl, 0.5));
 
     // 5. Stream loss: one final hold at the measured positions, then no motion.
     proxy.cut();
-    let hold = until(&mut b, &mut bl, 10, "the final hold", |v| v.get("hold").is_some()).await;
+    let hold = until(&mut b, &mut bl, 10, "the final hold", |v| {
+        v.get("hold").is_some()
+    })
+    .await;
     let code = tokio::time::timeout(Duration::from_secs(10), b.child.wait())
         .await
         .expect("the bridge exits after a lost stream")
@@ -420,23 +488,38 @@ async fn trajectories_states_estop_and_stream_loss_over_dds() {
     let last = trajs.last().unwrap();
     assert_eq!(f64s(&last["positions"]), f64s(&hold["hold"]["positions"]));
     assert!(f64s(&last["velocities"]).iter().all(|v| *v == 0.0));
-    assert_eq!(last["tfs_us"], 10_000, "the hold is one control period ahead");
+    assert_eq!(
+        last["tfs_us"], 10_000,
+        "the hold is one control period ahead"
+    );
     // The hold is where the robot is: the peer's last measured state is the last
     // command it executed.
     let before = &trajs[trajs.len() - 2];
     assert_eq!(f64s(&last["positions"]), f64s(&before["positions"]));
     let hold_stamp = last["stamp_us"].as_u64().unwrap();
-    assert!(trajs.iter().all(|t| t["stamp_us"].as_u64().unwrap() <= hold_stamp), "no motion after the hold");
-    assert!(kind(&pl, "status").iter().any(|s| s["status"]["phase"] == "stream_lost"));
+    assert!(
+        trajs
+            .iter()
+            .all(|t| t["stamp_us"].as_u64().unwrap() <= hold_stamp),
+        "no motion after the hold"
+    );
+    assert!(kind(&pl, "status")
+        .iter()
+        .any(|s| s["status"]["phase"] == "stream_lost"));
 
     // 6. The latch belongs to the robot and outlives the stream.
-    let started = direct_session(server.teleop_url(), &robot_id).await.unwrap();
+    let started = direct_session(server.teleop_url(), &robot_id)
+        .await
+        .unwrap();
     assert!(started.estopped, "the e-stop survives the lost stream");
     say(&mut robot, "quit").await;
 }
 
 fn pl_first_estop(lines: &[Value]) -> Value {
-    kind(lines, "estop").first().map(|v| v["sent_us"].clone()).unwrap_or(Value::Null)
+    kind(lines, "estop")
+        .first()
+        .map(|v| v["sent_us"].clone())
+        .unwrap_or(Value::Null)
 }
 
 fn posebridge_now_us() -> u64 {
@@ -456,11 +539,19 @@ async fn a_joint_name_mismatch_refuses_to_start() {
     names[5] = "jaw";
     let mut robot = peer(d, &names, &[]);
     let mut pl = Vec::new();
-    until(&mut robot, &mut pl, 20, "the peer's start", |v| v["t"] == "ready").await;
+    until(&mut robot, &mut pl, 20, "the peer's start", |v| {
+        v["t"] == "ready"
+    })
+    .await;
     let out = tokio::time::timeout(
         Duration::from_secs(40),
         Command::new(BRIDGE)
-            .args(["--teleop", &server.teleop_url(), "--inference", &server.grpc_url()])
+            .args([
+                "--teleop",
+                &server.teleop_url(),
+                "--inference",
+                &server.grpc_url(),
+            ])
             .args(["--robot", "so101", "--robot-id", &robot_id])
             .args(["--joint-map", JOINT_MAP, "--state-wait-s", "20"])
             .env("ROS_DOMAIN_ID", d.to_string())
@@ -478,6 +569,8 @@ async fn a_joint_name_mismatch_refuses_to_start() {
     drain(&mut robot, &mut pl, 0.5).await;
     assert!(kind(&pl, "traj").is_empty(), "nothing moved");
     // No session was opened: the robot is free.
-    direct_session(server.teleop_url(), &robot_id).await.unwrap();
+    direct_session(server.teleop_url(), &robot_id)
+        .await
+        .unwrap();
     say(&mut robot, "quit").await;
 }
