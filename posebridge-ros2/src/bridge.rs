@@ -275,7 +275,7 @@ pub async fn run(
                     burst -= 1;
                     heartbeat(&tx);
                 }
-                if ticks % 10 == 0 {
+                if ticks.is_multiple_of(10) {
                     heartbeat(&tx);
                     publish_status(ros, &status);
                 }

@@ -20,9 +20,7 @@ pub struct Time {
 impl Time {
     /// From microseconds since the Unix epoch.
     pub fn from_micros(us: u64) -> Self {
-        let sec = i32::try_from(us / 1_000_000).unwrap_or(i32::MAX);
-        // Below 1e9 by construction.
-        let nanosec = ((us % 1_000_000) * 1_000) as u32;
+        let (sec, nanosec) = split_micros(us);
         Time { sec, nanosec }
     }
 
@@ -47,10 +45,17 @@ pub struct Duration {
 impl Duration {
     /// From a non-negative number of microseconds.
     pub fn from_micros(us: u64) -> Self {
-        let sec = i32::try_from(us / 1_000_000).unwrap_or(i32::MAX);
-        let nanosec = ((us % 1_000_000) * 1_000) as u32;
+        let (sec, nanosec) = split_micros(us);
         Duration { sec, nanosec }
     }
+}
+
+/// Seconds (saturating at i32::MAX, the year 2038 of ROS 2's own `Time`) and
+/// nanoseconds (below 1e9 by construction).
+fn split_micros(us: u64) -> (i32, u32) {
+    let sec = i32::try_from(us / 1_000_000).unwrap_or(i32::MAX);
+    let nanosec = ((us % 1_000_000) * 1_000) as u32;
+    (sec, nanosec)
 }
 
 /// `std_msgs/Header`.

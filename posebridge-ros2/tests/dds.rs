@@ -224,6 +224,14 @@ fn f64s(v: &Value) -> Vec<f64> {
         .collect()
 }
 
+/// Calls the peer's `verb` service (estop, resume) and waits for a successful reply.
+async fn call(p: &mut Proc, seen: &mut Vec<Value>, verb: &'static str) {
+    say(p, verb).await;
+    // Earlier replies were read already: the next line of this kind is this call's.
+    let reply = until(p, seen, 10, verb, |v| v["t"] == verb).await;
+    assert_eq!(reply["success"], true, "{verb}: {reply}");
+}
+
 async fn say(p: &mut Proc, line: &str) {
     let stdin = p.stdin.as_mut().unwrap();
     stdin
@@ -420,12 +428,7 @@ async fn trajectories_states_estop_and_stream_loss_over_dds() {
     );
 
     // 2. The e-stop service latches the robot: the server's commands say so.
-    say(&mut robot, "estop").await;
-    let reply = until(&mut robot, &mut pl, 10, "the e-stop reply", |v| {
-        v["t"] == "estop"
-    })
-    .await;
-    assert_eq!(reply["success"], true, "{reply}");
+    call(&mut robot, &mut pl, "estop").await;
     let n = bl.len();
     tokio::join!(drain(&mut robot, &mut pl, 1.0), drain(&mut b, &mut bl, 1.0));
     // Commands are in order on the stream: from the first that carries the latch on,
@@ -445,12 +448,7 @@ async fn trajectories_states_estop_and_stream_loss_over_dds() {
         .any(|s| s["status"]["estopped"] == true));
 
     // 3. Resume releases it; 4. a second e-stop latches it again.
-    say(&mut robot, "resume").await;
-    let reply = until(&mut robot, &mut pl, 10, "the resume reply", |v| {
-        v["t"] == "resume"
-    })
-    .await;
-    assert_eq!(reply["success"], true, "{reply}");
+    call(&mut robot, &mut pl, "resume").await;
     let n = bl.len();
     tokio::join!(drain(&mut robot, &mut pl, 0.5), drain(&mut b, &mut bl, 0.5));
     let after = commands(&bl[n..]);
@@ -459,17 +457,7 @@ async fn trajectories_states_estop_and_stream_loss_over_dds() {
         "resumed: {}",
         after.last().unwrap()
     );
-    let first_estop = pl_first_estop(&pl);
-    say(&mut robot, "estop").await;
-    let reply = until(
-        &mut robot,
-        &mut pl,
-        10,
-        "the second e-stop reply",
-        move |v| v["t"] == "estop" && v["sent_us"] != first_estop,
-    )
-    .await;
-    assert_eq!(reply["success"], true, "{reply}");
+    call(&mut robot, &mut pl, "estop").await;
     tokio::join!(drain(&mut robot, &mut pl, 0.5), drain(&mut b, &mut bl, 0.5));
 
     // 5. Stream loss: one final hold at the measured positions, then no motion.
@@ -513,13 +501,6 @@ async fn trajectories_states_estop_and_stream_loss_over_dds() {
         .unwrap();
     assert!(started.estopped, "the e-stop survives the lost stream");
     say(&mut robot, "quit").await;
-}
-
-fn pl_first_estop(lines: &[Value]) -> Value {
-    kind(lines, "estop")
-        .first()
-        .map(|v| v["sent_us"].clone())
-        .unwrap_or(Value::Null)
 }
 
 fn posebridge_now_us() -> u64 {
