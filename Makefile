@@ -5,7 +5,7 @@ CARGO ?= cargo
 PYTHON ?= python3
 BIN := target/release/posebridge
 
-.PHONY: setup console-vendor console-check console-venv console-test-deps bench-console grpc-venv deploy-venv schemathesis-venv schemathesis openapi verify-deploy build run test lint bench bench-dct bench-teleop bench-mediapipe models fixtures ik-data ik-data2 ik-train ik-eval clean
+.PHONY: setup console-vendor console-check console-venv console-test-deps bench-console grpc-venv ros2-venv deploy-venv schemathesis-venv schemathesis openapi verify-deploy build run test lint bench bench-dct bench-teleop bench-mediapipe models fixtures ik-data ik-data2 ik-train ik-eval clean
 
 ## Install the runtimes into .local/ (ONNX Runtime and OpenVINO, from their PyPI wheels)
 ## and, from Debian's packages when missing, nasm (for libjpeg-turbo's SIMD decoder) and
@@ -25,7 +25,7 @@ run: build
 
 ## Lints, the whole test suite (unit, doc and integration tests on the real models), schemathesis
 ## against the live server (tools/schemathesis.sh) and the deploy checks.
-test: setup grpc-venv deploy-venv schemathesis-venv console-test-deps console-check lint
+test: setup grpc-venv ros2-venv deploy-venv schemathesis-venv console-test-deps console-check lint
 	$(CARGO) test --workspace --locked
 	tools/schemathesis.sh
 	deploy/verify.sh
@@ -92,6 +92,14 @@ grpc-venv: tools/.venv-grpc/.done
 tools/.venv-grpc/.done: tools/requirements-grpc.txt
 	$(PYTHON) -m venv tools/.venv-grpc
 	tools/.venv-grpc/bin/pip install -q -r tools/requirements-grpc.txt
+	touch $@
+
+## The Cyclone DDS peer the ROS 2 bridge's tests talk to (posebridge-ros2/tests/dds.rs).
+ros2-venv: tools/.venv-ros2/.done
+
+tools/.venv-ros2/.done: tools/requirements-ros2.txt
+	$(PYTHON) -m venv tools/.venv-ros2
+	tools/.venv-ros2/bin/pip install -q -r tools/requirements-ros2.txt
 	touch $@
 
 ## Formatting (rustfmt.toml), clippy (clippy.toml) and rustdoc (broken intra-doc links),
