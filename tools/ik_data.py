@@ -169,7 +169,7 @@ def arm_points(shoulder, side: int, angles_deg, upper, fore):
     flex, abd, rot, elbow = np.radians(angles_deg)
     # At rest the arm hangs along +y (down). Flexion swings it forward (−z, toward the
     # camera), abduction outward (side·x), internal rotation turns it about its own axis.
-    r = rot_z(-side * abd) @ rot_x(flex) @ rot_y(side * rot)
+    r = rot_z(-side * abd) @ rot_x(-flex) @ rot_y(side * rot)
     d_upper = r @ np.array([0.0, 1.0, 0.0])
     d_fore = r @ np.array([0.0, np.cos(elbow), -np.sin(elbow)])
     e = shoulder + upper * d_upper

@@ -182,6 +182,33 @@ async fn unary_calls_mirror_rest() {
         .into_inner();
     assert_eq!(r.command.unwrap().robot, "ur5e");
     assert!(r.joints.iter().any(|j| j.name == "right_elbow"));
+    // A detected joint carries no expected error.
+    assert!(r.joints.iter().all(|j| j.expected_error_m.is_none()));
+
+    // An occluded elbow is filled, and the wire carries its expected error (issue 17).
+    let mut occluded = right_arm();
+    for k in &mut occluded {
+        if k.name == "right_elbow" {
+            k.visibility = Some(0.1);
+        }
+    }
+    let r = client
+        .fill_keypoints(pb::FillKeypointsRequest {
+            keypoints: occluded,
+            ..Default::default()
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    let elbow = r.joints.iter().find(|j| j.name == "right_elbow").unwrap();
+    assert_eq!(elbow.source, pb::JointSource::IkMlp as i32, "{elbow:?}");
+    let e = elbow.expected_error_m.expect("a filled elbow's expected error");
+    assert!(e > 0.0 && e < 1.0, "{e}");
+    assert!(r
+        .joints
+        .iter()
+        .filter(|j| j.source == pb::JointSource::Detected as i32)
+        .all(|j| j.expected_error_m.is_none()));
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -116,6 +116,7 @@ pub fn joints(j: &[Joint]) -> Vec<pb::Joint> {
             source: source(j.source) as i32,
             confidence: j.confidence,
             clamped: j.clamped,
+            expected_error_m: j.expected_error_m,
         })
         .collect()
 }
