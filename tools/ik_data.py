@@ -168,7 +168,10 @@ def arm_points(shoulder, side: int, angles_deg, upper, fore):
     """Elbow and wrist from shoulder angles. side = +1 for the person's left (+x)."""
     flex, abd, rot, elbow = np.radians(angles_deg)
     # At rest the arm hangs along +y (down). Flexion swings it forward (−z, toward the
-    # camera), abduction outward (side·x), internal rotation turns it about its own axis.
+    # camera), abduction outward (side·x), internal rotation turns it about its own axis;
+    # at zero rotation the elbow bends the forearm forward (−z) too, and internal rotation
+    # turns it toward the body. (Before issue 17's check this was rot_x(+flex): the upper
+    # arm flexed to +z while the forearm bent to −z, an elbow bending backwards.)
     r = rot_z(-side * abd) @ rot_x(-flex) @ rot_y(side * rot)
     d_upper = r @ np.array([0.0, 1.0, 0.0])
     d_fore = r @ np.array([0.0, np.cos(elbow), -np.sin(elbow)])

@@ -5,16 +5,17 @@ Written without reading tools/ik_data.py, tools/train_ik_mlp.py or src/ik/, so t
 trained on one generator can be tested out of distribution on the other. Only the JSON format
 of tests/fixtures/ik/holdout_subject.json was taken from the first generator.
 
-Coordinates (checked on the fixture's numbers, not on code)
------------------------------------------------------------
+Coordinates
+-----------
 Metres, origin at the hip centre, x toward the person's left (left joints have x > 0), y DOWN
-(shoulders have y < 0), and z FORWARD, i.e. the direction the arms reach in (the fixture's
-"reach" wrists are up to +0.6 m in z from the shoulder). Note: MediaPipe documents the opposite
-z sign for a person facing the camera (smaller z = closer to the camera); `--forward-z -1`
-writes that convention instead. The body is built from explicit anatomical direction vectors
-(lateral, down, forward), so the pose is anatomically valid in either convention. (x left,
-y down, z forward is a left-handed frame: real BlazePose output, z away from the camera, is
-right-handed, so the fixtures' convention deserves a check against real detections.)
+(shoulders have y < 0), and, by default (`--forward-z -1`), z BACKWARD: forward, the direction
+the arms reach in and the side the camera is on, is −z. That is MediaPipe's convention for a
+person facing the camera (smaller z = closer to the camera; BlazePose world landmarks, and
+src/robot/human.rs's torso frame). The body is built from explicit anatomical direction
+vectors (lateral, down, forward) and z is negated on output. `--forward-z 1` writes the
+mirror image (z forward), which is what this generator first wrote: issue 17's check found
+that tools/ik_data.py then had the upper arm flexing to +z but the elbow bending to −z, so the
+two generators disagreed about which way an elbow bends; both now write MediaPipe's axes.
 
 Body model (one subject per hold-out case / sequence / training sample)
 -----------------------------------------------------------------------
@@ -573,8 +574,8 @@ def main():
     ap.add_argument("--train-out", help="training .npz path")
     ap.add_argument("--train-kind", choices=["single", "seq"], default="single")
     ap.add_argument("--seed", type=int, default=1702)
-    ap.add_argument("--forward-z", type=int, choices=[1, -1], default=1,
-                    help="+1: forward is +z (the fixtures'); -1: forward is -z (MediaPipe docs)")
+    ap.add_argument("--forward-z", type=int, choices=[1, -1], default=-1,
+                    help="-1: forward is -z (MediaPipe's convention, the fixtures'); +1: its mirror image")
     ap.add_argument("--self-check", action="store_true")
     a = ap.parse_args()
     if not (a.out or a.train or a.self_check):
