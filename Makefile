@@ -5,7 +5,7 @@ CARGO ?= cargo
 PYTHON ?= python3
 BIN := target/release/posebridge
 
-.PHONY: setup grpc-venv deploy-venv schemathesis-venv schemathesis openapi verify-deploy build run test lint bench bench-teleop bench-mediapipe models fixtures ik-data ik-data2 ik-train ik-eval clean
+.PHONY: setup grpc-venv deploy-venv schemathesis-venv schemathesis openapi verify-deploy build run test lint bench bench-teleop bench-mediapipe models fixtures ik-data ik-data2 ik-train ik-calibrate ik-eval clean
 
 ## Install the runtimes into .local/ (ONNX Runtime and OpenVINO, from their PyPI wheels)
 ## and nasm (Debian's, for libjpeg-turbo's SIMD decoder) when it is missing.
@@ -106,10 +106,12 @@ tools/.venv-train/.done: tools/requirements-train.txt
 	tools/.venv-train/bin/pip install -q -r tools/requirements-train.txt
 	touch $@
 
-## Regenerate the IK hold-out sets (committed) and the training set (.local/, not committed).
+## Regenerate the IK hold-out sets (committed), the training set and the calibration slice
+## (.local/, not committed).
 ik-data: tools/.venv-train/.done
 	tools/.venv-train/bin/python tools/ik_data.py --out tests/fixtures/ik
 	mv tests/fixtures/ik/train.npz .local/ik_train.npz
+	mv tests/fixtures/ik/calibration.json .local/ik_calibration.json
 
 ## The second, independently written generator (issue 17): hold-outs (committed), its own
 ## training set (.local/, not committed) and its self-check.
@@ -119,8 +121,14 @@ ik-data2: tools/.venv-train/.done
 
 ## Retrain the elbow MLPs (seeded) into models/ and the manifest.
 ik-train: tools/.venv-train/.done
+	OPENBLAS_NUM_THREADS=1 nice -n 10 tools/.venv-train/bin/python tools/train_ik_mlp.py --data .local/ik_train.npz --out models --only ik_mlp_thesis
 	OPENBLAS_NUM_THREADS=1 nice -n 10 tools/.venv-train/bin/python tools/train_ik_mlp.py --data .local/ik_train.npz --out models --only ik_mlp_posebridge --epochs 12 --max-samples 1200000
 	OPENBLAS_NUM_THREADS=1 nice -n 10 tools/.venv-train/bin/python tools/train_ik_mlp.py --data .local/ik_train.npz --out models --only ik_mlp_posebridge_seq --epochs 12 --max-samples 1200000
+
+## Fit the served expected-error map on the calibration slice (make ik-data); the printed
+## knots go into src/ik/expected_error.rs (SERVED_KNOTS).
+ik-calibrate: build
+	$(BIN) ik-eval --calibrate .local/ik_calibration.json
 
 ## Score every occlusion-fill method on the hold-out sets (docs/ik.md).
 ik-eval: build

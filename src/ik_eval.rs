@@ -5,7 +5,8 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use posebridge::config::Config;
-use posebridge::ik::eval::{evaluate, reliability, Calibration, Dataset};
+use posebridge::ik::eval::{evaluate, evaluate_with, reliability, Calibration, Dataset};
+use posebridge::ik::expected_error::ErrorMap;
 use posebridge::runtime::session::{Model, SessionOptions};
 use posebridge::runtime::{library, manifest::Manifest};
 
@@ -27,8 +28,14 @@ fn sets_in(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
     Ok(sets)
 }
 
-/// Runs the evaluation on each directory (one table per generator), then throughput.
-pub fn run(dirs: &[PathBuf], threshold: f32, config: &Config) -> anyhow::Result<()> {
+/// Runs the evaluation on each directory (one table per generator), then throughput; with
+/// `calibrate`, fits [`ErrorMap::SERVED`]'s knots on that set instead and prints them.
+pub fn run(
+    dirs: &[PathBuf],
+    threshold: f32,
+    calibrate: Option<&Path>,
+    config: &Config,
+) -> anyhow::Result<()> {
     let (_, env) = library::init(config.runtime.ort_library.as_deref(), config.global_pool())?;
     let dir = config.models_dir();
     let manifest = Manifest::load(&dir)?;
@@ -39,6 +46,30 @@ pub fn run(dirs: &[PathBuf], threshold: f32, config: &Config) -> anyhow::Result<
         load("ik_mlp_posebridge")?,
         load("ik_mlp_posebridge_seq")?,
     );
+    if let Some(path) = calibrate {
+        let data = load_set(path)?;
+        let run = |m: &mut Model, x: &[f32]| m.run(x).map(|mut o| o.remove(0).data).unwrap_or_default();
+        let (_, raw) = evaluate_with(
+            &data,
+            threshold,
+            &ErrorMap::IDENTITY,
+            &mut |x| run(&mut thesis, x),
+            &mut |x| run(&mut ours, x),
+            &mut |x| run(&mut seq, x),
+        );
+        println!("\n## {} (raw expected errors)\n", path.display());
+        print_reliability(&raw);
+        let pooled: Vec<(f64, f64)> = [&raw.single_default, &raw.single_default_known_bones, &raw.sequence_default]
+            .into_iter()
+            .flatten()
+            .copied()
+            .collect();
+        let knots = ErrorMap::fit(&pooled);
+        println!("\nSERVED_KNOTS, the three fills pooled ({} elbows):", pooled.len());
+        let cells: Vec<String> = knots.iter().map(|(x, y)| format!("({x:.4}, {y:.4})")).collect();
+        println!("const SERVED_KNOTS: [(f32, f32); {}] = [{}];", knots.len(), cells.join(", "));
+        return Ok(());
+    }
     for generator in dirs {
         let sets = sets_in(generator)?;
         if sets.is_empty() {
@@ -48,10 +79,7 @@ pub fn run(dirs: &[PathBuf], threshold: f32, config: &Config) -> anyhow::Result<
         let mut reports = Vec::new();
         let mut pooled = Calibration::default();
         for path in &sets {
-            let data: Dataset = serde_json::from_slice(
-                &std::fs::read(path).with_context(|| format!("reading {}", path.display()))?,
-            )
-            .with_context(|| format!("parsing {}", path.display()))?;
+            let data = load_set(path)?;
             let run = |m: &mut Model, x: &[f32]| {
                 m.run(x).map(|mut o| o.remove(0).data).unwrap_or_default()
             };
@@ -76,6 +104,13 @@ pub fn run(dirs: &[PathBuf], threshold: f32, config: &Config) -> anyhow::Result<
     }
     throughput(&mut thesis, &mut ours, &mut seq);
     Ok(())
+}
+
+fn load_set(path: &Path) -> anyhow::Result<Dataset> {
+    serde_json::from_slice(
+        &std::fs::read(path).with_context(|| format!("reading {}", path.display()))?,
+    )
+    .with_context(|| format!("parsing {}", path.display()))
 }
 
 fn print_scores(reports: &[(String, serde_json::Value)]) -> anyhow::Result<()> {

@@ -82,6 +82,10 @@ enum Command {
         /// Visibility below which a joint counts as occluded.
         #[arg(long, default_value_t = 0.5)]
         threshold: f32,
+        /// Fit the served expected-error map on this set (`make ik-data` writes
+        /// `.local/ik_calibration.json`) and print its knots, instead of the tables.
+        #[arg(long)]
+        calibrate: Option<PathBuf>,
         #[command(flatten)]
         common: CommonArgs,
     },
@@ -378,10 +382,11 @@ fn main() {
             Command::IkEval {
                 sets,
                 threshold,
+                calibrate,
                 common,
-            } => common
-                .config()
-                .and_then(|config| ik_eval::run(&sets, threshold, &config)),
+            } => common.config().and_then(|config| {
+                ik_eval::run(&sets, threshold, calibrate.as_deref(), &config)
+            }),
             Command::BenchRobot { frames, common } => bench_robot(frames, &common),
             Command::HandEval { hands, common } => hand_eval(hands, &common),
             Command::CheckConfig { common } => common.config().and_then(|c| {

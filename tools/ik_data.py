@@ -250,12 +250,31 @@ def main() -> None:
     parser.add_argument("--sweep-sequences", type=int, default=1333, help="range-of-motion sweeps added to train")
     parser.add_argument("--broad-sequences", type=int, default=2000,
                         help="broad sequences (every joint's whole range, turned bodies) added to train")
+    parser.add_argument("--calibration-sequences", type=int, default=120,
+                        help="sequences of the calibration slice (seed + 3; not committed, not a hold-out)")
+    parser.add_argument("--calibration-only", action="store_true",
+                        help="write only calibration.json (the other splits take minutes)")
     parser.add_argument("--seed", type=int, default=4)
     args = parser.parse_args()
     rng = np.random.default_rng(args.seed)
     widths = np.array([subject(rng)["shoulder_width"] for _ in range(20000)])
     lo, hi = np.percentile(widths, [10, 90])
     args.out.mkdir(parents=True, exist_ok=True)
+    if not args.calibration_only:
+        write_splits(args, rng, lo, hi)
+    # Issue 17: a calibration slice from a fourth seed, after everything above (so nothing
+    # before changed): what `expected_error_m` is fitted on (`posebridge ik-eval
+    # --calibrate`), so that neither generator's hold-outs choose it. Its bodies are the
+    # whole population, its motions the training motions and the broad sampler.
+    cal_rng = np.random.default_rng(args.seed + 3)
+    motions = TRAIN_MOTIONS + [BROAD]
+    cal = [sequence(cal_rng, subject(cal_rng), motions[i % len(motions)]) for i in range(args.calibration_sequences)]
+    (args.out / "calibration.json").write_text(json.dumps(to_json(cal), separators=(",", ":")))
+    print(f"calibration: {len(cal)} sequences × {FRAMES} frames")
+    print(f"shoulder-width band for training: {lo:.3f}–{hi:.3f} m")
+
+
+def write_splits(args, rng, lo, hi) -> None:
     splits = {
         "train": [(s, TRAIN_MOTIONS[i % 3]) for i, s in enumerate(subjects_in_band(rng, args.train_sequences, lo, hi))],
         "holdout_subject": [(s, TRAIN_MOTIONS[i % 3]) for i, s in enumerate(subjects_in_band(rng, args.holdout_sequences, lo, hi, inside=False))],
@@ -277,7 +296,6 @@ def main() -> None:
         else:
             (args.out / f"{name}.json").write_text(json.dumps(to_json(seqs), separators=(",", ":")))
         print(f"{name}: {len(seqs)} sequences × {FRAMES} frames")
-    print(f"shoulder-width band for training: {lo:.3f}–{hi:.3f} m")
 
 
 if __name__ == "__main__":

@@ -9,7 +9,7 @@
 use serde::Deserialize;
 
 use super::bones::ArmBones;
-use super::fill::{fill, mlp_rows, FillBones, FillMethod, Frame, MlpRow, Observed};
+use super::fill::{fill_with, mlp_rows, ErrorMap, FillBones, FillMethod, Frame, MlpRow, Observed};
 use super::geometric::{extend_forearm, solve_elbow};
 use super::history::ArmHistory;
 use super::mlp::{thesis_features, History, Prediction, POSEBRIDGE_OUTPUTS};
@@ -112,8 +112,8 @@ pub struct Report {
     pub single_detected: Score,
     /// Halfway between the shoulder and the wrist.
     pub single_midpoint: Score,
-    /// The served fill (`ik.method = "mlp"`): the network drawn toward the circle's
-    /// centre by its doubt ([`super::fill::blend`]), bones from proportions.
+    /// The served fill (`ik.method = "mlp"`): the network drawn toward the geometric
+    /// solution by its doubt ([`super::fill::blend`]), bones from proportions.
     pub single_default: Score,
     /// The same with the true bones in the request.
     pub single_default_known_bones: Score,
@@ -193,9 +193,23 @@ fn as_frame(data: &Dataset, obs: &[[f32; 3]], vis: &[f32]) -> Frame {
 }
 
 /// Scores every method at visibility `threshold`; the MLP methods need their models.
+/// The served fills' expected errors are [`ErrorMap::SERVED`]'s.
 pub fn evaluate(
     data: &Dataset,
     threshold: f32,
+    thesis: Regressor,
+    ours: Regressor,
+    sequence: Regressor,
+) -> (Report, Calibration) {
+    evaluate_with(data, threshold, &ErrorMap::SERVED, thesis, ours, sequence)
+}
+
+/// [`evaluate`] with the served fills' expected errors mapped by `errors`
+/// ([`ErrorMap::IDENTITY`]: the raw values the served map is fitted on).
+pub fn evaluate_with(
+    data: &Dataset,
+    threshold: f32,
+    errors: &ErrorMap,
     thesis: Regressor,
     ours: Regressor,
     sequence: Regressor,
@@ -366,12 +380,13 @@ pub fn evaluate(
         let err = |x: Point| (x - c.truth).norm() as f64;
         // The served fill of this frame, as `Engine::fill_frame` does it.
         let served = |prediction: Prediction, bones: FillBones| {
-            let joints = fill(
+            let joints = fill_with(
                 &c.frame,
                 threshold,
                 FillMethod::Mlp,
                 [bones; 2],
                 &[(c.side, prediction)],
+                errors,
             );
             let name = crate::pose::topology::LANDMARK_NAMES[c.side.arm()[1]];
             joints

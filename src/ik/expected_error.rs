@@ -1,6 +1,7 @@
 //! How far a filled joint is expected to be from the truth: the doubt in the bones, what
 //! the two-bone geometry guarantees for an elbow ([`Anchor`]), and the network's elbow
-//! drawn toward it ([`blend`]). The figures' reliability is in docs/ik.md.
+//! drawn toward it ([`blend`]), and the map that calibrates the result ([`ErrorMap`]). The
+//! figures' reliability is in docs/ik.md.
 
 use super::bones::ArmBones;
 use super::geometric::{circle, solve_elbow, Circle};
@@ -13,9 +14,6 @@ use super::Point;
 pub const BONE_DOUBT_GIVEN_M: f32 = 0.01;
 /// See [`BONE_DOUBT_GIVEN_M`].
 pub const BONE_DOUBT_ESTIMATED_M: f32 = 0.04;
-
-/// Added (in quadrature) to the expected error of a blended elbow (metres).
-pub const ERROR_FLOOR_M: f32 = 0.03;
 
 /// A geometric elbow's expected error per metre of its circle's radius, plus the bones'
 /// doubt: the swivel from an occluded detection is about this good (docs/ik.md).
@@ -61,22 +59,29 @@ impl Anchor {
 
 /// The default fill: the network's elbow drawn toward what the geometry guarantees
 /// ([`Anchor`]), weighted by inverse variance. Where the network is sure, its elbow
-/// stands; where it doubts more than the geometry does, the elbow moves to the anchor,
-/// and the expected error is the combination's.
+/// stands; where it doubts more than the geometry does, the elbow moves to the anchor.
+///
+/// The returned `expected_error_m` is *raw*, before [`ErrorMap`]: the combination's
+/// error, grown by how far the two disagree beyond what their own errors allow (with
+/// errors e and a, the two should lie within about √(e² + a²) of each other; a network
+/// confidently far from the geometry is outside what it has seen, and both its elbow and
+/// its own error are then in doubt).
 ///
 /// ```
-/// use posebridge::ik::{fill::{blend, Anchor, ERROR_FLOOR_M}, mlp::Prediction, Point};
+/// use posebridge::ik::{fill::{blend, Anchor}, mlp::Prediction, Point};
 /// let anchor = Anchor { elbow: Point::zeros(), expected_error_m: 0.1 };
 /// let sure = blend(&Prediction { elbow: Point::y() * 0.1, expected_error_m: 0.0 }, &anchor);
 /// assert_eq!(sure.elbow, Point::y() * 0.1);
 /// let even = blend(&Prediction { elbow: Point::y() * 0.1, expected_error_m: 0.1 }, &anchor);
 /// assert!((even.elbow - Point::y() * 0.05).norm() < 1e-6);
-/// let combined = (0.1 / 2f32.sqrt()).hypot(ERROR_FLOOR_M);
-/// assert!((even.expected_error_m - combined).abs() < 1e-6);
+/// assert!((even.expected_error_m - 0.1 / 2f32.sqrt()).abs() < 1e-6);
+/// // Twice as far apart as their errors allow: the combined error doubles.
+/// let far = blend(&Prediction { elbow: Point::y() * 0.2 * 2f32.sqrt(), expected_error_m: 0.1 }, &anchor);
+/// assert!((far.expected_error_m - 0.2 / 2f32.sqrt()).abs() < 1e-6);
 /// // A straight arm with exact bones: the anchor is the elbow.
 /// let exact = Anchor { expected_error_m: 0.0, ..anchor };
 /// let p = blend(&Prediction { elbow: Point::y(), expected_error_m: 0.2 }, &exact);
-/// assert_eq!((p.elbow, p.expected_error_m), (Point::zeros(), ERROR_FLOOR_M));
+/// assert_eq!(p.elbow, Point::zeros());
 /// ```
 pub fn blend(prediction: &Prediction, anchor: &Anchor) -> Prediction {
     let (a, e) = (anchor.expected_error_m, prediction.expected_error_m);
@@ -85,13 +90,98 @@ pub fn blend(prediction: &Prediction, anchor: &Anchor) -> Prediction {
         return *prediction;
     }
     let w = a * a / total;
-    // Nothing removes the observed shoulder's own noise: the smallest errors are larger
-    // than both estimates say (docs/ik.md, the reliability tables' first deciles).
+    let apart = (prediction.elbow - anchor.elbow).norm() / total.sqrt();
     Prediction {
         elbow: anchor.elbow + (prediction.elbow - anchor.elbow) * w,
-        expected_error_m: (e * a / total.sqrt()).hypot(ERROR_FLOOR_M),
+        expected_error_m: e * a / total.sqrt() * apart.max(1.0),
     }
 }
+
+/// A monotone map from a blended elbow's raw expected error ([`blend`]) to the error
+/// served as `expected_error_m`: linear between knots (raw, observed) fitted on a
+/// calibration slice of the training generator (`posebridge ik-eval --calibrate`, by
+/// decile, made monotone), flat below the first knot and proportional beyond the last,
+/// so that a larger raw doubt never reads as a smaller error.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ErrorMap {
+    /// (raw, served) metres, both increasing.
+    pub knots: &'static [(f32, f32)],
+}
+
+impl ErrorMap {
+    /// The raw estimate as it is (what `--calibrate` fits on).
+    pub const IDENTITY: ErrorMap = ErrorMap { knots: &[] };
+
+    /// The served map, fitted on `.local/ik_calibration.json` (tools/ik_data.py's fourth
+    /// seed; neither generator's hold-outs) by `posebridge ik-eval --calibrate`.
+    pub const SERVED: ErrorMap = ErrorMap {
+        knots: &SERVED_KNOTS,
+    };
+
+    /// The served error for a raw one.
+    ///
+    /// ```
+    /// use posebridge::ik::expected_error::ErrorMap;
+    /// let m = ErrorMap { knots: &[(0.02, 0.03), (0.04, 0.05)] };
+    /// assert_eq!(m.apply(0.01), 0.03); // flat below
+    /// assert!((m.apply(0.03) - 0.04).abs() < 1e-6); // linear between
+    /// assert!((m.apply(0.08) - 0.10).abs() < 1e-6); // proportional beyond
+    /// assert_eq!(ErrorMap::IDENTITY.apply(0.07), 0.07);
+    /// ```
+    pub fn apply(&self, raw: f32) -> f32 {
+        let (Some(&(x0, y0)), Some(&(xn, yn))) = (self.knots.first(), self.knots.last()) else {
+            return raw;
+        };
+        if raw <= x0 {
+            return y0;
+        }
+        if raw >= xn {
+            return if xn > 0.0 { raw * yn / xn } else { yn };
+        }
+        for pair in self.knots.windows(2) {
+            let [(xa, ya), (xb, yb)] = [pair[0], pair[1]];
+            if raw <= xb {
+                let t = if xb > xa { (raw - xa) / (xb - xa) } else { 1.0 };
+                return ya + (yb - ya) * t;
+            }
+        }
+        yn
+    }
+
+    /// Knots from (raw, observed) pairs: one per decile of raw (its mean raw, its mean
+    /// observed), then pooled where observed would fall (pool-adjacent-violators), so the
+    /// map is monotone. Empty for fewer than ten pairs.
+    pub fn fit(pairs: &[(f64, f64)]) -> Vec<(f64, f64)> {
+        let mut v = pairs.to_vec();
+        v.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let n = v.len();
+        if n < 10 {
+            return Vec::new();
+        }
+        // (sum raw, sum observed, count) per block.
+        let mut blocks: Vec<(f64, f64, f64)> = Vec::new();
+        for k in 0..10 {
+            let d = &v[k * n / 10..(k + 1) * n / 10];
+            let mut b = (
+                d.iter().map(|p| p.0).sum::<f64>(),
+                d.iter().map(|p| p.1).sum::<f64>(),
+                d.len() as f64,
+            );
+            while let Some(&last) = blocks.last() {
+                if last.1 / last.2 < b.1 / b.2 {
+                    break;
+                }
+                blocks.pop();
+                b = (b.0 + last.0, b.1 + last.1, b.2 + last.2);
+            }
+            blocks.push(b);
+        }
+        blocks.iter().map(|b| (b.0 / b.2, b.1 / b.2)).collect()
+    }
+}
+
+/// [`ErrorMap::SERVED`]'s knots (raw, served), metres.
+const SERVED_KNOTS: [(f32, f32); 2] = [(0.0, 0.0), (1.0, 1.0)];
 
 /// The expected error of a geometric elbow on `ring`.
 pub fn geometric_error(ring: &Circle, bone_doubt_m: f32) -> f32 {

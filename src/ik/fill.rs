@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 
 use super::bones::ArmBones;
 pub use super::expected_error::{
-    blend, geometric_error, Anchor, BONE_DOUBT_ESTIMATED_M, BONE_DOUBT_GIVEN_M, ERROR_FLOOR_M,
+    blend, geometric_error, Anchor, ErrorMap, BONE_DOUBT_ESTIMATED_M, BONE_DOUBT_GIVEN_M,
     GEOMETRIC_ERROR_PER_RADIUS, WRIST_ERROR_PER_FOREARM,
 };
 use super::geometric::{circle, extend_forearm, solve_elbow};
@@ -42,8 +42,8 @@ use crate::pose::topology::{Side, BODY_LANDMARKS, LANDMARK_NAMES};
 pub enum FillMethod {
     /// Two-bone IK, swivel from the low-confidence detection.
     Geometric,
-    /// posebridge's MLPs (the sequence model in streams), drawn toward the centre of the
-    /// bones' circle as far as the network expects to be wrong ([`blend`]).
+    /// posebridge's MLPs (the sequence model in streams), drawn toward the geometric
+    /// solution on the bones' circle as far as the network expects to be wrong ([`blend`]).
     #[default]
     Mlp,
     /// The MLP's elbow as the swivel hint of two-bone IK: the person's bone lengths hold
@@ -214,13 +214,27 @@ impl FillBones {
 }
 
 /// Fills one frame. `bones[0]`/`bones[1]` are the left/right arms' lengths; `mlp` holds
-/// the networks' predictions for the arms [`mlp_rows`] asked for.
+/// the networks' predictions for the arms [`mlp_rows`] asked for. A blended elbow's
+/// `expected_error_m` is calibrated by [`ErrorMap::SERVED`].
 pub fn fill(
     frame: &Frame,
     threshold: f32,
     method: FillMethod,
     bones: [FillBones; 2],
     mlp: &[(Side, Prediction)],
+) -> Vec<Joint> {
+    fill_with(frame, threshold, method, bones, mlp, &ErrorMap::SERVED)
+}
+
+/// [`fill`] with a blended elbow's expected error mapped by `errors` (the evaluation fits
+/// the served map on [`ErrorMap::IDENTITY`]'s raw values).
+pub fn fill_with(
+    frame: &Frame,
+    threshold: f32,
+    method: FillMethod,
+    bones: [FillBones; 2],
+    mlp: &[(Side, Prediction)],
+    errors: &ErrorMap,
 ) -> Vec<Joint> {
     let mut out: Vec<Option<Joint>> = frame
         .iter()
@@ -281,7 +295,7 @@ pub fn fill(
                     (FillMethod::Mlp, Some(p), Some(anchor)) => {
                         let p = blend(&p, &anchor);
                         let clamped = ring.radius == 0.0;
-                        let e_m = p.expected_error_m;
+                        let e_m = errors.apply(p.expected_error_m);
                         set(e, p.elbow, JointSource::IkMlp, 0.6 * vis, e_m, clamped)
                     }
                     (FillMethod::MlpOnCircle, Some(p), _) => {
@@ -415,7 +429,15 @@ mod tests {
         let anchor = anchor.unwrap();
         assert!((doubt - anchor.elbow).norm() < 1e-2, "{doubt:?}");
         assert!(sure_error < doubt_error);
-        assert!(doubt_error <= anchor.expected_error_m.hypot(ERROR_FLOOR_M) + 1e-6);
+        // Far apart, the raw error grows with the disagreement; the served one is mapped.
+        let raw = blend(
+            &Prediction {
+                elbow: off_circle,
+                expected_error_m: 10.0,
+            },
+            &anchor,
+        );
+        assert!((doubt_error - ErrorMap::SERVED.apply(raw.expected_error_m)).abs() < 1e-6);
         // Without a detection the swivel is unknown: the anchor is the circle's centre.
         let centre = Anchor::of(&shoulder, &wrist, &b.bones, None, 0.0).unwrap();
         assert_eq!(
