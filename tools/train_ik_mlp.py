@@ -210,6 +210,27 @@ def frame_dataset(obs, truth, vis, bones_true, ours: bool, rng) -> tuple[np.ndar
     return x[order], y[order]
 
 
+def place_shoulders(obs, truth, share: float, rng) -> tuple[np.ndarray, np.ndarray]:
+    """Augmentation (issue 17): a detector's shoulder landmark is not the acromion that
+    ANSUR's biacromial breadth measures; where it sits (joint centre, acromion, clothing)
+    moves it by centimetres. For `share` of the sequences both arms move along the shoulder
+    line, narrowing or widening the shoulders by a factor 0.75–1.1 while the bones stay, so
+    the networks do not read arm length off the shoulder width alone."""
+    if share <= 0:
+        return obs, truth
+    obs, truth = obs.copy(), truth.copy()
+    n = obs.shape[0]
+    k = np.where(rng.random(n) < share, rng.uniform(0.75, 1.1, n), 1.0)[:, None, None]
+    line = truth[:, :, LS] - truth[:, :, RS]  # (n, frames, 3)
+    delta = (k - 1.0) * line / 2.0
+    for arr in (obs, truth):
+        for j in (LS, LE, LW):
+            arr[:, :, j] += delta
+        for j in (RS, RE, RW):
+            arr[:, :, j] -= delta
+    return obs, truth
+
+
 def softmax(z):
     z = z - z.max(-1, keepdims=True)
     e = np.exp(z)
@@ -357,6 +378,8 @@ def main() -> None:
                         help="rows posebridge's networks train on (a seeded subset), so training takes minutes")
     parser.add_argument("--only", nargs="*", help="train only these models")
     parser.add_argument("--hidden", type=int, default=128, help="width of posebridge's two hidden layers")
+    parser.add_argument("--shoulder-placement", type=float, default=0.0,
+                        help="share of sequences whose shoulders move along the shoulder line (place_shoulders)")
     args = parser.parse_args()
     manifest_path = args.out / "manifest.json"
     manifest = json.loads(manifest_path.read_text())
@@ -383,6 +406,9 @@ def main() -> None:
         if args.only and name not in args.only:
             continue
         rng = np.random.default_rng(args.seed)
+        obs, truth = d["observed"], d["truth"]
+        if kind != "thesis":
+            obs, truth = place_shoulders(obs, truth, args.shoulder_placement, rng)
         if kind == "sequence":
             x, y = sequence_dataset(obs, truth, vis, bones_true, rng)
         else:
@@ -414,6 +440,7 @@ def main() -> None:
                 "seed": args.seed,
                 "data": f"tools/ik_data.py train split (sha256 {data_sha})",
                 "samples": len(x),
+                "shoulder_placement_share": 0.0 if thesis else args.shoulder_placement,
                 "epochs": epochs,
                 "batch": batch,
                 "learning_rate": lr,
