@@ -122,8 +122,8 @@ ik-data2: tools/.venv-train/.done
 ## Retrain the elbow MLPs (seeded) into models/ and the manifest.
 ik-train: tools/.venv-train/.done
 	OPENBLAS_NUM_THREADS=1 nice -n 10 tools/.venv-train/bin/python tools/train_ik_mlp.py --data .local/ik_train.npz --out models --only ik_mlp_thesis
-	OPENBLAS_NUM_THREADS=1 nice -n 10 tools/.venv-train/bin/python tools/train_ik_mlp.py --data .local/ik_train.npz --out models --only ik_mlp_posebridge --epochs 12 --max-samples 1200000
-	OPENBLAS_NUM_THREADS=1 nice -n 10 tools/.venv-train/bin/python tools/train_ik_mlp.py --data .local/ik_train.npz --out models --only ik_mlp_posebridge_seq --epochs 12 --max-samples 1200000
+	OPENBLAS_NUM_THREADS=1 nice -n 10 tools/.venv-train/bin/python tools/train_ik_mlp.py --data .local/ik_train.npz --out models --only ik_mlp_posebridge --epochs 12 --max-samples 1200000 --shoulder-placement 0.5
+	OPENBLAS_NUM_THREADS=1 nice -n 10 tools/.venv-train/bin/python tools/train_ik_mlp.py --data .local/ik_train.npz --out models --only ik_mlp_posebridge_seq --epochs 12 --max-samples 1200000 --shoulder-placement 0.5
 
 ## Fit the served expected-error map on the calibration slice (make ik-data); the printed
 ## knots go into src/ik/expected_error.rs (SERVED_KNOTS).

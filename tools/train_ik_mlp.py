@@ -378,7 +378,7 @@ def main() -> None:
                         help="rows posebridge's networks train on (a seeded subset), so training takes minutes")
     parser.add_argument("--only", nargs="*", help="train only these models")
     parser.add_argument("--hidden", type=int, default=128, help="width of posebridge's two hidden layers")
-    parser.add_argument("--shoulder-placement", type=float, default=0.0,
+    parser.add_argument("--shoulder-placement", type=float, default=0.5,
                         help="share of sequences whose shoulders move along the shoulder line (place_shoulders)")
     args = parser.parse_args()
     manifest_path = args.out / "manifest.json"
