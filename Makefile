@@ -121,7 +121,7 @@ ik-data2: tools/.venv-train/.done
 
 ## Retrain the elbow MLPs (seeded) into models/ and the manifest.
 ik-train: tools/.venv-train/.done
-	OPENBLAS_NUM_THREADS=1 nice -n 10 tools/.venv-train/bin/python tools/train_ik_mlp.py --data .local/ik_train.npz --out models --only ik_mlp_thesis
+	OPENBLAS_NUM_THREADS=1 nice -n 10 tools/.venv-train/bin/python tools/train_ik_mlp.py --data .local/ik_train.npz --out models --only ik_mlp_thesis --thesis-epochs 10
 	OPENBLAS_NUM_THREADS=1 nice -n 10 tools/.venv-train/bin/python tools/train_ik_mlp.py --data .local/ik_train.npz --out models --only ik_mlp_posebridge --epochs 12 --max-samples 1200000 --shoulder-placement 0.5
 	OPENBLAS_NUM_THREADS=1 nice -n 10 tools/.venv-train/bin/python tools/train_ik_mlp.py --data .local/ik_train.npz --out models --only ik_mlp_posebridge_seq --epochs 12 --max-samples 1200000 --shoulder-placement 0.5
 

@@ -59,15 +59,20 @@ pub fn run(
         );
         println!("\n## {} (raw expected errors)\n", path.display());
         print_reliability(&raw);
-        let pooled: Vec<(f64, f64)> = [&raw.single_default, &raw.single_default_known_bones, &raw.sequence_default]
+        let given: Vec<(f64, f64)> = [&raw.single_default_known_bones, &raw.sequence_default]
             .into_iter()
             .flatten()
             .copied()
             .collect();
-        let knots = ErrorMap::fit(&pooled);
-        println!("\nSERVED_KNOTS, the three fills pooled ({} elbows):", pooled.len());
-        let cells: Vec<String> = knots.iter().map(|(x, y)| format!("({x:.4}, {y:.4})")).collect();
-        println!("const SERVED_KNOTS: [(f32, f32); {}] = [{}];", knots.len(), cells.join(", "));
+        for (name, pairs) in [
+            ("SERVED_ESTIMATED_BONES", &raw.single_default),
+            ("SERVED_GIVEN_BONES", &given),
+        ] {
+            let knots = ErrorMap::fit(pairs);
+            let cells: Vec<String> = knots.iter().map(|(x, y)| format!("({x:.4}, {y:.4})")).collect();
+            println!("\n// {} elbows", pairs.len());
+            println!("const {name}: [(f32, f32); {}] = [{}];", knots.len(), cells.join(", "));
+        }
         return Ok(());
     }
     for generator in dirs {

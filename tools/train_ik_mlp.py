@@ -371,6 +371,9 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=4)
     parser.add_argument("--thesis-samples", type=int, default=200_000)
     parser.add_argument("--thesis-epochs", type=int, default=3)
+    parser.add_argument("--thesis-sequences", type=int, default=5333,
+                        help="the replica trains on the first N training sequences: the scripted motions and "
+                             "sweeps, without issue 17's broad sequences, as the thesis's own data has none")
     parser.add_argument("--epochs", type=int, default=12)
     parser.add_argument("--batch", type=int, default=1024, help="posebridge's networks' batch")
     parser.add_argument("--lr", type=float, default=2e-3, help="posebridge's networks' first learning rate")
@@ -406,8 +409,10 @@ def main() -> None:
         if args.only and name not in args.only:
             continue
         rng = np.random.default_rng(args.seed)
-        obs, truth = d["observed"], d["truth"]
-        if kind != "thesis":
+        obs, truth, vis = d["observed"], d["truth"], d["visibility"]
+        if kind == "thesis":
+            obs, truth, vis = (a[:args.thesis_sequences] for a in (obs, truth, vis))
+        else:
             obs, truth = place_shoulders(obs, truth, args.shoulder_placement, rng)
         if kind == "sequence":
             x, y = sequence_dataset(obs, truth, vis, bones_true, rng)

@@ -98,38 +98,51 @@ pub fn blend(prediction: &Prediction, anchor: &Anchor) -> Prediction {
 }
 
 /// A monotone map from a blended elbow's raw expected error ([`blend`]) to the error
-/// served as `expected_error_m`: linear between knots (raw, observed) fitted on a
-/// calibration slice of the training generator (`posebridge ik-eval --calibrate`, by
-/// decile, made monotone), flat below the first knot and proportional beyond the last,
-/// so that a larger raw doubt never reads as a smaller error.
+/// served as `expected_error_m`, one for bones the client (or a stream's calibration)
+/// gave and one for bones from proportions: linear between knots (raw, observed) fitted
+/// on a calibration slice of the training generator (`posebridge ik-eval --calibrate`,
+/// by decile, made monotone), flat below the first knot and proportional beyond the
+/// last, so that a larger raw doubt never reads as a smaller error.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ErrorMap {
-    /// (raw, served) metres, both increasing.
-    pub knots: &'static [(f32, f32)],
+    /// (raw, served) metres, both increasing, for bones from proportions.
+    pub estimated_bones: &'static [(f32, f32)],
+    /// The same for given (or calibrated) bones.
+    pub given_bones: &'static [(f32, f32)],
 }
 
 impl ErrorMap {
     /// The raw estimate as it is (what `--calibrate` fits on).
-    pub const IDENTITY: ErrorMap = ErrorMap { knots: &[] };
+    pub const IDENTITY: ErrorMap = ErrorMap {
+        estimated_bones: &[],
+        given_bones: &[],
+    };
 
     /// The served map, fitted on `.local/ik_calibration.json` (tools/ik_data.py's fourth
     /// seed; neither generator's hold-outs) by `posebridge ik-eval --calibrate`.
     pub const SERVED: ErrorMap = ErrorMap {
-        knots: &SERVED_KNOTS,
+        estimated_bones: &SERVED_ESTIMATED_BONES,
+        given_bones: &SERVED_GIVEN_BONES,
     };
 
     /// The served error for a raw one.
     ///
     /// ```
     /// use posebridge::ik::expected_error::ErrorMap;
-    /// let m = ErrorMap { knots: &[(0.02, 0.03), (0.04, 0.05)] };
-    /// assert_eq!(m.apply(0.01), 0.03); // flat below
-    /// assert!((m.apply(0.03) - 0.04).abs() < 1e-6); // linear between
-    /// assert!((m.apply(0.08) - 0.10).abs() < 1e-6); // proportional beyond
-    /// assert_eq!(ErrorMap::IDENTITY.apply(0.07), 0.07);
+    /// let knots = &[(0.02, 0.03), (0.04, 0.05)];
+    /// let m = ErrorMap { estimated_bones: knots, given_bones: &[] };
+    /// assert_eq!(m.apply(0.01, false), 0.03); // flat below
+    /// assert!((m.apply(0.03, false) - 0.04).abs() < 1e-6); // linear between
+    /// assert!((m.apply(0.08, false) - 0.10).abs() < 1e-6); // proportional beyond
+    /// assert_eq!(m.apply(0.07, true), 0.07); // no knots: as it is
     /// ```
-    pub fn apply(&self, raw: f32) -> f32 {
-        let (Some(&(x0, y0)), Some(&(xn, yn))) = (self.knots.first(), self.knots.last()) else {
+    pub fn apply(&self, raw: f32, given_bones: bool) -> f32 {
+        let knots = if given_bones {
+            self.given_bones
+        } else {
+            self.estimated_bones
+        };
+        let (Some(&(x0, y0)), Some(&(xn, yn))) = (knots.first(), knots.last()) else {
             return raw;
         };
         if raw <= x0 {
@@ -138,7 +151,7 @@ impl ErrorMap {
         if raw >= xn {
             return if xn > 0.0 { raw * yn / xn } else { yn };
         }
-        for pair in self.knots.windows(2) {
+        for pair in knots.windows(2) {
             let [(xa, ya), (xb, yb)] = [pair[0], pair[1]];
             if raw <= xb {
                 let t = if xb > xa { (raw - xa) / (xb - xa) } else { 1.0 };
@@ -180,8 +193,11 @@ impl ErrorMap {
     }
 }
 
-/// [`ErrorMap::SERVED`]'s knots (raw, served), metres.
-const SERVED_KNOTS: [(f32, f32); 2] = [(0.0, 0.0), (1.0, 1.0)];
+/// [`ErrorMap::SERVED`]'s knots (raw, served), metres, for bones from proportions.
+const SERVED_ESTIMATED_BONES: [(f32, f32); 2] = [(0.0, 0.0), (1.0, 1.0)];
+
+/// [`ErrorMap::SERVED`]'s knots for given or calibrated bones.
+const SERVED_GIVEN_BONES: [(f32, f32); 2] = [(0.0, 0.0), (1.0, 1.0)];
 
 /// The expected error of a geometric elbow on `ring`.
 pub fn geometric_error(ring: &Circle, bone_doubt_m: f32) -> f32 {

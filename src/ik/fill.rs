@@ -295,7 +295,7 @@ pub fn fill_with(
                     (FillMethod::Mlp, Some(p), Some(anchor)) => {
                         let p = blend(&p, &anchor);
                         let clamped = ring.radius == 0.0;
-                        let e_m = errors.apply(p.expected_error_m);
+                        let e_m = errors.apply(p.expected_error_m, bones[k].given);
                         set(e, p.elbow, JointSource::IkMlp, 0.6 * vis, e_m, clamped)
                     }
                     (FillMethod::MlpOnCircle, Some(p), _) => {
@@ -437,7 +437,8 @@ mod tests {
             },
             &anchor,
         );
-        assert!((doubt_error - ErrorMap::SERVED.apply(raw.expected_error_m)).abs() < 1e-6);
+        let served = ErrorMap::SERVED.apply(raw.expected_error_m, false);
+        assert!((doubt_error - served).abs() < 1e-6);
         // Without a detection the swivel is unknown: the anchor is the circle's centre.
         let centre = Anchor::of(&shoulder, &wrist, &b.bones, None, 0.0).unwrap();
         assert_eq!(

@@ -1,4 +1,6 @@
-//! Occlusion fill on the IK hold-out sets (tools/ik_data.py), through the real ONNX MLPs.
+//! Occlusion fill on the IK hold-out sets of both generators (tools/ik_data.py, trained on;
+//! tools/ik_gen2.py, never trained on), through the real ONNX MLPs. The bounds are the
+//! figures in docs/ik.md plus a little slack, so a regression fails them.
 
 use posebridge::config::Config;
 use posebridge::ik::eval::{evaluate, reliability, Calibration, Dataset, Report};
@@ -116,9 +118,8 @@ fn streams_keep_their_history_advantage_on_both_hold_outs() {
         let s = &r.sequence_default;
         assert!(s.frames > 1000, "{set}: scored on the occluded frames");
         assert_eq!(s.frames, r.sequence_hold_last.frames, "{set}: same frames");
-        // Issue 4's 30 mm held before issue 17's broader training (docs/ik.md): now the
-        // served stream fill is at 26.8 / 35.6 mm.
-        assert!(s.mean_mm <= 40.0, "{set}: {:.1} mm", s.mean_mm);
+        // Issue 4's 30 mm (docs/ik.md): met on the subject hold-out, not on the motion one.
+        assert!(s.mean_mm <= 37.5, "{set}: {:.1} mm", s.mean_mm);
         // History helps: better than the same frames filled one at a time.
         assert!(
             s.mean_mm < r.single_default.mean_mm,
@@ -165,11 +166,11 @@ fn out_of_distribution_the_default_fill_yields_to_the_geometry_and_uses_the_bone
 
 #[test]
 fn in_distribution_the_served_fills_stay_within_their_measured_errors() {
-    // docs/ik.md: 30.1 / 43.3 mm single frame, 26.8 / 35.6 mm in streams (before issue 17,
-    // the networks alone: 25.4 / 34.4 and 21.6 / 27.5).
+    // docs/ik.md, on the hold-outs regenerated with the axis fix: 31.9 / 41.1 mm single
+    // frame, 30.9 / 36.2 mm in streams (subject / motion).
     for (set, single, stream) in [
-        ("holdout_subject", 31.0, 27.5),
-        ("holdout_motion", 44.5, 36.5),
+        ("holdout_subject", 33.0, 32.0),
+        ("holdout_motion", 42.5, 37.5),
     ] {
         let r = report(set);
         assert!(
