@@ -101,8 +101,9 @@ pub fn blend(prediction: &Prediction, anchor: &Anchor) -> Prediction {
 /// served as `expected_error_m`, one for bones the client (or a stream's calibration)
 /// gave and one for bones from proportions: linear between knots (raw, observed) fitted
 /// on a calibration slice of the training generator (`posebridge ik-eval --calibrate`,
-/// by decile, made monotone), flat below the first knot and proportional beyond the
-/// last, so that a larger raw doubt never reads as a smaller error.
+/// by decile, made monotone), flat below the first knot. Beyond the last knot it grows
+/// one for one with the raw value: the slice has no elbows there to say more, and a
+/// figure shrunk by a guess would let the governor drive on a worse fill.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ErrorMap {
     /// (raw, served) metres, both increasing, for bones from proportions.
@@ -133,7 +134,7 @@ impl ErrorMap {
     /// let m = ErrorMap { estimated_bones: knots, given_bones: &[] };
     /// assert_eq!(m.apply(0.01, false), 0.03); // flat below
     /// assert!((m.apply(0.03, false) - 0.04).abs() < 1e-6); // linear between
-    /// assert!((m.apply(0.08, false) - 0.10).abs() < 1e-6); // proportional beyond
+    /// assert!((m.apply(0.08, false) - 0.09).abs() < 1e-6); // one for one beyond
     /// assert_eq!(m.apply(0.07, true), 0.07); // no knots: as it is
     /// ```
     pub fn apply(&self, raw: f32, given_bones: bool) -> f32 {
@@ -149,7 +150,7 @@ impl ErrorMap {
             return y0;
         }
         if raw >= xn {
-            return if xn > 0.0 { raw * yn / xn } else { yn };
+            return yn + (raw - xn);
         }
         for pair in knots.windows(2) {
             let [(xa, ya), (xb, yb)] = [pair[0], pair[1]];
@@ -194,10 +195,28 @@ impl ErrorMap {
 }
 
 /// [`ErrorMap::SERVED`]'s knots (raw, served), metres, for bones from proportions.
-const SERVED_ESTIMATED_BONES: [(f32, f32); 2] = [(0.0, 0.0), (1.0, 1.0)];
+const SERVED_ESTIMATED_BONES: [(f32, f32); 8] = [
+    (0.0147, 0.0200),
+    (0.0206, 0.0230),
+    (0.0245, 0.0234),
+    (0.0289, 0.0304),
+    (0.0372, 0.0382),
+    (0.0484, 0.0404),
+    (0.0617, 0.0462),
+    (0.0825, 0.0610),
+];
 
 /// [`ErrorMap::SERVED`]'s knots for given or calibrated bones.
-const SERVED_GIVEN_BONES: [(f32, f32); 2] = [(0.0, 0.0), (1.0, 1.0)];
+const SERVED_GIVEN_BONES: [(f32, f32); 8] = [
+    (0.0095, 0.0246),
+    (0.0218, 0.0294),
+    (0.0335, 0.0306),
+    (0.0385, 0.0331),
+    (0.0434, 0.0353),
+    (0.0498, 0.0385),
+    (0.0599, 0.0433),
+    (0.0829, 0.0641),
+];
 
 /// The expected error of a geometric elbow on `ring`.
 pub fn geometric_error(ring: &Circle, bone_doubt_m: f32) -> f32 {
