@@ -222,3 +222,42 @@ const SERVED_GIVEN_BONES: [(f32, f32); 8] = [
 pub fn geometric_error(ring: &Circle, bone_doubt_m: f32) -> f32 {
     GEOMETRIC_ERROR_PER_RADIUS * ring.radius + bone_doubt_m
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_fit_is_one_knot_a_decile_and_monotone() {
+        // Observed rises with raw, except one decile that falls: it is pooled with its
+        // neighbour, so the map never reads a larger raw doubt as a smaller error.
+        let pairs: Vec<(f64, f64)> = (0..100)
+            .map(|i| {
+                let raw = f64::from(i) * 0.001;
+                let observed = if (50..60).contains(&i) { 0.0 } else { raw * 2.0 };
+                (raw, observed)
+            })
+            .collect();
+        let knots = ErrorMap::fit(&pairs);
+        assert!(knots.len() < 10, "{knots:?}");
+        assert!(knots.windows(2).all(|w| w[0].0 < w[1].0 && w[0].1 < w[1].1));
+        assert!((knots[0].1 - 0.009).abs() < 1e-9, "{knots:?}");
+        assert!(ErrorMap::fit(&pairs[..9]).is_empty());
+    }
+
+    #[test]
+    fn the_served_map_is_monotone_and_never_below_its_first_knot() {
+        for knots in [SERVED_ESTIMATED_BONES, SERVED_GIVEN_BONES] {
+            assert!(knots.windows(2).all(|w| w[0].0 < w[1].0 && w[0].1 <= w[1].1));
+        }
+        let m = ErrorMap::SERVED;
+        let mut last = (0.0, 0.0);
+        for i in 0..400 {
+            let raw = i as f32 * 0.001;
+            let (e, g) = (m.apply(raw, false), m.apply(raw, true));
+            assert!(e >= last.0 && g >= last.1, "{raw}");
+            last = (e, g);
+        }
+        assert!(m.apply(0.0, false) >= SERVED_ESTIMATED_BONES[0].1);
+    }
+}

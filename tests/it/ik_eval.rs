@@ -136,10 +136,11 @@ fn streams_keep_their_history_advantage_on_both_hold_outs() {
 
 /// Out of distribution, on the generator the networks never saw (tools/ik_gen2.py): the
 /// default fill degrades toward the geometry instead of committing to the network, and the
-/// request's bones count. Issue 17's 0.8 × targets are not met (docs/ik.md).
+/// request's bones count. Issue 17's 0.8 × targets are not met (docs/ik.md: 154.9 / 113.4
+/// mm without bones, 145.2 / 100.8 with them); the bounds hold today's figures.
 #[test]
 fn out_of_distribution_the_default_fill_yields_to_the_geometry_and_uses_the_bones() {
-    for set in ["holdout_single", "holdout_seq"] {
+    for (set, without, with) in [("holdout_single", 158.0, 148.5), ("holdout_seq", 116.5, 104.0)] {
         let (r, _) = evaluation("ik2", set);
         assert!(
             r.single_default.frames >= 300,
@@ -159,6 +160,9 @@ fn out_of_distribution_the_default_fill_yields_to_the_geometry_and_uses_the_bone
             r.single_default_known_bones.mean_mm < d,
             "{set}: the bones change the answer for the better"
         );
+        assert!(d <= without, "{set}: {:?}", r.single_default);
+        let known = &r.single_default_known_bones;
+        assert!(known.mean_mm <= with, "{set}: {known:?}");
     }
     let (r, _) = evaluation("ik2", "holdout_seq");
     assert!(r.sequence_default.mean_mm < r.sequence_mlp_seq.mean_mm);
