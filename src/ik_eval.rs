@@ -48,7 +48,8 @@ pub fn run(
     );
     if let Some(path) = calibrate {
         let data = load_set(path)?;
-        let run = |m: &mut Model, x: &[f32]| m.run(x).map(|mut o| o.remove(0).data).unwrap_or_default();
+        let run =
+            |m: &mut Model, x: &[f32]| m.run(x).map(|mut o| o.remove(0).data).unwrap_or_default();
         let (_, raw) = evaluate_with(
             &data,
             threshold,
@@ -69,9 +70,16 @@ pub fn run(
             ("SERVED_GIVEN_BONES", &given),
         ] {
             let knots = ErrorMap::fit(pairs);
-            let cells: Vec<String> = knots.iter().map(|(x, y)| format!("({x:.4}, {y:.4})")).collect();
+            let cells: Vec<String> = knots
+                .iter()
+                .map(|(x, y)| format!("({x:.4}, {y:.4})"))
+                .collect();
             println!("\n// {} elbows", pairs.len());
-            println!("const {name}: [(f32, f32); {}] = [{}];", knots.len(), cells.join(", "));
+            println!(
+                "const {name}: [(f32, f32); {}] = [{}];",
+                knots.len(),
+                cells.join(", ")
+            );
         }
         return Ok(());
     }

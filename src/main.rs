@@ -384,9 +384,9 @@ fn main() {
                 threshold,
                 calibrate,
                 common,
-            } => common.config().and_then(|config| {
-                ik_eval::run(&sets, threshold, calibrate.as_deref(), &config)
-            }),
+            } => common
+                .config()
+                .and_then(|config| ik_eval::run(&sets, threshold, calibrate.as_deref(), &config)),
             Command::BenchRobot { frames, common } => bench_robot(frames, &common),
             Command::HandEval { hands, common } => hand_eval(hands, &common),
             Command::CheckConfig { common } => common.config().and_then(|c| {

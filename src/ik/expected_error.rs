@@ -234,7 +234,11 @@ mod tests {
         let pairs: Vec<(f64, f64)> = (0..100)
             .map(|i| {
                 let raw = f64::from(i) * 0.001;
-                let observed = if (50..60).contains(&i) { 0.0 } else { raw * 2.0 };
+                let observed = if (50..60).contains(&i) {
+                    0.0
+                } else {
+                    raw * 2.0
+                };
                 (raw, observed)
             })
             .collect();
@@ -248,7 +252,9 @@ mod tests {
     #[test]
     fn the_served_map_is_monotone_and_never_below_its_first_knot() {
         for knots in [SERVED_ESTIMATED_BONES, SERVED_GIVEN_BONES] {
-            assert!(knots.windows(2).all(|w| w[0].0 < w[1].0 && w[0].1 <= w[1].1));
+            assert!(knots
+                .windows(2)
+                .all(|w| w[0].0 < w[1].0 && w[0].1 <= w[1].1));
         }
         let m = ErrorMap::SERVED;
         let mut last = (0.0, 0.0);

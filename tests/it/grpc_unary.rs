@@ -202,7 +202,9 @@ async fn unary_calls_mirror_rest() {
         .into_inner();
     let elbow = r.joints.iter().find(|j| j.name == "right_elbow").unwrap();
     assert_eq!(elbow.source, pb::JointSource::IkMlp as i32, "{elbow:?}");
-    let e = elbow.expected_error_m.expect("a filled elbow's expected error");
+    let e = elbow
+        .expected_error_m
+        .expect("a filled elbow's expected error");
     assert!(e > 0.0 && e < 1.0, "{e}");
     assert!(r
         .joints

@@ -140,7 +140,10 @@ fn streams_keep_their_history_advantage_on_both_hold_outs() {
 /// mm without bones, 145.2 / 100.8 with them); the bounds hold today's figures.
 #[test]
 fn out_of_distribution_the_default_fill_yields_to_the_geometry_and_uses_the_bones() {
-    for (set, without, with) in [("holdout_single", 158.0, 148.5), ("holdout_seq", 116.5, 104.0)] {
+    for (set, without, with) in [
+        ("holdout_single", 158.0, 148.5),
+        ("holdout_seq", 116.5, 104.0),
+    ] {
         let (r, _) = evaluation("ik2", set);
         assert!(
             r.single_default.frames >= 300,
