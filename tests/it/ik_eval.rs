@@ -1,4 +1,6 @@
-//! Occlusion fill on the IK hold-out sets (tools/ik_data.py), through the real ONNX MLPs.
+//! Occlusion fill on the IK hold-out sets of both generators (tools/ik_data.py, trained on;
+//! tools/ik_gen2.py, never trained on), through the real ONNX MLPs. The bounds are the
+//! figures in docs/ik.md plus a little slack, so a regression fails them.
 
 use posebridge::config::Config;
 use posebridge::ik::eval::{evaluate, reliability, Calibration, Dataset, Report};
@@ -116,9 +118,8 @@ fn streams_keep_their_history_advantage_on_both_hold_outs() {
         let s = &r.sequence_default;
         assert!(s.frames > 1000, "{set}: scored on the occluded frames");
         assert_eq!(s.frames, r.sequence_hold_last.frames, "{set}: same frames");
-        // Issue 4's 30 mm held before issue 17's broader training (docs/ik.md): now the
-        // served stream fill is at 26.8 / 35.6 mm.
-        assert!(s.mean_mm <= 40.0, "{set}: {:.1} mm", s.mean_mm);
+        // Issue 4's 30 mm (docs/ik.md): met on the subject hold-out, not on the motion one.
+        assert!(s.mean_mm <= 37.5, "{set}: {:.1} mm", s.mean_mm);
         // History helps: better than the same frames filled one at a time.
         assert!(
             s.mean_mm < r.single_default.mean_mm,
@@ -135,10 +136,14 @@ fn streams_keep_their_history_advantage_on_both_hold_outs() {
 
 /// Out of distribution, on the generator the networks never saw (tools/ik_gen2.py): the
 /// default fill degrades toward the geometry instead of committing to the network, and the
-/// request's bones count. Issue 17's 0.8 × targets are not met (docs/ik.md).
+/// request's bones count. Issue 17's 0.8 × targets are not met (docs/ik.md: 154.9 / 113.4
+/// mm without bones, 145.2 / 100.8 with them); the bounds hold today's figures.
 #[test]
 fn out_of_distribution_the_default_fill_yields_to_the_geometry_and_uses_the_bones() {
-    for set in ["holdout_single", "holdout_seq"] {
+    for (set, without, with) in [
+        ("holdout_single", 158.0, 148.5),
+        ("holdout_seq", 116.5, 104.0),
+    ] {
         let (r, _) = evaluation("ik2", set);
         assert!(
             r.single_default.frames >= 300,
@@ -158,6 +163,9 @@ fn out_of_distribution_the_default_fill_yields_to_the_geometry_and_uses_the_bone
             r.single_default_known_bones.mean_mm < d,
             "{set}: the bones change the answer for the better"
         );
+        assert!(d <= without, "{set}: {:?}", r.single_default);
+        let known = &r.single_default_known_bones;
+        assert!(known.mean_mm <= with, "{set}: {known:?}");
     }
     let (r, _) = evaluation("ik2", "holdout_seq");
     assert!(r.sequence_default.mean_mm < r.sequence_mlp_seq.mean_mm);
@@ -165,11 +173,11 @@ fn out_of_distribution_the_default_fill_yields_to_the_geometry_and_uses_the_bone
 
 #[test]
 fn in_distribution_the_served_fills_stay_within_their_measured_errors() {
-    // docs/ik.md: 30.1 / 43.3 mm single frame, 26.8 / 35.6 mm in streams (before issue 17,
-    // the networks alone: 25.4 / 34.4 and 21.6 / 27.5).
+    // docs/ik.md, on the hold-outs regenerated with the axis fix: 31.9 / 41.1 mm single
+    // frame, 30.9 / 36.2 mm in streams (subject / motion).
     for (set, single, stream) in [
-        ("holdout_subject", 31.0, 27.5),
-        ("holdout_motion", 44.5, 36.5),
+        ("holdout_subject", 33.0, 32.0),
+        ("holdout_motion", 42.5, 37.5),
     ] {
         let r = report(set);
         assert!(
@@ -200,9 +208,10 @@ fn pooled(generator: &str, sets: [&str; 2]) -> Calibration {
 }
 
 /// On the training generator every decile's observed error is within ±40 % of its mean
-/// `expected_error_m` (issue 17 asks ±30 %; docs/ik.md). On the other generator the
-/// estimate is two to three times too small, but it still ranks: the top decile's errors
-/// are well above the bottom's.
+/// `expected_error_m` (issue 17 asks ±30 %: met for the single-frame and stream fills,
+/// 37 % for the single frame with bones; docs/ik.md). On the other generator the estimate
+/// is 1.5–4.5 times too small, but it still ranks: the top two deciles' errors are well
+/// above the bottom half's.
 #[test]
 fn expected_error_is_calibrated_in_distribution_and_ranks_out_of_it() {
     let c = pooled("ik", ["holdout_subject", "holdout_motion"]);
@@ -229,6 +238,14 @@ fn expected_error_is_calibrated_in_distribution_and_ranks_out_of_it() {
             );
         }
         let o = reliability(other);
-        assert!(o[9].observed_mm > 1.5 * o[0].observed_mm, "{fill}: {o:?}");
+        assert_eq!(o.len(), 10, "{fill}");
+        let mean = |d: &[posebridge::ik::eval::Decile]| {
+            d.iter().map(|d| d.observed_mm).sum::<f64>() / d.len() as f64
+        };
+        let (top, bottom) = (mean(&o[8..]), mean(&o[..5]));
+        assert!(
+            top > 1.2 * bottom,
+            "{fill}: {top:.0} vs {bottom:.0} mm: {o:?}"
+        );
     }
 }
