@@ -5,7 +5,7 @@ CARGO ?= cargo
 PYTHON ?= python3
 BIN := target/release/posebridge
 
-.PHONY: setup grpc-venv deploy-venv schemathesis-venv schemathesis openapi verify-deploy build run test lint bench bench-teleop bench-mediapipe models fixtures ik-data ik-data2 ik-train ik-eval clean
+.PHONY: setup grpc-venv deploy-venv schemathesis-venv schemathesis openapi verify-deploy build run test lint bench bench-teleop bench-mediapipe bench-compare models fixtures ik-data ik-data2 ik-train ik-eval clean
 
 ## Install the runtimes into .local/ (ONNX Runtime and OpenVINO, from their PyPI wheels)
 ## and nasm (Debian's, for libjpeg-turbo's SIMD decoder) when it is missing.
@@ -82,6 +82,16 @@ bench-teleop: setup
 ## MediaPipe's own Python package on the same frames (needs the reference venv: make fixtures).
 bench-mediapipe: tools/.venv-reference/.done
 	tools/.venv-reference/bin/python tools/bench_mediapipe.py tests/fixtures/pose
+
+## MediaPipe (static/tracking, 1 and 2 processes) and posebridge (each backend and tier: REST
+## closed loop, in-process limit; 1/2/4 teleop streams with and without the teleop lane) on
+## the same frames in one sitting, interleaved; writes its table and docs/bench-compare.svg
+## into docs/performance.md (tools/bench_compare.py; COMPARE_ROUNDS, COMPARE_SECONDS to change).
+COMPARE_ROUNDS ?= 3
+COMPARE_SECONDS ?= 5
+bench-compare: setup tools/.venv-reference/.done
+	$(CARGO) build --release --locked --workspace --bins --example teleop_client
+	tools/.venv-reference/bin/python tools/bench_compare.py --rounds $(COMPARE_ROUNDS) --seconds $(COMPARE_SECONDS)
 
 tools/.venv-convert/.done: tools/requirements-convert.txt
 	$(PYTHON) -m venv tools/.venv-convert

@@ -64,6 +64,11 @@ struct Args {
     /// Print the summary as JSON.
     #[arg(long)]
     json: bool,
+    /// Write the frames it would send (encoded, in order) into this folder and exit, so
+    /// that another tool (`make bench-compare`: MediaPipe's tracking mode) runs the same
+    /// sequence.
+    #[arg(long)]
+    save_frames: Option<PathBuf>,
     /// A PEM CA to verify the server with (TLS; use an https:// address).
     #[arg(long)]
     ca: Option<PathBuf>,
@@ -298,6 +303,16 @@ async fn main() -> anyhow::Result<()> {
         Some(dir) => folder(dir)?,
         None => generated(args.raw)?,
     };
+    if let Some(dir) = &args.save_frames {
+        std::fs::create_dir_all(dir)?;
+        for (i, f) in frames.iter().enumerate() {
+            let Some(pb::image::Data::Encoded(bytes)) = &f.data else {
+                anyhow::bail!("--save-frames writes encoded frames; drop --raw");
+            };
+            std::fs::write(dir.join(format!("frame_{i:03}.jpg")), bytes)?;
+        }
+        return Ok(());
+    }
     let runs = (0..args.streams).map(|k| tokio::spawn(run_stream(k, args.clone(), frames.clone())));
     let mut summaries = Vec::new();
     for r in futures::future::join_all(runs).await {

@@ -150,6 +150,12 @@ overrides! {
     /// Niceness added to inference threads (0..=19).
     #[arg(long, env = "POSEBRIDGE_WORKER_NICE")]
     worker_nice: i32 => runtime.worker_nice,
+    /// Intra-op threads of the teleop lane (0: streams share the REST pool).
+    #[arg(long, env = "POSEBRIDGE_TELEOP_THREADS")]
+    teleop_threads: usize => runtime.teleop_threads,
+    /// Streams use the teleop lane while at most this many are open.
+    #[arg(long, env = "POSEBRIDGE_TELEOP_LANE_STREAMS")]
+    teleop_lane_streams: usize => runtime.teleop_lane_streams,
     /// Execution provider.
     #[arg(long, env = "POSEBRIDGE_EXECUTION_PROVIDER", value_enum)]
     execution_provider: ExecutionProvider => runtime.execution_provider,

@@ -2,18 +2,23 @@
 """Time MediaPipe 0.10.14's own Python package on the frames `posebridge bench` uses.
 
 Modes (model_complexity=1, as the parity fixtures):
-  static    static_image_mode=True: detector + landmarks on every frame, one process;
-  tracking  static_image_mode=False: the same frame repeated, so the ROI is tracked and
-            the detector runs once;
-  2 procs   static mode in two processes at once (the peer a 2-core server competes with).
+  static    static_image_mode=True: detector + landmarks on every frame;
+  tracking  static_image_mode=False: each frame repeated, so the ROI is tracked and the
+            detector runs once per frame's run;
+  sequence  static_image_mode=False over a folder of stream frames in order (looped), as
+            a teleop stream sends them (`teleop_client --save-frames`);
+each in 1 process, or in N processes at once (timed together behind a barrier: the peer a
+2-core server competes with).
 
 Frames where MediaPipe finds nobody are skipped, as `posebridge bench` skips them.
 Usage: tools/.venv-reference/bin/python tools/bench_mediapipe.py tests/fixtures/pose [--seconds 5]
+       ... --mode tracking --processes 2 --json   (one measurement, as JSON)
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import multiprocessing as mp_proc
 import os
 import time
@@ -24,75 +29,90 @@ os.environ.setdefault("GLOG_minloglevel", "2")
 import numpy as np  # noqa: E402
 from PIL import Image  # noqa: E402
 
+MODES = ("static", "tracking", "sequence")
+
+
+def read_frames(folder: Path) -> list[np.ndarray]:
+    return [
+        np.asarray(Image.open(p).convert("RGB"))
+        for p in sorted(folder.iterdir())
+        if p.suffix.lower() in (".png", ".jpg", ".jpeg")
+    ]
+
 
 def load_frames(folder: Path) -> list[np.ndarray]:
+    """The folder's frames in which MediaPipe finds a person."""
     import mediapipe as mp
 
     frames = []
-    for path in sorted(folder.iterdir()):
-        if path.suffix.lower() not in (".png", ".jpg", ".jpeg"):
-            continue
-        img = np.asarray(Image.open(path).convert("RGB"))
+    for img in read_frames(folder):
         with mp.solutions.pose.Pose(static_image_mode=True, model_complexity=1) as pose:
             if pose.process(img).pose_landmarks is not None:
                 frames.append(img)
     return frames
 
 
-def static_rate(folder: str, seconds: float, out=None, barrier=None) -> float:
+def rate(mode: str, folder: str, seconds: float, out=None, barrier=None) -> float:
+    """Frames per second of one process in `mode`."""
     import mediapipe as mp
 
-    frames = load_frames(Path(folder))
-    with mp.solutions.pose.Pose(static_image_mode=True, model_complexity=1) as pose:
-        for f in frames:  # warm-up
+    # A stream's frames are all sent, person or not, as the teleop client sends them.
+    frames = read_frames(Path(folder)) if mode == "sequence" else load_frames(Path(folder))
+    static = mode == "static"
+    with mp.solutions.pose.Pose(static_image_mode=static, model_complexity=1, smooth_landmarks=True) as pose:
+        for f in frames:  # warm-up (and, tracking, the first detection)
             pose.process(f)
         if barrier is not None:
-            barrier.wait()  # both processes time the same window
+            barrier.wait()  # every process times the same window
         n, start = 0, time.perf_counter()
         while time.perf_counter() - start < seconds:
-            pose.process(frames[n % len(frames)])
+            if mode == "tracking":
+                # Each frame repeated for an equal share of the window: tracked after the first.
+                f = frames[min(int((time.perf_counter() - start) / seconds * len(frames)), len(frames) - 1)]
+            else:
+                f = frames[n % len(frames)]
+            pose.process(f)
             n += 1
-        rate = n / (time.perf_counter() - start)
+        result = n / (time.perf_counter() - start)
     if out is not None:
-        out.put(rate)
-    return rate
+        out.put(result)
+    return result
 
 
-def tracking_rate(folder: str, seconds: float) -> float:
-    import mediapipe as mp
-
-    frames = load_frames(Path(folder))
-    total, elapsed = 0, 0.0
-    for f in frames:
-        with mp.solutions.pose.Pose(static_image_mode=False, model_complexity=1, smooth_landmarks=True) as pose:
-            pose.process(f)  # detection; the following frames are tracked
-            n, start = 0, time.perf_counter()
-            while time.perf_counter() - start < seconds / len(frames):
-                pose.process(f)
-                n += 1
-            total += n
-            elapsed += time.perf_counter() - start
-    return total / elapsed
+def measure(mode: str, folder: str, seconds: float, processes: int) -> float:
+    """Total frames per second of `processes` processes in `mode`, timed together."""
+    if processes == 1:
+        return rate(mode, folder, seconds)
+    # Fresh interpreters: forking after MediaPipe has started its threads deadlocks.
+    ctx = mp_proc.get_context("spawn")
+    queue, barrier = ctx.Queue(), ctx.Barrier(processes)
+    procs = [ctx.Process(target=rate, args=(mode, folder, seconds, queue, barrier)) for _ in range(processes)]
+    for p in procs:
+        p.start()
+    total = sum(queue.get() for _ in procs)
+    for p in procs:
+        p.join()
+    return total
 
 
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("frames", type=Path)
     parser.add_argument("--seconds", type=float, default=5.0)
+    parser.add_argument("--mode", choices=MODES, help="one measurement (default: the table)")
+    parser.add_argument("--processes", type=int, default=1)
+    parser.add_argument("--json", action="store_true", help="print the measurement as JSON")
     args = parser.parse_args()
+    if args.mode:
+        fps = measure(args.mode, str(args.frames), args.seconds, args.processes)
+        row = {"mode": args.mode, "processes": args.processes, "fps": fps, "ms_per_frame": 1e3 * args.processes / fps}
+        print(json.dumps(row) if args.json else row)
+        return
     frames = load_frames(args.frames)
     print(f"frames: {len(frames)} with a person, from {args.frames}")
-    static = static_rate(str(args.frames), args.seconds)
-    tracking = tracking_rate(str(args.frames), args.seconds)
-    # Fresh interpreters: forking after MediaPipe has started its threads deadlocks.
-    ctx = mp_proc.get_context("spawn")
-    queue, barrier = ctx.Queue(), ctx.Barrier(2)
-    procs = [ctx.Process(target=static_rate, args=(str(args.frames), args.seconds, queue, barrier)) for _ in range(2)]
-    for p in procs:
-        p.start()
-    two = sum(queue.get() for _ in procs)
-    for p in procs:
-        p.join()
+    static = measure("static", str(args.frames), args.seconds, 1)
+    tracking = measure("tracking", str(args.frames), args.seconds, 1)
+    two = measure("static", str(args.frames), args.seconds, 2)
     print("| MediaPipe 0.10.14 (Python) | ms/frame | frames/s |")
     print("|---|---|---|")
     print(f"| static mode, 1 process | {1e3 / static:.2f} | {static:.1f} |")

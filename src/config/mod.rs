@@ -140,6 +140,18 @@ impl Config {
             r.intra_threads,
             "must be 1..=256",
         )?;
+        check(
+            r.teleop_threads <= 256,
+            "runtime.teleop_threads",
+            r.teleop_threads,
+            "must be 0..=256 (0: no teleop lane)",
+        )?;
+        check(
+            (1..=1024).contains(&r.teleop_lane_streams),
+            "runtime.teleop_lane_streams",
+            r.teleop_lane_streams,
+            "must be 1..=1024",
+        )?;
         crate::runtime::backend::check_combination(
             r.backend,
             r.precision,

@@ -164,6 +164,13 @@ pub struct RuntimeConfig {
     /// Whether idle intra-op threads spin. With the global pool this is the lowest
     /// latency; with per-session pools it is the slowest (see docs/performance.md).
     pub spinning: bool,
+    /// Intra-op threads of the teleop lane: the pose models' own sessions that streams
+    /// run on while few are active, so one frame uses every core. 0: no lane, streams
+    /// share the REST pool.
+    pub teleop_threads: usize,
+    /// Streams use the lane while at most this many are open; beyond it, one frame per
+    /// core (the pool) holds more frames per second than all cores per frame.
+    pub teleop_lane_streams: usize,
 }
 
 /// Where sessions' intra-op threads come from.
@@ -249,6 +256,8 @@ impl Default for RuntimeConfig {
             intra_threads: 1,
             worker_nice: 5,
             spinning: false,
+            teleop_threads: 2,
+            teleop_lane_streams: 2,
         }
     }
 }

@@ -327,7 +327,8 @@ impl Engine {
 
     /// One person in a stream frame: the landmark model on the tracked ROI, the detector
     /// only when there is none or the person was lost (see
-    /// [`crate::pose::pipeline::PosePipeline::estimate_tracked`]).
+    /// [`crate::pose::pipeline::PosePipeline::estimate_tracked`]), on the teleop lane
+    /// while few streams are open ([`Engine::open_stream`]).
     pub async fn track_person(
         &self,
         image: Arc<RgbImage>,
@@ -341,7 +342,10 @@ impl Engine {
         ),
         EngineError,
     > {
-        Ok(self.pose.estimate_tracked(image, roi, deadline).await?)
+        Ok(self
+            .stream_pose()
+            .estimate_tracked(image, roi, deadline)
+            .await?)
     }
 }
 

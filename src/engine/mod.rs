@@ -9,10 +9,11 @@ mod error;
 mod frames;
 mod hands;
 mod keypoints;
+mod lane;
 mod models;
 
 use std::collections::BTreeMap;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -20,6 +21,7 @@ pub use error::EngineError;
 pub use frames::{FrameAnalysis, FrameOptions, Keypoint, Person, StageTimings};
 pub use hands::{Hand, HandKeypoint, HandSource, HandSpec};
 pub use keypoints::{IkTimings, KeypointsResult, WorldKeypoint};
+pub use lane::{StreamSlot, LANE_SUFFIX};
 pub use models::{
     runtime_options, ModelInfo, ModelSpec, HAND_LANDMARKS, IK_MLP, IK_MLP_SEQUENCE, MODELS,
     MODEL_NAMES, PALM_DETECTOR, POSE_DETECTOR, POSE_LANDMARKS,
@@ -50,6 +52,10 @@ pub struct Engine {
     budget: MemoryBudget,
     config: Config,
     pose: PosePipeline,
+    /// The teleop lane's pose pipeline (`runtime.teleop_threads` > 0).
+    lane: Option<PosePipeline>,
+    /// Teleop streams open now (their [`StreamSlot`]s).
+    streams: Arc<AtomicUsize>,
     hands: HandPipeline,
     ik: Batcher,
     ik_sequence: Batcher,
@@ -78,15 +84,18 @@ impl Engine {
         let (mut batchers, models) =
             models::Batchers::spawn(&runtime, config, &dir, &manifest, &metrics)?;
         let p = &config.pose;
+        let pose_options = PoseOptions {
+            min_detection_confidence: p.min_detection_confidence,
+            min_presence_confidence: p.min_presence_confidence,
+            max_people: p.max_people,
+        };
         let pose = PosePipeline::new(
             batchers.take(POSE_DETECTOR)?,
             batchers.take(POSE_LANDMARKS)?,
-            PoseOptions {
-                min_detection_confidence: p.min_detection_confidence,
-                min_presence_confidence: p.min_presence_confidence,
-                max_people: p.max_people,
-            },
+            pose_options,
         );
+        let lane = lane::spawn(&runtime, config, &dir, &manifest, &metrics)?
+            .map(|[detect, landmarks]| PosePipeline::new(detect, landmarks, pose_options));
         let hands = HandPipeline::new(
             batchers.take(PALM_DETECTOR)?,
             batchers.take(HAND_LANDMARKS)?,
@@ -101,6 +110,8 @@ impl Engine {
             budget: MemoryBudget::new(config.memory.decode_budget_bytes()),
             config: config.clone(),
             pose,
+            lane,
+            streams: Arc::new(AtomicUsize::new(0)),
             hands,
             ik: batchers.take(IK_MLP)?,
             ik_sequence: batchers.take(IK_MLP_SEQUENCE)?,
@@ -123,6 +134,13 @@ impl Engine {
             pixels: vec![128; 256 * 256 * 3],
         });
         let deadline = Instant::now() + Duration::from_secs(60);
+        if let Some(lane) = &self.lane {
+            lane.estimate(image.clone(), deadline).await?;
+            let [_, landmarks] = lane.batchers();
+            landmarks
+                .infer(vec![0.0; landmarks.item_len()], deadline)
+                .await?;
+        }
         for _ in 0..self.config.runtime.workers {
             self.pose.estimate(image.clone(), deadline).await?;
             for b in self
@@ -166,6 +184,27 @@ impl Engine {
                     limit: self.config.server.max_in_flight,
                 })
             }
+        }
+    }
+
+    /// A teleop stream's place among the open streams, held for the stream's life: while
+    /// at most `runtime.teleop_lane_streams` are held, streams run on the teleop lane.
+    pub fn open_stream(&self) -> StreamSlot {
+        StreamSlot::take(&self.streams)
+    }
+
+    /// Teleop streams open now.
+    pub fn open_streams(&self) -> usize {
+        self.streams.load(Ordering::Relaxed)
+    }
+
+    /// The pose pipeline a stream's frame runs on now: the lane while few streams are
+    /// open, else the REST pool.
+    fn stream_pose(&self) -> &PosePipeline {
+        let open = self.open_streams();
+        match &self.lane {
+            Some(lane) if open <= self.config.runtime.teleop_lane_streams => lane,
+            Some(_) | None => &self.pose,
         }
     }
 

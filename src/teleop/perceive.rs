@@ -6,7 +6,7 @@
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use crate::engine::{Engine, EngineError};
+use crate::engine::{Engine, EngineError, StreamSlot};
 use crate::ik::bones::ArmBones;
 use crate::ik::fill::{Frame, Joint, Observed};
 use crate::ik::history::ArmHistory;
@@ -94,6 +94,9 @@ pub struct Perceiver {
     settings: Arc<SessionSettings>,
     robot: Robot,
     pub tracking: Tracking,
+    /// Counts this stream as open while it lives, which puts its frames on the engine's
+    /// teleop lane while few streams are open.
+    _stream: StreamSlot,
 }
 
 fn ms(d: Duration) -> f64 {
@@ -108,6 +111,7 @@ impl Perceiver {
         tracking: Tracking,
     ) -> Self {
         Self {
+            _stream: engine.open_stream(),
             engine,
             settings,
             robot,

@@ -27,5 +27,6 @@ mod labels;
 mod retarget_cases;
 mod security_cost;
 mod slow_clients;
+mod teleop_lane;
 mod teleop_support;
 mod tls;
