@@ -49,7 +49,7 @@ pub(super) fn spawn(
         // and runs ahead of the REST pool's niced workers.
         worker_nice: 0,
     };
-    let mut load = |name: &str| -> Result<Batcher, EngineError> {
+    let load = |name: &str| -> Result<Batcher, EngineError> {
         let spec = MODELS
             .iter()
             .find(|s| s.name == name)
