@@ -8,7 +8,8 @@
 #  4. every metric the dashboard and the alert rules name exists in /metrics;
 #  5. the Kubernetes manifests validate against the API schemas (kubernetes-validate) and
 #     the ConfigMap's config passes `posebridge check-config`;
-#  6. SIGTERM stops it cleanly.
+#  6. the image ships both runtimes: the other backend serves from the layout too;
+#  7. SIGTERM stops it cleanly.
 # Needs promtool/prometheus (unpacked from Debian's package into .local/ when missing) and
 # the venv tools/.venv-deploy (make deploy-venv).
 set -euo pipefail
@@ -121,6 +122,30 @@ say "dashboard and alerts name only metrics that exist"
 
 say "kubernetes manifests"
 "$py" deploy/check_k8s.py deploy/k8s "$bin" deploy/compose.yaml
+
+# The layout carries both runtimes (deploy/docker/openvino_libs.sh): the backend the
+# default did not load serves from it as well, its library found in the layout.
+backend=$(curl -sf "127.0.0.1:$http/v1/models" | "$py" -c 'import json,sys; print(json.load(sys.stdin)["models"][0]["backend"])')
+other=openvino; [ "$backend" = openvino ] && other=onnxruntime
+say "the other backend from the layout: $other (the default is $backend)"
+http2=$(free_port); grpc2=$(free_port); teleop2=$(free_port)
+(cd "$rootfs/opt/posebridge" && exec env -i PATH=/usr/bin:/bin POSEBRIDGE_LOG_FORMAT=json \
+  "${as_user[@]}" ./bin/posebridge serve --backend "$other" \
+  --http-addr "127.0.0.1:$http2" --grpc-addr "127.0.0.1:$grpc2" --teleop-addr "127.0.0.1:$teleop2") \
+  > "$work/service-$other.log" 2>&1 &
+pid2=$!
+for _ in $(seq 1 600); do
+  curl -sf "127.0.0.1:$http2/readyz" >/dev/null && break
+  kill -0 "$pid2" 2>/dev/null || { cat "$work/service-$other.log"; fail "the $other service exited"; }
+  sleep 0.1
+done
+curl -sf "127.0.0.1:$http2/readyz" >/dev/null || { cat "$work/service-$other.log"; fail "$other: not ready"; }
+lib2=$(realpath "$(grep -o '"library":"[^"]*"' "$work/service-$other.log" | head -1 | cut -d'"' -f4)")
+case "$lib2" in "$(realpath "$rootfs")/opt/posebridge/lib/"*) say "$other library found in the layout: $lib2" ;;
+  *) fail "$other library loaded from $lib2, not the assembled layout" ;; esac
+served=$(curl -sf "127.0.0.1:$http2/v1/models" | "$py" -c 'import json,sys; print(json.load(sys.stdin)["models"][0]["backend"])')
+[ "$served" = "$other" ] || fail "/v1/models says $served, not $other"
+kill -TERM "$pid2"; wait "$pid2" || fail "the $other service exited non-zero after SIGTERM"
 
 kill -TERM "$pid"
 for _ in $(seq 1 100); do kill -0 "$pid" 2>/dev/null || break; sleep 0.1; done

@@ -2,14 +2,16 @@
 # posebridge: build from the repository root with
 #   docker build -f deploy/docker/Dockerfile -t posebridge .
 #
-# Stages: the Rust build; the ONNX Runtime library taken from the same pinned PyPI wheel
-# `make setup` uses; a small runtime that runs as non-root on a read-only root
+# Stages: the Rust build; the ONNX Runtime and OpenVINO libraries taken from the same
+# pinned PyPI wheels `make setup` uses (OpenVINO's CPU part only:
+# deploy/docker/openvino_libs.sh); a small runtime that runs as non-root on a read-only root
 # filesystem. The runtime layout (bin/, lib/, share/posebridge/{models,robots}) is what
 # deploy/docker/assemble.sh builds locally, so the entrypoint and the library discovery
 # are tested without docker (tests/deploy.sh).
 
 ARG RUST_VERSION=1.95
 ARG ORT_VERSION=1.31.1
+ARG OV_VERSION=2026.5.0
 
 FROM rust:${RUST_VERSION}-bookworm AS build
 WORKDIR /src
@@ -23,6 +25,14 @@ WORKDIR /ort
 COPY tools/setup_onnxruntime.sh tools/setup_onnxruntime.sh
 RUN ORT_VERSION=${ORT_VERSION} tools/setup_onnxruntime.sh
 
+FROM python:3.11-slim-bookworm AS openvino
+ARG OV_VERSION
+WORKDIR /ov
+COPY tools/setup_openvino.sh tools/setup_openvino.sh
+COPY deploy/docker/openvino_libs.sh deploy/docker/openvino_libs.sh
+RUN OV_VERSION=${OV_VERSION} tools/setup_openvino.sh \
+ && deploy/docker/openvino_libs.sh .local/openvino/lib /ov/cpu
+
 FROM debian:bookworm-slim AS runtime
 ARG ORT_VERSION
 RUN apt-get update \
@@ -31,6 +41,7 @@ RUN apt-get update \
  && useradd --system --uid 10001 --no-create-home --shell /usr/sbin/nologin posebridge
 COPY --from=build /src/target/release/posebridge /opt/posebridge/bin/posebridge
 COPY --from=onnxruntime /ort/.local/onnxruntime/lib/ /opt/posebridge/lib/
+COPY --from=openvino /ov/cpu/ /opt/posebridge/lib/
 COPY models/ /opt/posebridge/share/posebridge/models/
 COPY robots/ /opt/posebridge/share/posebridge/robots/
 # Nothing is written at run time: logs go to stdout, so the root filesystem can be

@@ -2,7 +2,7 @@
 //! `runtime.teleop_lane_streams` streams are open their frames run on the lane's own pose
 //! sessions (`pose_landmark_full/teleop`), REST frames on the pool; beyond it streams go
 //! back to the pool, and return to the lane when streams close; `teleop_threads = 0` has
-//! no lane. Which sessions ran is read from `/metrics` (runs per batcher).
+//! no lane. Which sessions ran is read from the batchers' run counts (`posebridge_batch_size`).
 
 use crate::common;
 use crate::teleop_support::*;
@@ -13,20 +13,14 @@ use pb::teleop_request::Msg;
 use posebridge::api::grpc::pb;
 use posebridge::engine::{LANE_SUFFIX, POSE_LANDMARKS};
 
-/// Landmark-model runs of the lane and of the pool so far.
-async fn runs(server: &common::FullServer) -> (f64, f64) {
-    let text = reqwest::get(format!("http://{}/metrics", server.http))
-        .await
-        .unwrap()
-        .text()
-        .await
-        .unwrap();
+/// Landmark-model runs of the lane and of the pool so far (the batchers' run counts).
+fn runs(server: &common::FullServer) -> (f64, f64) {
     let count = |model: &str| {
-        common::metric_value(
-            &text,
-            &format!("posebridge_batch_size_count{{model=\"{model}\"}}"),
-        )
-        .unwrap_or(0.0)
+        server
+            .metrics
+            .batch_size
+            .with_label_values(&[model])
+            .get_sample_count() as f64
     };
     (
         count(&format!("{POSE_LANDMARKS}{LANE_SUFFIX}")),
@@ -49,12 +43,12 @@ async fn stream(server: &common::FullServer, k: usize) -> Stream {
 /// side made meanwhile (lane, pool).
 async fn frames(server: &common::FullServer, s: &mut Stream, n: u64, t0: u64) -> (f64, f64) {
     let jpeg = common::fixture("astronaut.jpg");
-    let before = runs(server).await;
+    let before = runs(server);
     for i in 1..=n {
         s.send(frame(jpeg.clone(), t0 + i * 33_000)).await;
         s.command().await;
     }
-    let after = runs(server).await;
+    let after = runs(server);
     (after.0 - before.0, after.1 - before.1)
 }
 
@@ -64,7 +58,7 @@ async fn a_stream_runs_on_the_lane_and_rest_frames_on_the_pool() {
     let mut s = stream(&server, 0).await;
     assert_eq!(server.engine.open_streams(), 1);
     assert_eq!(frames(&server, &mut s, 4, 0).await, (4.0, 0.0), "lane, pool");
-    let before = runs(&server).await;
+    let before = runs(&server);
     let client = reqwest::Client::new();
     let r = client
         .post(format!("http://{}/v1/frames", server.http))
@@ -74,7 +68,7 @@ async fn a_stream_runs_on_the_lane_and_rest_frames_on_the_pool() {
         .await
         .unwrap();
     assert_eq!(r.status(), 200);
-    let after = runs(&server).await;
+    let after = runs(&server);
     assert_eq!(
         (after.0 - before.0, after.1 - before.1),
         (0.0, 1.0),
