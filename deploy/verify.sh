@@ -67,7 +67,8 @@ POSEBRIDGE_BIN="$bin" deploy/docker/assemble.sh "$rootfs" >/dev/null
 pid=$!
 cleanup() {
   kill -TERM "$pid" 2>/dev/null || true; [ -n "${ppid_:-}" ] && kill "$ppid_" 2>/dev/null || true
-  [ -n "${layout:-}" ] && { wait "$pid" 2>/dev/null || true; chmod -R u+w "$layout"; rm -rf "$layout"; }
+  [ -n "${pid2:-}" ] && kill -TERM "$pid2" 2>/dev/null || true
+  [ -n "${layout:-}" ] && { wait "$pid" 2>/dev/null || true; [ -n "${pid2:-}" ] && { wait "$pid2" 2>/dev/null || true; }; chmod -R u+w "$layout"; rm -rf "$layout"; }
   return 0
 }
 trap cleanup EXIT
