@@ -74,7 +74,7 @@ class Server:
              "--teleop-addr", f"127.0.0.1:{self.teleop}", *flags],
             stdout=logf, stderr=subprocess.STDOUT, cwd=ROOT)
 
-    def wait_ready(self, timeout: float = 180.0) -> None:
+    def wait_ready(self, timeout: float = 300.0) -> None:
         start = time.time()
         while time.time() - start < timeout:
             if self.proc.poll() is not None:
@@ -82,6 +82,7 @@ class Server:
             try:
                 with urllib.request.urlopen(f"http://127.0.0.1:{self.http}/readyz", timeout=2) as r:
                     if r.status == 200:
+                        self.ready_s = time.time() - start
                         return
             except OSError:
                 pass
@@ -226,6 +227,8 @@ def report(results: dict[tuple, list[dict]], meta: dict) -> tuple[str, dict]:
                      f"the path before (target ≤ 0.5×); p50 {median(one, 'p50'):.1f} ms against MediaPipe's "
                      f"{seq_ms:.1f} ms tracking (target ≤ 1×: {median(one, 'p50') / seq_ms:.2f}×); four streams drop "
                      f"{median(four, 'dropped_pct'):.1f} % (target ≤ 10 %).")
+    lines += ["", "Start to ready (models loaded, compiled and warmed; one server at a time): " + ", ".join(
+        f"{t} {s:.1f} s" for t, s in meta["ready"].items()) + "."]
     lines += ["", f"Plot: [{PLOT.name}]({PLOT.name}).", "", END]
     return "\n".join(lines), figures
 
@@ -298,6 +301,7 @@ def main() -> None:
         "rounds": args.rounds, "seconds": args.seconds,
         "load_before": f"{load_before:.1f}", "load_after": f"{os.getloadavg()[0]:.1f}",
         "minutes": (time.time() - started) / 60,
+        "ready": {n: s.ready_s for n, s in servers.items() if n in TIERS or "no lane" in n},
         "command": f"tools/.venv-reference/bin/python tools/bench_compare.py --rounds {args.rounds} --seconds {args.seconds:g}",
     }
     section, figures = report(results, meta)
