@@ -89,6 +89,11 @@ class Server:
             time.sleep(0.3)
         raise SystemExit(f"server {self.name} not ready in {timeout} s")
 
+    def cpu_s(self) -> float:
+        """CPU seconds the server has used (every thread), from /proc."""
+        fields = Path(f"/proc/{self.proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
     def stop(self) -> None:
         self.proc.terminate()
         try:
@@ -111,10 +116,15 @@ def mediapipe(mode: str, procs: int, seconds: float) -> dict:
 
 def rest(server: Server, seconds: float) -> dict:
     path = OUT / "rest.json"
+    cpu = server.cpu_s()
     run([LOADTEST, "--url", f"http://127.0.0.1:{server.http}", "--frames", FIXTURES, "--duration", seconds,
          "--warmup", 1, "--out", path, "closed", "--concurrency", 4], timeout=seconds * 4 + 60)
+    used = server.cpu_s() - cpu
     r = json.loads(path.read_text())["runs"][0]
-    return {"fps": r["throughput"], "p50": r["ok_latency_ms"]["p50"], "p99": r["ok_latency_ms"]["p99"]}
+    # The warm-up second's frames used CPU too: count them at the measured rate.
+    frames = r["throughput"] * (seconds + 1)
+    return {"fps": r["throughput"], "p50": r["ok_latency_ms"]["p50"], "p99": r["ok_latency_ms"]["p99"],
+            "cpu_ms_per_frame": 1e3 * used / max(frames, 1)}
 
 
 def in_process(flags: list[str], seconds: float) -> dict:
@@ -173,24 +183,28 @@ def report(results: dict[tuple, list[dict]], meta: dict) -> tuple[str, dict]:
     """The markdown section and the figures the plot needs."""
     mp = {(m, p): results[("mediapipe", m, p)] for m, p in MEDIAPIPE}
     mp2 = median(mp[("static", 2)], "fps")
+    mp2_cpu = median(mp[("static", 2)], "cpu_ms_per_frame")
     lines = [BEGIN, "", f"Run of {meta['date']} ({meta['rounds']} rounds of {meta['seconds']:.0f} s per side, "
              f"interleaved; load average {meta['load_before']} before, {meta['load_after']} after; "
              f"{meta['minutes']:.0f} min). Medians over rounds, [min–max] beside them.", "",
              "```sh", "make bench-compare   # = " + meta["command"], "```", "",
-             "| side | frames/s [min–max] | ms/frame | vs MediaPipe static, 2 processes |", "|---|---|---|---|"]
+             "| side | frames/s [min–max] | ms/frame | vs MediaPipe static, 2 processes | CPU ms per frame | "
+             "frames per CPU-second vs MediaPipe static, 2 processes |", "|---|---|---|---|---|---|"]
     for (m, p), rows in mp.items():
         fps = median(rows, "fps")
         what = {"static": "static mode", "tracking": "tracking mode",
                 "sequence": "tracking mode, the teleop stream's frames"}[m]
         lines.append(f"| MediaPipe, {what}, {p} process{'es' if p > 1 else ''} | {fps:.1f} [{spread(rows, 'fps')}] | "
-                     f"{median(rows, 'ms_per_frame'):.2f} | {fps / mp2:.2f}× |")
+                     f"{median(rows, 'ms_per_frame'):.2f} | {fps / mp2:.2f}× | "
+                     f"{median(rows, 'cpu_ms_per_frame'):.1f} | {mp2_cpu / median(rows, 'cpu_ms_per_frame'):.2f}× |")
     bars = []
     for t in TIERS:
         rows = results[("rest", t)]
         fps = median(rows, "fps")
         bars.append((f"posebridge REST\n{t}", fps))
         lines.append(f"| posebridge REST, {t}, closed loop c=4 (p50 / p99 {median(rows, 'p50'):.0f} / "
-                     f"{median(rows, 'p99'):.0f} ms) | {fps:.1f} [{spread(rows, 'fps')}] | – | {fps / mp2:.2f}× |")
+                     f"{median(rows, 'p99'):.0f} ms) | {fps:.1f} [{spread(rows, 'fps')}] | – | {fps / mp2:.2f}× | "
+                     f"{median(rows, 'cpu_ms_per_frame'):.1f} | {mp2_cpu / median(rows, 'cpu_ms_per_frame'):.2f}× |")
     lines += ["", "| backend / tier | in-process limit: bare sessions, 2 threads, frames/s | in-process pipeline, "
               "2 callers | REST at saturation | REST / in-process limit |", "|---|---|---|---|---|"]
     figures = {"mp": [(f"MediaPipe {m}\n{p} proc", median(r, "fps")) for (m, p), r in mp.items()], "rest": bars}

@@ -64,7 +64,7 @@ def rate(mode: str, folder: str, seconds: float, out=None, barrier=None) -> floa
             pose.process(f)
         if barrier is not None:
             barrier.wait()  # every process times the same window
-        n, start = 0, time.perf_counter()
+        n, start, cpu = 0, time.perf_counter(), time.process_time()
         while time.perf_counter() - start < seconds:
             if mode == "tracking":
                 # Each frame repeated for an equal share of the window: tracked after the first.
@@ -73,14 +73,17 @@ def rate(mode: str, folder: str, seconds: float, out=None, barrier=None) -> floa
                 f = frames[n % len(frames)]
             pose.process(f)
             n += 1
-        result = n / (time.perf_counter() - start)
+        # Frames per second, and CPU seconds (every thread of the process) per frame: on a
+        # shared machine the second does not depend on the share of the cores it got.
+        result = (n / (time.perf_counter() - start), (time.process_time() - cpu) / n)
     if out is not None:
         out.put(result)
     return result
 
 
-def measure(mode: str, folder: str, seconds: float, processes: int) -> float:
-    """Total frames per second of `processes` processes in `mode`, timed together."""
+def measure(mode: str, folder: str, seconds: float, processes: int) -> tuple[float, float]:
+    """Total frames per second of `processes` processes in `mode`, timed together, and their
+    mean CPU seconds per frame."""
     if processes == 1:
         return rate(mode, folder, seconds)
     # Fresh interpreters: forking after MediaPipe has started its threads deadlocks.
@@ -89,10 +92,10 @@ def measure(mode: str, folder: str, seconds: float, processes: int) -> float:
     procs = [ctx.Process(target=rate, args=(mode, folder, seconds, queue, barrier)) for _ in range(processes)]
     for p in procs:
         p.start()
-    total = sum(queue.get() for _ in procs)
+    rows = [queue.get() for _ in procs]
     for p in procs:
         p.join()
-    return total
+    return sum(r[0] for r in rows), sum(r[1] for r in rows) / len(rows)
 
 
 def main() -> None:
@@ -104,15 +107,16 @@ def main() -> None:
     parser.add_argument("--json", action="store_true", help="print the measurement as JSON")
     args = parser.parse_args()
     if args.mode:
-        fps = measure(args.mode, str(args.frames), args.seconds, args.processes)
-        row = {"mode": args.mode, "processes": args.processes, "fps": fps, "ms_per_frame": 1e3 * args.processes / fps}
+        fps, cpu = measure(args.mode, str(args.frames), args.seconds, args.processes)
+        row = {"mode": args.mode, "processes": args.processes, "fps": fps,
+               "ms_per_frame": 1e3 * args.processes / fps, "cpu_ms_per_frame": 1e3 * cpu}
         print(json.dumps(row) if args.json else row)
         return
     frames = load_frames(args.frames)
     print(f"frames: {len(frames)} with a person, from {args.frames}")
-    static = measure("static", str(args.frames), args.seconds, 1)
-    tracking = measure("tracking", str(args.frames), args.seconds, 1)
-    two = measure("static", str(args.frames), args.seconds, 2)
+    static = measure("static", str(args.frames), args.seconds, 1)[0]
+    tracking = measure("tracking", str(args.frames), args.seconds, 1)[0]
+    two = measure("static", str(args.frames), args.seconds, 2)[0]
     print("| MediaPipe 0.10.14 (Python) | ms/frame | frames/s |")
     print("|---|---|---|")
     print(f"| static mode, 1 process | {1e3 / static:.2f} | {static:.1f} |")
