@@ -17,7 +17,6 @@ use super::EngineError;
 use crate::batch::{BatchConfig, Batcher};
 use crate::config::Config;
 use crate::metrics::Metrics;
-use crate::pose::pipeline::PosePipeline;
 use crate::runtime::backend::Runtime;
 use crate::runtime::manifest::Manifest;
 
