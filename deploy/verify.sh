@@ -59,12 +59,30 @@ if [ ${#as_user[@]} -gt 0 ]; then
 fi
 say "assembling the runtime layout ($bin) in $rootfs"
 POSEBRIDGE_BIN="$bin" deploy/docker/assemble.sh "$rootfs" >/dev/null
-# The image's ENTRYPOINT and WORKDIR, with nothing of the source tree in reach.
-(cd "$rootfs/opt/posebridge" && exec env -i PATH=/usr/bin:/bin POSEBRIDGE_LOG_FORMAT=json \
-  "${as_user[@]}" ./bin/posebridge serve \
-  --http-addr "127.0.0.1:$http" --grpc-addr "127.0.0.1:$grpc" --teleop-addr "127.0.0.1:$teleop") \
-  > "$work/service.log" 2>&1 &
-pid=$!
+# The image's ENTRYPOINT and WORKDIR, with nothing of the source tree in reach:
+# `serve ARGS...` from the layout, logging to LOG; the pid is left in $started.
+start_layout() { # LOG ARGS...
+  local log=$1; shift
+  (cd "$rootfs/opt/posebridge" && exec env -i PATH=/usr/bin:/bin POSEBRIDGE_LOG_FORMAT=json \
+    "${as_user[@]}" ./bin/posebridge serve "$@") > "$log" 2>&1 &
+  started=$!
+}
+# Waits for /readyz on PORT, then checks that the library the service logged is the layout's.
+ready_from_layout() { # PID LOG PORT
+  for _ in $(seq 1 600); do
+    curl -sf "127.0.0.1:$3/readyz" >/dev/null && break
+    kill -0 "$1" 2>/dev/null || { cat "$2"; fail "the service exited"; }
+    sleep 0.1
+  done
+  curl -sf "127.0.0.1:$3/readyz" >/dev/null || { cat "$2"; fail "not ready"; }
+  local lib
+  lib=$(realpath "$(grep -o '"library":"[^"]*"' "$2" | head -1 | cut -d'"' -f4)")
+  case "$lib" in "$(realpath "$rootfs")/opt/posebridge/lib/"*) say "library found in the layout: $lib" ;;
+    *) fail "library loaded from $lib, not the assembled layout" ;; esac
+}
+start_layout "$work/service.log" \
+  --http-addr "127.0.0.1:$http" --grpc-addr "127.0.0.1:$grpc" --teleop-addr "127.0.0.1:$teleop"
+pid=$started
 cleanup() {
   kill -TERM "$pid" 2>/dev/null || true; [ -n "${ppid_:-}" ] && kill "$ppid_" 2>/dev/null || true
   [ -n "${pid2:-}" ] && kill -TERM "$pid2" 2>/dev/null || true
@@ -72,16 +90,7 @@ cleanup() {
   return 0
 }
 trap cleanup EXIT
-for _ in $(seq 1 300); do
-  curl -sf "127.0.0.1:$http/readyz" >/dev/null && break
-  kill -0 "$pid" 2>/dev/null || { cat "$work/service.log"; fail "the service exited"; }
-  sleep 0.1
-done
-curl -sf "127.0.0.1:$http/readyz" >/dev/null || { cat "$work/service.log"; fail "not ready"; }
-lib=$(grep -o '"library":"[^"]*"' "$work/service.log" | head -1 | cut -d'"' -f4)
-lib=$(realpath "$lib")
-case "$lib" in "$(realpath "$rootfs")/opt/posebridge/lib/"*) say "library found in the layout: $lib" ;;
-  *) fail "library loaded from $lib, not the assembled layout" ;; esac
+ready_from_layout "$pid" "$work/service.log" "$http"
 models=$(curl -sf "127.0.0.1:$http/v1/models" | "$py" -c 'import json,sys; print(json.load(sys.stdin)["models"][0]["path"])')
 case "$models" in *"/share/posebridge/models/"*) say "models found in the layout: $models" ;;
   *) fail "models loaded from $models" ;; esac
@@ -130,20 +139,10 @@ backend=$(curl -sf "127.0.0.1:$http/v1/models" | "$py" -c 'import json,sys; prin
 other=openvino; [ "$backend" = openvino ] && other=onnxruntime
 say "the other backend from the layout: $other (the default is $backend)"
 http2=$(free_port); grpc2=$(free_port); teleop2=$(free_port)
-(cd "$rootfs/opt/posebridge" && exec env -i PATH=/usr/bin:/bin POSEBRIDGE_LOG_FORMAT=json \
-  "${as_user[@]}" ./bin/posebridge serve --backend "$other" \
-  --http-addr "127.0.0.1:$http2" --grpc-addr "127.0.0.1:$grpc2" --teleop-addr "127.0.0.1:$teleop2") \
-  > "$work/service-$other.log" 2>&1 &
-pid2=$!
-for _ in $(seq 1 600); do
-  curl -sf "127.0.0.1:$http2/readyz" >/dev/null && break
-  kill -0 "$pid2" 2>/dev/null || { cat "$work/service-$other.log"; fail "the $other service exited"; }
-  sleep 0.1
-done
-curl -sf "127.0.0.1:$http2/readyz" >/dev/null || { cat "$work/service-$other.log"; fail "$other: not ready"; }
-lib2=$(realpath "$(grep -o '"library":"[^"]*"' "$work/service-$other.log" | head -1 | cut -d'"' -f4)")
-case "$lib2" in "$(realpath "$rootfs")/opt/posebridge/lib/"*) say "$other library found in the layout: $lib2" ;;
-  *) fail "$other library loaded from $lib2, not the assembled layout" ;; esac
+start_layout "$work/service-$other.log" --backend "$other" \
+  --http-addr "127.0.0.1:$http2" --grpc-addr "127.0.0.1:$grpc2" --teleop-addr "127.0.0.1:$teleop2"
+pid2=$started
+ready_from_layout "$pid2" "$work/service-$other.log" "$http2"
 served=$(curl -sf "127.0.0.1:$http2/v1/models" | "$py" -c 'import json,sys; print(json.load(sys.stdin)["models"][0]["backend"])')
 [ "$served" = "$other" ] || fail "/v1/models says $served, not $other"
 kill -TERM "$pid2"; wait "$pid2" || fail "the $other service exited non-zero after SIGTERM"
