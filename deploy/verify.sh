@@ -8,7 +8,8 @@
 #  4. every metric the dashboard and the alert rules name exists in /metrics;
 #  5. the Kubernetes manifests validate against the API schemas (kubernetes-validate) and
 #     the ConfigMap's config passes `posebridge check-config`;
-#  6. SIGTERM stops it cleanly.
+#  6. the image ships both runtimes: the other backend serves from the layout too;
+#  7. SIGTERM stops it cleanly.
 # Needs promtool/prometheus (unpacked from Debian's package into .local/ when missing) and
 # the venv tools/.venv-deploy (make deploy-venv).
 set -euo pipefail
@@ -58,28 +59,38 @@ if [ ${#as_user[@]} -gt 0 ]; then
 fi
 say "assembling the runtime layout ($bin) in $rootfs"
 POSEBRIDGE_BIN="$bin" deploy/docker/assemble.sh "$rootfs" >/dev/null
-# The image's ENTRYPOINT and WORKDIR, with nothing of the source tree in reach.
-(cd "$rootfs/opt/posebridge" && exec env -i PATH=/usr/bin:/bin POSEBRIDGE_LOG_FORMAT=json \
-  "${as_user[@]}" ./bin/posebridge serve \
-  --http-addr "127.0.0.1:$http" --grpc-addr "127.0.0.1:$grpc" --teleop-addr "127.0.0.1:$teleop") \
-  > "$work/service.log" 2>&1 &
-pid=$!
+# The image's ENTRYPOINT and WORKDIR, with nothing of the source tree in reach:
+# `serve ARGS...` from the layout, logging to LOG; the pid is left in $started.
+start_layout() { # LOG ARGS...
+  local log=$1; shift
+  (cd "$rootfs/opt/posebridge" && exec env -i PATH=/usr/bin:/bin POSEBRIDGE_LOG_FORMAT=json \
+    "${as_user[@]}" ./bin/posebridge serve "$@") > "$log" 2>&1 &
+  started=$!
+}
+# Waits for /readyz on PORT, then checks that the library the service logged is the layout's.
+ready_from_layout() { # PID LOG PORT
+  for _ in $(seq 1 600); do
+    curl -sf "127.0.0.1:$3/readyz" >/dev/null && break
+    kill -0 "$1" 2>/dev/null || { cat "$2"; fail "the service exited"; }
+    sleep 0.1
+  done
+  curl -sf "127.0.0.1:$3/readyz" >/dev/null || { cat "$2"; fail "not ready"; }
+  local lib
+  lib=$(realpath "$(grep -o '"library":"[^"]*"' "$2" | head -1 | cut -d'"' -f4)")
+  case "$lib" in "$(realpath "$rootfs")/opt/posebridge/lib/"*) say "library found in the layout: $lib" ;;
+    *) fail "library loaded from $lib, not the assembled layout" ;; esac
+}
+start_layout "$work/service.log" \
+  --http-addr "127.0.0.1:$http" --grpc-addr "127.0.0.1:$grpc" --teleop-addr "127.0.0.1:$teleop"
+pid=$started
 cleanup() {
   kill -TERM "$pid" 2>/dev/null || true; [ -n "${ppid_:-}" ] && kill "$ppid_" 2>/dev/null || true
-  [ -n "${layout:-}" ] && { wait "$pid" 2>/dev/null || true; chmod -R u+w "$layout"; rm -rf "$layout"; }
+  [ -n "${pid2:-}" ] && kill -TERM "$pid2" 2>/dev/null || true
+  [ -n "${layout:-}" ] && { wait "$pid" 2>/dev/null || true; [ -n "${pid2:-}" ] && { wait "$pid2" 2>/dev/null || true; }; chmod -R u+w "$layout"; rm -rf "$layout"; }
   return 0
 }
 trap cleanup EXIT
-for _ in $(seq 1 300); do
-  curl -sf "127.0.0.1:$http/readyz" >/dev/null && break
-  kill -0 "$pid" 2>/dev/null || { cat "$work/service.log"; fail "the service exited"; }
-  sleep 0.1
-done
-curl -sf "127.0.0.1:$http/readyz" >/dev/null || { cat "$work/service.log"; fail "not ready"; }
-lib=$(grep -o '"library":"[^"]*"' "$work/service.log" | head -1 | cut -d'"' -f4)
-lib=$(realpath "$lib")
-case "$lib" in "$(realpath "$rootfs")/opt/posebridge/lib/"*) say "library found in the layout: $lib" ;;
-  *) fail "library loaded from $lib, not the assembled layout" ;; esac
+ready_from_layout "$pid" "$work/service.log" "$http"
 models=$(curl -sf "127.0.0.1:$http/v1/models" | "$py" -c 'import json,sys; print(json.load(sys.stdin)["models"][0]["path"])')
 case "$models" in *"/share/posebridge/models/"*) say "models found in the layout: $models" ;;
   *) fail "models loaded from $models" ;; esac
@@ -121,6 +132,20 @@ say "dashboard and alerts name only metrics that exist"
 
 say "kubernetes manifests"
 "$py" deploy/check_k8s.py deploy/k8s "$bin" deploy/compose.yaml
+
+# The layout carries both runtimes (deploy/docker/openvino_libs.sh): the backend the
+# default did not load serves from it as well, its library found in the layout.
+backend=$(curl -sf "127.0.0.1:$http/v1/models" | "$py" -c 'import json,sys; print(json.load(sys.stdin)["models"][0]["backend"])')
+other=openvino; [ "$backend" = openvino ] && other=onnxruntime
+say "the other backend from the layout: $other (the default is $backend)"
+http2=$(free_port); grpc2=$(free_port); teleop2=$(free_port)
+start_layout "$work/service-$other.log" --backend "$other" \
+  --http-addr "127.0.0.1:$http2" --grpc-addr "127.0.0.1:$grpc2" --teleop-addr "127.0.0.1:$teleop2"
+pid2=$started
+ready_from_layout "$pid2" "$work/service-$other.log" "$http2"
+served=$(curl -sf "127.0.0.1:$http2/v1/models" | "$py" -c 'import json,sys; print(json.load(sys.stdin)["models"][0]["backend"])')
+[ "$served" = "$other" ] || fail "/v1/models says $served, not $other"
+kill -TERM "$pid2"; wait "$pid2" || fail "the $other service exited non-zero after SIGTERM"
 
 kill -TERM "$pid"
 for _ in $(seq 1 100); do kill -0 "$pid" 2>/dev/null || break; sleep 0.1; done

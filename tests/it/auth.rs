@@ -509,7 +509,7 @@ async fn the_audit_log_has_one_line_per_event_and_no_secret() {
         ),
     )
     .unwrap();
-    let server = crate::common::process::Process::start_with(
+    let server = crate::process::Process::start_with(
         &[],
         &[("POSEBRIDGE_CONFIG", config.as_os_str())],
     );

@@ -4,7 +4,7 @@
 use std::process::Command;
 use std::time::Duration;
 
-use crate::common::process::BIN;
+use crate::process::BIN;
 
 #[test]
 fn missing_onnx_runtime_is_one_clear_line_and_exit_1() {
@@ -100,7 +100,7 @@ fn pose_command_prints_keypoints() {
 
 #[test]
 fn serve_on_defaults_then_drain_on_sigterm() {
-    let mut server = crate::common::process::Process::start(&[]);
+    let mut server = crate::process::Process::start(&[]);
     let health = http_get(&server.http, "/readyz");
     assert!(health.starts_with("HTTP/1.1 200"), "{health}");
     server.terminate();

@@ -12,7 +12,7 @@ use prost::Message;
 use tonic::Code;
 
 use crate::common;
-use crate::common::h2raw::{self, grpc_frame};
+use crate::h2raw::{self, grpc_frame};
 use crate::teleop_support::*;
 
 /// A teleop stream over a raw HTTP/2 connection that the test can cut at any byte.

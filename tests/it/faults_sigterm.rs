@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 use posebridge::api::grpc::pb;
 use tokio_stream::wrappers::ReceiverStream;
 
-use crate::common::process::Process;
+use crate::process::Process;
 use crate::teleop_support::*;
 
 /// One REST request: when it was sent and answered, and how.

@@ -11,7 +11,7 @@ use tokio::net::TcpStream;
 use tonic::Code;
 
 use crate::common;
-use crate::common::h2raw;
+use crate::h2raw;
 use crate::teleop_support::*;
 
 fn config() -> posebridge::config::Config {

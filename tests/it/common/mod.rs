@@ -1,7 +1,6 @@
-//! Shared test helpers: a real server on a loopback port-0 socket.
-
-pub mod h2raw;
-pub mod process;
+//! Shared test helpers: a real server on a loopback port-0 socket. (Also compiled into
+//! posebridge-ros2's tests, so what needs this crate's binary or h2 lives beside it:
+//! `h2raw.rs`, `process.rs`.)
 
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
