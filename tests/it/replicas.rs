@@ -20,10 +20,10 @@ use tonic::{Code, Status};
 use crate::common;
 use crate::teleop_support::{config, keypoints, Stream};
 
-/// Flip when branch `attach` lands: the operator then posts a frame to
-/// `POST /v1/robots/{robot_id}/frames` (feeding the controller's session) instead of asking
-/// `GET /v1/robots/{robot_id}/replica`; both must land on the controller's replica.
-const OPERATOR_ATTACH: bool = false;
+/// The operator posts a frame to `POST /v1/robots/{robot_id}/frames` (feeding the
+/// controller's session); `false` asks `GET /v1/robots/{robot_id}/replica` instead. Both
+/// must land on the controller's replica.
+const OPERATOR_ATTACH: bool = true;
 
 /// The nginx binary: `POSEBRIDGE_NGINX`, else on PATH, else Debian's /usr/sbin/nginx.
 fn nginx_binary() -> PathBuf {
