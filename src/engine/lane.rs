@@ -55,7 +55,12 @@ pub(super) fn spawn(
             .ok_or_else(|| EngineError::internal(format!("model {name} is not in the table")))?;
         let session = runtime.load(dir, manifest, spec.name, spec.outputs, spec.role, &options)?;
         let label = format!("{}{LANE_SUFFIX}", spec.name);
-        Ok(Batcher::spawn(&label, vec![session], batch, metrics.batch_series()))
+        Ok(Batcher::spawn(
+            &label,
+            vec![session],
+            batch,
+            metrics.batch_series(),
+        ))
     };
     Ok(Some([
         load(super::POSE_DETECTOR)?,

@@ -99,15 +99,16 @@ impl Engine {
             batchers.take(POSE_LANDMARKS)?,
             options(p.max_people),
         );
-        let lane = lane::spawn(&runtime, config, &dir, &manifest, &metrics)?.map(|[detect, landmarks]| {
-            PosePipeline::new(
-                &BLAZEPOSE,
-                pose_detector(p.min_detection_confidence),
-                detect,
-                landmarks,
-                options(p.max_people),
-            )
-        });
+        let lane =
+            lane::spawn(&runtime, config, &dir, &manifest, &metrics)?.map(|[detect, landmarks]| {
+                PosePipeline::new(
+                    &BLAZEPOSE,
+                    pose_detector(p.min_detection_confidence),
+                    detect,
+                    landmarks,
+                    options(p.max_people),
+                )
+            });
         // Two hands at most: a person's.
         let hands = HandPipeline::new(
             &MEDIAPIPE_HAND,

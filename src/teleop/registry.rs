@@ -15,8 +15,8 @@ use tokio_util::sync::CancellationToken;
 use super::error::{rfc3339, TeleopError};
 use super::latch::{Latch, StopKind};
 use super::operator::Desk;
-use crate::metrics::Metrics;
 use super::shard::Shard;
+use crate::metrics::Metrics;
 
 /// Who controls a robot.
 #[derive(Clone, Debug)]

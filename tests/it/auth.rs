@@ -509,10 +509,8 @@ async fn the_audit_log_has_one_line_per_event_and_no_secret() {
         ),
     )
     .unwrap();
-    let server = crate::process::Process::start_with(
-        &[],
-        &[("POSEBRIDGE_CONFIG", config.as_os_str())],
-    );
+    let server =
+        crate::process::Process::start_with(&[], &[("POSEBRIDGE_CONFIG", config.as_os_str())]);
     let (http, teleop) = (server.http.clone(), server.teleop.clone());
     let next = |want: &dyn Fn(&serde_json::Value) -> bool| loop {
         let line = server

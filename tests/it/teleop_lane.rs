@@ -57,7 +57,11 @@ async fn a_stream_runs_on_the_lane_and_rest_frames_on_the_pool() {
     let server = common::serve_all(common::test_config(), true).await;
     let mut s = stream(&server, 0).await;
     assert_eq!(server.engine.open_streams(), 1);
-    assert_eq!(frames(&server, &mut s, 4, 0).await, (4.0, 0.0), "lane, pool");
+    assert_eq!(
+        frames(&server, &mut s, 4, 0).await,
+        (4.0, 0.0),
+        "lane, pool"
+    );
     let before = runs(&server);
     let client = reqwest::Client::new();
     let r = client
@@ -95,7 +99,11 @@ async fn beyond_the_lane_streams_run_on_the_pool_and_return_when_one_closes() {
     while server.engine.open_streams() > 1 && t.elapsed() < Duration::from_secs(5) {
         tokio::time::sleep(Duration::from_millis(10)).await;
     }
-    assert_eq!(server.engine.open_streams(), 1, "the closed stream's slot is freed");
+    assert_eq!(
+        server.engine.open_streams(),
+        1,
+        "the closed stream's slot is freed"
+    );
     assert_eq!(frames(&server, &mut first, 2, 300_000).await, (2.0, 0.0));
 }
 

@@ -82,9 +82,7 @@ pub fn needs(route: Option<&str>, params: &[(&str, &str)]) -> Needs {
             | "/v1/robots"
             | "/v1/urdf/{robot}"
             | "/v1/robots/{robot_id}/replica",
-        ) => {
-            Needs::Scope(Scope::Infer)
-        }
+        ) => Needs::Scope(Scope::Infer),
         // Any key sees the model names; paths and checksums only `admin` (the handler).
         Some("/v1/models") => Needs::Key,
         // utoipa-swagger-ui's routes.
