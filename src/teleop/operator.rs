@@ -264,7 +264,7 @@ impl Desk {
     }
 
     fn check(&self, inner: &Inner, attach: u64) -> Result<(), Refusal> {
-        if !inner.operator.as_ref().is_some_and(|s| s.attach == attach) {
+        if inner.operator.as_ref().is_none_or(|s| s.attach != attach) {
             return Err(Refusal::Detached {
                 robot_id: self.robot_id.clone(),
             });
@@ -403,10 +403,10 @@ impl Drop for Connected {
     fn drop(&mut self) {
         let desk = &self.desk;
         let mut inner = lock(&desk.inner);
-        if !inner
+        if inner
             .session
             .as_ref()
-            .is_some_and(|t| t.generation == self.generation)
+            .is_none_or(|t| t.generation != self.generation)
         {
             return;
         }

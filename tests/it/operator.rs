@@ -96,7 +96,11 @@ async fn rest_inputs_drive_the_controllers_session_and_its_own_are_refused() {
     let a: Value = a.json().await.unwrap();
     assert_eq!(a["capture_us"], 1_000);
     assert_eq!(a["controller"]["connected"], true);
-    assert_eq!(a["joints"].as_array().unwrap().len(), 6, "the keypoints given, filled");
+    assert_eq!(
+        a["joints"].as_array().unwrap().len(),
+        6,
+        "the keypoints given, filled"
+    );
     let attached = c.event(Kind::OperatorAttached).await;
     assert!(attached.detail.contains("rest"), "{}", attached.detail);
     let (first, _) = c.command().await;
