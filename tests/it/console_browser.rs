@@ -265,7 +265,7 @@ async fn the_console_drives_the_robot_and_its_estop_latches_it() {
         })
         .await;
     if let Some(dir) = std::env::var_os("CONSOLE_SCREENSHOTS") {
-        b.cmd("wait Number(d.results) >= 30").await;
+        b.cmd("wait Number(d.results) >= 5").await;
         let path = Path::new(&dir).join("console.png");
         b.cmd(&format!("shot {}", path.display())).await;
     }
