@@ -298,7 +298,8 @@ async fn the_console_drives_the_robot_and_its_estop_latches_it() {
     server.shutdown.cancel();
     let _ = tokio::time::timeout(Duration::from_secs(10), server.done).await;
     // The server says why (`shutting_down`) before it closes: an error state either way.
-    b.cmd("wait d.state === 'error' || d.state === 'disconnected'").await;
+    b.cmd("wait d.state === 'error' || d.state === 'disconnected'")
+        .await;
     b.quit().await;
 }
 
