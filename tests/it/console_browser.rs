@@ -265,7 +265,7 @@ async fn the_console_drives_the_robot_and_its_estop_latches_it() {
         })
         .await;
     if let Some(dir) = std::env::var_os("CONSOLE_SCREENSHOTS") {
-        b.cmd("wait Number(d.results) >= 30").await;
+        b.cmd("wait Number(d.results) >= 5").await;
         let path = Path::new(&dir).join("console.png");
         b.cmd(&format!("shot {}", path.display())).await;
     }
@@ -297,7 +297,9 @@ async fn the_console_drives_the_robot_and_its_estop_latches_it() {
     // The server stops: the page shows it.
     server.shutdown.cancel();
     let _ = tokio::time::timeout(Duration::from_secs(10), server.done).await;
-    b.cmd("wait d.state === 'disconnected'").await;
+    // The server says why (`shutting_down`) before it closes: an error state either way.
+    b.cmd("wait d.state === 'error' || d.state === 'disconnected'")
+        .await;
     b.quit().await;
 }
 
