@@ -26,18 +26,8 @@ use super::Point;
 use crate::pose::topology::{Side, BODY_LANDMARKS, LANDMARK_NAMES};
 
 /// How occluded elbows are filled.
-#[derive(
-    Clone,
-    Copy,
-    Debug,
-    Default,
-    PartialEq,
-    Eq,
-    Serialize,
-    Deserialize,
-    clap::ValueEnum,
-    utoipa::ToSchema,
-)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum FillMethod {
     /// Two-bone IK, swivel from the low-confidence detection.

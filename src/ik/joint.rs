@@ -3,7 +3,8 @@
 use serde::Serialize;
 
 /// Where a returned joint came from.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum JointSource {
     Detected,
@@ -39,7 +40,8 @@ impl JointSource {
 }
 
 /// A joint as returned.
-#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Joint {
     pub name: &'static str,
     pub x: f32,
