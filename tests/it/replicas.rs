@@ -25,6 +25,10 @@ use crate::teleop_support::{config, keypoints, Stream};
 /// must land on the controller's replica.
 const OPERATOR_ATTACH: bool = true;
 
+/// The capture time the operator's frame carries, to find its command on the controller's
+/// stream.
+const OPERATOR_CAPTURE_US: u64 = 77;
+
 /// The nginx binary: `POSEBRIDGE_NGINX`, else on PATH, else Debian's /usr/sbin/nginx.
 fn nginx_binary() -> PathBuf {
     if let Some(p) = std::env::var_os("POSEBRIDGE_NGINX") {
@@ -290,9 +294,11 @@ fn header(r: &reqwest::Response, key: &str) -> Option<String> {
 /// The operator's request for `robot_id` through the router: the replica that answered.
 async fn operator(http: &reqwest::Client, nginx: &Nginx, robot_id: &str) -> String {
     let request = if OPERATOR_ATTACH {
-        http.post(nginx.url(&format!("/v1/robots/{robot_id}/frames")))
-            .header("content-type", "image/jpeg")
-            .body(common::fixture("astronaut.jpg"))
+        http.post(nginx.url(&format!(
+            "/v1/robots/{robot_id}/frames?capture_us={OPERATOR_CAPTURE_US}"
+        )))
+        .header("content-type", "image/jpeg")
+        .body(common::fixture("astronaut.jpg"))
     } else {
         http.get(nginx.url(&format!("/v1/robots/{robot_id}/replica")))
     };
@@ -337,6 +343,18 @@ async fn a_robot_s_controller_and_operator_meet_on_its_replica_and_no_other_repl
             command.capture_time_us, 1,
             "commands come back through nginx"
         );
+        // From here on the controller's replies are read by a task, as a robot would read
+        // them: a session whose client stops reading is ended (OUTPUT_CAPACITY).
+        let (seen_tx, mut seen) = tokio::sync::mpsc::unbounded_channel();
+        let drain = tokio::spawn(async move {
+            while let Ok(Some(reply)) = c.rx.message().await {
+                if let Some(pb::teleop_reply::Msg::Command(command)) = reply.msg {
+                    if seen_tx.send(command.capture_time_us).is_err() {
+                        break;
+                    }
+                }
+            }
+        });
 
         // The operator, through the router: the same replica.
         assert_eq!(operator(&http, &nginx, &id).await, owner.to_string());
@@ -388,9 +406,28 @@ async fn a_robot_s_controller_and_operator_meet_on_its_replica_and_no_other_repl
         let body: serde_json::Value = r.json().await.unwrap();
         assert_eq!(body["field"], "robot_id", "{body}");
         assert_eq!(body["kind"], "wrong_replica", "{body}");
-        // The first controller still drives.
-        c.send(keypoints(-0.12, 2)).await;
-        assert_eq!(c.command().await.0.capture_time_us, 2);
+        // The first controller's stream carries the command the operator's frame drove,
+        // and keeps receiving commands after every refusal above.
+        if OPERATOR_ATTACH {
+            let deadline = tokio::time::Instant::now() + Duration::from_secs(10);
+            let mut found = false;
+            while let Ok(Some(capture)) = tokio::time::timeout_at(deadline, seen.recv()).await {
+                if capture == OPERATOR_CAPTURE_US {
+                    found = true;
+                    break;
+                }
+            }
+            assert!(
+                found,
+                "{id}: the operator's frame drove the controller's robot"
+            );
+        }
+        let more = tokio::time::timeout(Duration::from_secs(10), seen.recv()).await;
+        assert!(
+            matches!(more, Ok(Some(_))),
+            "{id}: the controller still receives commands"
+        );
+        drain.abort();
     }
 }
 
