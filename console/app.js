@@ -27,6 +27,8 @@ const state = {
   results: 0,
   // capture→command per result (ms), for measurements (tools read window.posebridgeConsole).
   latencies: [],
+  // The server's own time per result (frame received → command), beside it.
+  serverMs: [],
 };
 window.posebridgeConsole = state;
 
@@ -91,6 +93,10 @@ function showResult(r, captureUs) {
     ms = (api.nowUs() - captureUs) / 1000;
     state.latencies.push(ms);
     if (state.latencies.length > 10000) state.latencies.shift();
+    if (r.latency && Number.isFinite(r.latency.total)) {
+      state.serverMs.push(r.latency.total);
+      if (state.serverMs.length > 10000) state.serverMs.shift();
+    }
     setBody('captureToCommandMs', ms.toFixed(1));
   }
   panels.showLatency($('latency'), r.latency, ms);

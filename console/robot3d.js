@@ -24,9 +24,23 @@ export class RobotView {
     this.scene.add(sun);
     this.scene.add(new THREE.GridHelper(2, 20, 0x555555, 0x333333));
     this.robot = null;
+    this.pending = false;
+    // Drawn on demand (a new pose, a resize, the user orbiting), at most once per display
+    // frame: a continuous loop re-renders an unchanged scene 60 times a second, which on a
+    // machine without a GPU (WebGL in software) takes the CPU the camera frames need.
+    this.controls.addEventListener('change', () => this.redraw());
     new ResizeObserver(() => this.resize()).observe(root);
     this.resize();
-    this.renderer.setAnimationLoop(() => this.renderer.render(this.scene, this.camera));
+  }
+
+  /** Schedules one render for the next display frame (repeated calls coalesce). */
+  redraw() {
+    if (this.pending) return;
+    this.pending = true;
+    requestAnimationFrame(() => {
+      this.pending = false;
+      this.renderer.render(this.scene, this.camera);
+    });
   }
 
   resize() {
@@ -34,6 +48,7 @@ export class RobotView {
     this.renderer.setSize(w, h, false);
     this.camera.aspect = w / h;
     this.camera.updateProjectionMatrix();
+    this.redraw();
   }
 
   /** Replaces the robot with the one `urdf` describes. */
@@ -65,6 +80,7 @@ export class RobotView {
     this.camera.position.set(d * 0.8, d * 0.6, d * 0.8);
     this.controls.target.set(0, Math.max(0.1, reach) * 0.4, 0);
     this.controls.update();
+    this.redraw();
   }
 
   /** Poses the robot: `positions[i]` for `names[i]`. */
@@ -74,5 +90,6 @@ export class RobotView {
       const j = this.robot.joints[n];
       if (j && Number.isFinite(positions[i])) j.setJointValue(positions[i]);
     });
+    this.redraw();
   }
 }

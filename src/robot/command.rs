@@ -204,7 +204,6 @@ pub fn hold_all(
     dt: Option<f64>,
     flags: &[Flag],
 ) -> Command {
-    let n = robot.model.dof();
     let stop = if flags.contains(&Flag::EStop) {
         Some(StopKind::EStop)
     } else if flags.contains(&Flag::Watchdog) {
@@ -218,14 +217,13 @@ pub fn hold_all(
             let names = robot.model.joints.iter().map(|j| j.name.clone()).collect();
             assemble(&robot.name, names, out, flags)
         }
-        None => govern(
-            robot,
-            governor,
-            &vec![f64::NAN; n],
-            &vec![false; n],
-            dt,
-            flags,
-        ),
+        None => {
+            // No target at all: the same keep-out check as a step towards targets, since
+            // a hold still travels while it decelerates.
+            let dt = dt.unwrap_or(0.0);
+            let (out, zone) = super::keep_out::governed(robot, governor, dt, |g| g.hold(dt));
+            finish(robot, out, zone, flags)
+        }
     }
 }
 
@@ -240,6 +238,11 @@ pub(crate) fn govern(
 ) -> Command {
     let (out, zone) =
         super::keep_out::governed_step(robot, governor, targets, confident, dt.unwrap_or(0.0));
+    finish(robot, out, zone, flags)
+}
+
+/// The command of a governed step, flagged `keep_out` when the zone stopped it.
+fn finish(robot: &Robot, out: Governed, zone: bool, flags: &[Flag]) -> Command {
     let mut flags = flags.to_vec();
     if zone {
         flags.push(Flag::KeepOut);

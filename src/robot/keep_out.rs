@@ -69,10 +69,10 @@ pub fn clear(robot: &Robot, q: &[f64]) -> bool {
         .all(|z| points.iter().all(|p| clearance(z, p) >= CLEARANCE))
 }
 
-/// Governs one step, unless the command, or where braking from it would bring the arm to
-/// rest, would put the tool or elbow in a keep-out zone: then every joint holds
-/// (decelerating; the last sent state's own rest configuration was clear). Returns the
-/// step and whether the zones held it.
+/// Governs one step towards `targets`, unless the command, or where braking from it would
+/// bring the arm to rest, would put the tool or elbow in a keep-out zone: then every joint
+/// holds (decelerating; the last sent state's own rest configuration was clear). Returns
+/// the step and whether the zones held it.
 pub fn governed_step(
     robot: &Robot,
     governor: &mut Governor,
@@ -80,11 +80,21 @@ pub fn governed_step(
     confident: &[bool],
     dt: f64,
 ) -> (Governed, bool) {
+    governed(robot, governor, dt, |g| g.step(targets, confident, dt))
+}
+
+/// [`governed_step`] for any step of the governor (`step` runs on a trial copy first).
+pub fn governed(
+    robot: &Robot,
+    governor: &mut Governor,
+    dt: f64,
+    step: impl Fn(&mut Governor) -> Governed,
+) -> (Governed, bool) {
     if robot.config.keep_out.is_empty() {
-        return (governor.step(targets, confident, dt), false);
+        return (step(governor), false);
     }
     let mut trial = governor.clone();
-    let out = trial.step(targets, confident, dt);
+    let out = step(&mut trial);
     let rest: Vec<f64> = trial
         .limits()
         .iter()
@@ -100,8 +110,7 @@ pub fn governed_step(
         *governor = trial;
         return (out, false);
     }
-    let n = targets.len();
-    (governor.step(&vec![f64::NAN; n], &vec![false; n], dt), true)
+    (governor.hold(dt), true)
 }
 
 #[cfg(test)]

@@ -224,6 +224,15 @@ impl Governor {
         self.advance(&aims, dt, false, interventions)
     }
 
+    /// Governs one step of holding every joint (each decelerates to rest within its
+    /// ordinary limits), `dt` seconds after the previous command. A hold is the service's
+    /// decision (a lost or implausible frame, a keep-out zone), so no joint is labelled
+    /// with an intervention: the command's flags say why.
+    pub fn hold(&mut self, dt: f64) -> Governed {
+        let n = self.limits.len();
+        self.advance(&vec![Aim::Hold; n], dt, false, vec![Vec::new(); n])
+    }
+
     /// Governs one step of stopping every joint, `dt` seconds after the previous command:
     /// at its `stop_deceleration` for an e-stop, its acceleration limit for the watchdog.
     pub fn stop(&mut self, kind: StopKind, dt: f64) -> Governed {
@@ -405,6 +414,31 @@ mod tests {
 
     fn rest(q: [f64; 2]) -> JointState {
         JointState::at_rest(q.to_vec())
+    }
+
+    #[test]
+    fn a_hold_decelerates_like_a_lost_target_but_labels_no_joint() {
+        let moving = |g: &mut Governor| {
+            for _ in 0..20 {
+                g.step(&[0.8, -0.8], &[true, true], 0.01);
+            }
+        };
+        let mut held = Governor::new(limits(), GovernorOptions::default(), &rest([0.0, 0.0]));
+        let mut lost = held.clone();
+        moving(&mut held);
+        moving(&mut lost);
+        for _ in 0..50 {
+            let h = held.hold(0.01);
+            let l = lost.step(&[f64::NAN, f64::NAN], &[false, false], 0.01);
+            assert_eq!(h.state, l.state);
+            assert_eq!(h.held, [true, true]);
+            assert!(h.interventions.iter().all(Vec::is_empty), "{h:?}");
+            assert!(l
+                .interventions
+                .iter()
+                .all(|v| v.contains(&Intervention::NonFinite)));
+        }
+        assert!(held.state().velocities.iter().all(|v| v.abs() < 1e-9));
     }
 
     #[test]

@@ -338,7 +338,7 @@ async fn latency() {
     };
     let _controller = Controller::attach(&server, "so101", "console-1").await;
     let seconds = std::env::var("CONSOLE_SECONDS").unwrap_or_else(|_| "20".into());
-    println!("fps | results/s | capture→command median ms | p95 | p99 | n");
+    println!("fps | frames sent/s | results/s | capture→command median ms | p95 | p99 | server median ms | n");
     for fps in [15, 30] {
         b.cmd(&format!(
             "goto robot_id=console-1&robot=so101&fps={fps}&autostart=1"
@@ -346,12 +346,15 @@ async fn latency() {
         .await;
         b.cmd("wait Number(d.results) >= 10").await;
         let s = b.cmd(&format!("stats {seconds}")).await;
+        let f = |k: &str| s[k].as_f64().unwrap();
         println!(
-            "{fps} | {:.1} | {:.1} | {:.1} | {:.1} | {}",
-            s["per_s"].as_f64().unwrap(),
-            s["median"].as_f64().unwrap(),
-            s["p95"].as_f64().unwrap(),
-            s["p99"].as_f64().unwrap(),
+            "{fps} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {}",
+            f("sent_per_s"),
+            f("per_s"),
+            f("median"),
+            f("p95"),
+            f("p99"),
+            f("server_median"),
             s["n"]
         );
     }

@@ -250,6 +250,16 @@ async fn an_arm_with_implausible_bones_holds_the_robot() {
         status.contains(&"implausible") && status.contains(&"held"),
         "{cmd}"
     );
+    // The hold is the service's decision: no joint claims a non-finite target.
+    assert!(!status.contains(&"non_finite"), "{cmd}");
+    assert!(
+        cmd["limited_by"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|v| v.as_array().unwrap().is_empty()),
+        "{cmd}"
+    );
     assert!(
         cmd["velocities"]
             .as_array()

@@ -111,13 +111,14 @@ def main() -> None:
                 elif cmd == "shot":
                     page.screenshot(path=arg)
                 elif cmd == "stats":
-                    page.evaluate("() => { window.posebridgeConsole.latencies.length = 0; }")
+                    sent = page.evaluate("() => { const s = window.posebridgeConsole; s.latencies.length = 0; s.serverMs.length = 0; return s.framesSent; }")
                     page.wait_for_timeout(float(arg) * 1000)
-                    ms = page.evaluate("() => window.posebridgeConsole.latencies.slice()")
+                    ms, server, sent = page.evaluate("() => { const s = window.posebridgeConsole; return [s.latencies.slice(), s.serverMs.slice(), s.framesSent - %d]; }" % sent)
                     ms.sort()
                     q = lambda f: ms[min(len(ms) - 1, int(f * len(ms)))] if ms else None
-                    answer(ok=bool(ms), n=len(ms), per_s=len(ms) / float(arg),
-                           median=statistics.median(ms) if ms else None, p95=q(0.95), p99=q(0.99), d=dataset())
+                    answer(ok=bool(ms), n=len(ms), per_s=len(ms) / float(arg), sent_per_s=sent / float(arg),
+                           median=statistics.median(ms) if ms else None, p95=q(0.95), p99=q(0.99),
+                           server_median=statistics.median(server) if server else None, d=dataset())
                     continue
                 elif cmd == "logs":
                     answer(ok=True, logs=logs[-50:], d=dataset())
