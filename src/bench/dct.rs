@@ -4,7 +4,11 @@
 //! is for (the fixtures themselves are at most 960 px, which the tiers leave alone).
 //! Per frame: the full decode against the scaled one, timed alternately, and the same
 //! models on both images: keypoint error of the scaled decode's result against the full
-//! decode's, in pixels of the frame and in % of its long side.
+//! decode's, in pixels of the frame and in % of its long side, over all 33 keypoints and
+//! over those the full decode sees (visibility ≥ 0.5; the rest are guesses that move
+//! with any change of input). Beside it, the floor: the same frame encoded at quality 95
+//! instead of 90, both decoded in full, which is how much the models move for a change
+//! of input that no one would call a cost.
 
 use std::time::Instant;
 
@@ -48,23 +52,23 @@ fn enlarge(image: &RgbImage, k: u32) -> RgbImage {
     }
 }
 
-/// `image` as a baseline JPEG (quality 90, 4:2:0 as cameras write them).
-fn encode(image: &RgbImage) -> anyhow::Result<Vec<u8>> {
+/// `image` as a baseline JPEG (4:2:0 as cameras write them).
+fn encode(image: &RgbImage, quality: f32) -> anyhow::Result<Vec<u8>> {
     let mut c = mozjpeg::Compress::new(mozjpeg::ColorSpace::JCS_RGB);
     c.set_size(image.width as usize, image.height as usize);
-    c.set_quality(90.0);
+    c.set_quality(quality);
     let mut started = c.start_compress(Vec::new())?;
     started.write_scanlines(&image.pixels)?;
     Ok(started.finish()?)
 }
 
-/// The first person's keypoints in pixels of a `width` × `height` frame, found in
-/// `image` (which may be a scaled decode of it).
+/// The first person's keypoints in pixels of a `width` × `height` frame (x, y,
+/// visibility), found in `image` (which may be a scaled decode of it).
 async fn keypoints(
     engine: &Engine,
     image: RgbImage,
     (width, height): (u32, u32),
-) -> anyhow::Result<Option<Vec<[f32; 2]>>> {
+) -> anyhow::Result<Option<Vec<[f32; 3]>>> {
     let (sx, sy) = (
         width as f32 / image.width as f32,
         height as f32 / image.height as f32,
@@ -72,9 +76,32 @@ async fn keypoints(
     let a = engine
         .analyze_image(&engine.admit()?, image, Instant::now(), &Default::default())
         .await?;
-    Ok(a.people
-        .first()
-        .map(|p| p.keypoints.iter().map(|k| [k.x * sx, k.y * sy]).collect()))
+    Ok(a.people.first().map(|p| {
+        p.keypoints
+            .iter()
+            .map(|k| [k.x * sx, k.y * sy, k.visibility])
+            .collect()
+    }))
+}
+
+/// Mean and max distance (px) of `b`'s keypoints from `a`'s, over all of them and over
+/// those `a` sees (visibility ≥ 0.5; `None` when it sees none).
+fn errors(a: &[[f32; 3]], b: &[[f32; 3]]) -> ((f32, f32), Option<f32>) {
+    let d: Vec<(f32, bool)> = a
+        .iter()
+        .zip(b)
+        .map(|(p, q)| {
+            (
+                ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)).sqrt(),
+                p[2] >= 0.5,
+            )
+        })
+        .collect();
+    let mean = d.iter().map(|e| e.0).sum::<f32>() / d.len().max(1) as f32;
+    let max = d.iter().map(|e| e.0).fold(0.0, f32::max);
+    let seen: Vec<f32> = d.iter().filter(|e| e.1).map(|e| e.0).collect();
+    let seen = (!seen.is_empty()).then(|| seen.iter().sum::<f32>() / seen.len() as f32);
+    ((mean, max), seen)
 }
 
 /// Medians of `rounds` alternating full and scaled decodes of `jpeg`, in ms.
@@ -110,15 +137,19 @@ pub(crate) async fn run(
     println!(
         "\nDCT-scaled JPEG decoding: long side down to no less than {min_long_side} px \
          (medians of {rounds} alternating decodes; error of the first person's 33 keypoints \
-         against the full decode's, same models)"
+         against the full decode's, same models; 'seen' = keypoints the full decode gives \
+         visibility >= 0.5; floor = quality 95 against quality 90, both decoded in full)"
     );
-    println!("| frame | size | scale | decoded | full ms | scaled ms | speed-up | mean px | max px | mean % long side |");
-    println!("|---|---|---|---|---|---|---|---|---|---|");
-    let (mut n, mut sum_speedup, mut sum_mean, mut sum_pct, mut worst) = (0, 0.0, 0.0, 0.0, 0f32);
+    println!("| frame | size | scale | decoded | full ms | scaled ms | speed-up | mean px | max px | mean % long side | seen: mean % long side | floor: mean % | floor: seen % |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    let pct = |px: f32, w: u32, h: u32| 100.0 * px / w.max(h) as f32;
+    let mut rows: Vec<[f32; 5]> = Vec::new();
     for (name, bytes, format) in frames {
         let base = decode(bytes, *format, u64::MAX).with_context(|| name.clone())?;
         for k in FACTORS {
-            let jpeg = encode(&enlarge(&base, k))?;
+            let big = enlarge(&base, k);
+            let jpeg = encode(&big, 90.0)?;
+            let finer = encode(&big, 95.0)?;
             let header = probe(&jpeg, FrameFormat::Jpeg, u64::MAX)?;
             let (w, h) = (header.width, header.height);
             let scale = dct_scale(w, h, min_long_side);
@@ -126,39 +157,53 @@ pub(crate) async fn run(
             let (full_ms, scaled_ms) = decode_times(&jpeg, &header, min_long_side, rounds)?;
             let full = decode_probed_scaled(&jpeg, &header, None)?;
             let scaled = decode_probed_scaled(&jpeg, &header, Some(min_long_side))?;
-            let (Some(a), Some(b)) = (
+            let fine = decode(&finer, FrameFormat::Jpeg, u64::MAX)?;
+            let (Some(a), Some(b), Some(c)) = (
                 keypoints(engine, full, (w, h)).await?,
                 keypoints(engine, scaled, (w, h)).await?,
+                keypoints(engine, fine, (w, h)).await?,
             ) else {
-                println!("| {name} ×{k} | {w}×{h} | {scale}/8 | {dw}×{dh} | {full_ms:.2} | {scaled_ms:.2} | {:.2} | nobody found in one of the two | | |", full_ms / scaled_ms);
+                println!("| {name} ×{k} | {w}×{h} | {scale}/8 | {dw}×{dh} | {full_ms:.2} | {scaled_ms:.2} | {:.2} | nobody found in one of the three | | | | | |", full_ms / scaled_ms);
                 continue;
             };
-            let errors: Vec<f32> = a
-                .iter()
-                .zip(&b)
-                .map(|(p, q)| ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)).sqrt())
-                .collect();
-            let mean = errors.iter().sum::<f32>() / errors.len() as f32;
-            let max = errors.iter().copied().fold(0.0, f32::max);
-            let pct = 100.0 * mean / w.max(h) as f32;
+            let ((mean, max), seen) = errors(&a, &b);
+            let ((floor, _), floor_seen) = errors(&a, &c);
+            let opt =
+                |v: Option<f32>| v.map_or("–".to_string(), |v| format!("{:.3}", pct(v, w, h)));
             println!(
-                "| {name} ×{k} | {w}×{h} | {scale}/8 | {dw}×{dh} | {full_ms:.2} | {scaled_ms:.2} | {:.2} | {mean:.2} | {max:.2} | {pct:.3} |",
-                full_ms / scaled_ms
+                "| {name} ×{k} | {w}×{h} | {scale}/8 | {dw}×{dh} | {full_ms:.2} | {scaled_ms:.2} | {:.2} | {mean:.2} | {max:.2} | {:.3} | {} | {:.3} | {} |",
+                full_ms / scaled_ms,
+                pct(mean, w, h),
+                opt(seen),
+                pct(floor, w, h),
+                opt(floor_seen),
             );
-            n += 1;
-            sum_speedup += full_ms / scaled_ms;
-            sum_mean += mean;
-            sum_pct += pct;
-            worst = worst.max(max);
+            rows.push([
+                (full_ms / scaled_ms) as f32,
+                pct(mean, w, h),
+                seen.map_or(f32::NAN, |v| pct(v, w, h)),
+                pct(floor, w, h),
+                floor_seen.map_or(f32::NAN, |v| pct(v, w, h)),
+            ]);
         }
     }
-    if n > 0 {
-        let n = n as f32;
+    if !rows.is_empty() {
+        let mean = |i: usize| {
+            let v: Vec<f32> = rows
+                .iter()
+                .map(|r| r[i])
+                .filter(|x| x.is_finite())
+                .collect();
+            v.iter().sum::<f32>() / v.len().max(1) as f32
+        };
         println!(
-            "mean over {n} frames: decode speed-up {:.2}×, keypoint error {:.2} px ({:.3} % of the long side), worst keypoint {worst:.2} px",
-            sum_speedup / f64::from(n),
-            sum_mean / n,
-            sum_pct / n
+            "mean over {} frames: decode speed-up {:.2}×; keypoint error {:.3} % of the long side ({:.3} % over seen keypoints); floor {:.3} % ({:.3} % seen)",
+            rows.len(),
+            mean(0),
+            mean(1),
+            mean(2),
+            mean(3),
+            mean(4)
         );
     }
     Ok(())
