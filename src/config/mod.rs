@@ -8,6 +8,7 @@ use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
 
+mod cluster;
 mod memory;
 mod sections;
 mod security;
@@ -252,6 +253,7 @@ impl Config {
             c.ordinal,
             "must be 0..cluster.replicas",
         )?;
+        self.validate_peers()?;
         let p = &self.pose;
         let unit = |v: f32| (0.0..=1.0).contains(&v);
         check(

@@ -84,6 +84,19 @@ pub struct ClusterConfig {
     /// This replica's ordinal, `0..replicas` (the StatefulSet pod index; the manifests set
     /// it with `POSEBRIDGE_CLUSTER_ORDINAL`).
     pub ordinal: u32,
+    /// The unary gRPC address of replica `{ordinal}`, a template (e.g.
+    /// `https://posebridge-teleop-{ordinal}:50051`, the per-pod Services): `StopAll` fans
+    /// out to every other replica at it. With `replicas > 1`, this or `peers` is required.
+    pub peer_url: Option<String>,
+    /// The replicas' unary gRPC addresses, by ordinal (instead of `peer_url`; this
+    /// replica's own entry is not called).
+    pub peers: Vec<String>,
+    /// How long a peer has to answer a fanned-out `StopAll` (connect included), ms.
+    pub peer_timeout_ms: u64,
+    /// PEM CA bundle that verifies the peers' certificates (`https://` peers).
+    pub peer_ca_file: Option<PathBuf>,
+    /// The name the peers' certificates are checked against (default: the URL's host).
+    pub peer_tls_name: Option<String>,
 }
 
 impl Default for ClusterConfig {
@@ -91,6 +104,11 @@ impl Default for ClusterConfig {
         Self {
             replicas: 1,
             ordinal: 0,
+            peer_url: None,
+            peers: Vec::new(),
+            peer_timeout_ms: 1_000,
+            peer_ca_file: None,
+            peer_tls_name: None,
         }
     }
 }
@@ -102,6 +120,26 @@ impl ClusterConfig {
             ordinal: self.ordinal,
             replicas: self.replicas,
         }
+    }
+
+    /// The unary gRPC address of replica `ordinal` (`peers`, else `peer_url` with
+    /// `{ordinal}` replaced); `None` when neither is set.
+    ///
+    /// ```
+    /// let mut c = posebridge::config::ClusterConfig::default();
+    /// assert_eq!(c.peer(1), None);
+    /// c.peer_url = Some("https://posebridge-teleop-{ordinal}:50051".into());
+    /// assert_eq!(c.peer(1).as_deref(), Some("https://posebridge-teleop-1:50051"));
+    /// c.peers = vec!["http://a:1".into(), "http://b:2".into()];
+    /// assert_eq!(c.peer(1).as_deref(), Some("http://b:2"));
+    /// ```
+    pub fn peer(&self, ordinal: u32) -> Option<String> {
+        if !self.peers.is_empty() {
+            return self.peers.get(ordinal as usize).cloned();
+        }
+        self.peer_url
+            .as_ref()
+            .map(|t| t.replace("{ordinal}", &ordinal.to_string()))
     }
 }
 

@@ -34,6 +34,10 @@ pub enum TeleopError {
         /// How to take over, or why not.
         hint: &'static str,
     },
+    /// No controller holds the robot, and the request needs one (a REST operator's input:
+    /// it would drive nothing).
+    #[error("no controller holds robot {robot_id}; connect the robot's controller first")]
+    NoController { robot_id: String },
     #[error("{limit} teleop sessions already open; retry later")]
     TooManySessions { limit: usize },
     #[error("{limit} robot ids already known to this server; reuse one")]
@@ -55,6 +59,7 @@ impl TeleopError {
             TeleopError::Engine(e) => e.kind(),
             TeleopError::Held { .. } => "robot_held",
             TeleopError::OperatorHeld { .. } => "already_attached",
+            TeleopError::NoController { .. } => "no_controller",
             TeleopError::TooManySessions { .. } | TeleopError::TooManyRobots { .. } => "overloaded",
             TeleopError::Busy { .. } => "robot_busy",
             TeleopError::NotOwner(_) => "wrong_replica",

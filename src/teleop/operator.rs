@@ -191,6 +191,24 @@ impl Desk {
     /// Attaches an operator: refused with [`TeleopError::OperatorHeld`] while another is
     /// attached, unless `take_over` is asked and allowed (the other is told and detached).
     pub fn attach(self: &Arc<Self>, r: &AttachRequest<'_>) -> Result<Attached, TeleopError> {
+        self.attach_checked(r, false)
+    }
+
+    /// As [`Desk::attach`], but only while a controller's session runs: otherwise refused
+    /// with [`TeleopError::NoController`], changing nothing (no operator is attached, so
+    /// no other operator is blocked by this one).
+    pub fn attach_controlled(
+        self: &Arc<Self>,
+        r: &AttachRequest<'_>,
+    ) -> Result<Attached, TeleopError> {
+        self.attach_checked(r, true)
+    }
+
+    fn attach_checked(
+        self: &Arc<Self>,
+        r: &AttachRequest<'_>,
+        controlled: bool,
+    ) -> Result<Attached, TeleopError> {
         let attach = self.next.fetch_add(1, Ordering::Relaxed);
         let (tx, rx) = mpsc::channel(OPERATOR_CAPACITY);
         let info = OperatorInfo {
@@ -200,6 +218,12 @@ impl Desk {
         };
         let displaced = CancellationToken::new();
         let mut inner = lock(&self.inner);
+        // Under the lock the session attaches to: no controller can leave in between.
+        if controlled && inner.session.is_none() {
+            return Err(TeleopError::NoController {
+                robot_id: self.robot_id.clone(),
+            });
+        }
         let took_over = match inner.operator.take() {
             Some(old) if r.take_over && self.allow_takeover => {
                 // Best effort: a full channel is a slow operator, detached all the same.

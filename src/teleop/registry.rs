@@ -138,6 +138,13 @@ impl<M: Default + Send + 'static> Registry<M> {
         Ok(self.entry(robot_id)?.desk.clone())
     }
 
+    /// The operator station slot of `robot_id` if the robot is known (never makes an
+    /// entry: a request that needs a controller must not fill the registry with ids).
+    pub fn existing_desk(&self, robot_id: &str) -> Result<Option<Arc<Desk>>, TeleopError> {
+        self.shard.check(robot_id)?;
+        Ok(lock(&self.robots).get(robot_id).map(|e| e.desk.clone()))
+    }
+
     /// The registry of replica `shard.ordinal` of `shard.replicas`: it claims only the
     /// robots that replica owns.
     pub fn with_shard(self, shard: Shard) -> Self {

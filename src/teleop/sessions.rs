@@ -10,7 +10,7 @@ use tokio_util::sync::CancellationToken;
 
 use super::error::TeleopError;
 use super::mailbox::Mailbox;
-use super::operator::{AttachRequest, Attached};
+use super::operator::{AttachRequest, Attached, Desk};
 use super::perceive::Perceiver;
 use super::registry::{ClaimRequest, Registry};
 use super::run::{run, Handle, LoopConfig, Output, Parts};
@@ -150,6 +150,40 @@ impl Sessions {
             client_id = %attached.info.client_id,
             take_over = request.take_over,
             "operator attached"
+        );
+        Ok(attached)
+    }
+
+    /// The desk of `robot_id` while a controller holds it: a REST operator's request checks
+    /// this before it reads its body (the attach checks again, atomically).
+    pub fn controlled_desk(&self, robot_id: &str) -> Result<Arc<Desk>, TeleopError> {
+        super::settings::check_robot_id("robot_id", robot_id).map_err(EngineError::from)?;
+        let no_controller = || TeleopError::NoController {
+            robot_id: robot_id.to_string(),
+        };
+        let desk = self.robots.existing_desk(robot_id)?.ok_or_else(no_controller)?;
+        if desk.controller().connected {
+            Ok(desk)
+        } else {
+            Err(no_controller())
+        }
+    }
+
+    /// Attaches an operator to `robot_id` only while its controller's session runs
+    /// (a REST operator: an input without a controller drives nothing, so the refusal
+    /// leaves no attachment and no robot entry behind).
+    pub fn attach_controlled(
+        &self,
+        robot_id: &str,
+        request: &AttachRequest<'_>,
+    ) -> Result<Attached, TeleopError> {
+        super::settings::check_robot_id("robot_id", robot_id).map_err(EngineError::from)?;
+        let attached = self.controlled_desk(robot_id)?.attach_controlled(request)?;
+        tracing::info!(
+            robot_id,
+            operator = %attached.info.operator_id,
+            client_id = %attached.info.client_id,
+            "operator attached (rest)"
         );
         Ok(attached)
     }

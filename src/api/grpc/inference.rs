@@ -152,11 +152,8 @@ impl pb::inference_server::Inference for InferenceService {
                 .extensions()
                 .get::<crate::auth::Principal>()
                 .and_then(|p| p.key_id().map(str::to_string));
-            let robot_ids = self
-                .teleop
-                .stop_all(&request.into_inner().reason, by.as_deref())
-                .map_err(|e| status(&e.into()))?;
-            Ok(Response::new(pb::StopAllResponse { robot_ids }))
+            let cluster = &self.engine.config().cluster;
+            super::stop_all::stop_all(&self.teleop, cluster, request, by.as_deref()).await
         })
         .await
     }

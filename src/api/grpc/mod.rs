@@ -6,6 +6,7 @@ pub mod auth;
 pub mod convert;
 pub mod error;
 pub mod inference;
+pub mod stop_all;
 pub mod teleop;
 pub mod track;
 pub mod wire;
@@ -138,7 +139,7 @@ where
 }
 
 /// Serves `posebridge.v1.Inference` (plus health and reflection) until `shutdown`;
-/// `StopAll` latches the robots of `sessions`.
+/// `StopAll` latches the robots of `sessions` and of the other replicas (`stop_all`).
 pub async fn serve_inference(
     incoming: impl Incoming,
     auth: auth::AuthLayer,

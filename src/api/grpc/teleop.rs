@@ -43,7 +43,7 @@ pub fn teleop_status(e: &TeleopError) -> Status {
             Code::ResourceExhausted
         }
         TeleopError::Busy { .. } => Code::Unavailable,
-        TeleopError::NotOwner(_) => Code::FailedPrecondition,
+        TeleopError::NotOwner(_) | TeleopError::NoController { .. } => Code::FailedPrecondition,
     };
     let mut s = Status::new(code, e.to_string());
     if let Ok(kind) = e.kind().parse() {

@@ -140,9 +140,9 @@ impl ApiError {
                         let (status, field) = engine_parts(inner);
                         return (status, e.kind(), field);
                     }
-                    TeleopError::Held { .. } | TeleopError::OperatorHeld { .. } => {
-                        StatusCode::CONFLICT
-                    }
+                    TeleopError::Held { .. }
+                    | TeleopError::OperatorHeld { .. }
+                    | TeleopError::NoController { .. } => StatusCode::CONFLICT,
                     TeleopError::TooManySessions { .. } | TeleopError::TooManyRobots { .. } => {
                         StatusCode::TOO_MANY_REQUESTS
                     }

@@ -7,7 +7,8 @@
 //! its key, `rest:KEY` or `rest` without keys), later requests of the same key reuse the
 //! attachment, and [`REST_LEASE`] after its last request it detaches (the session's
 //! watchdog has held the robot long before). So a client posting frames does not attach
-//! and detach per frame, and another operator is refused meanwhile.
+//! and detach per frame, and another operator is refused meanwhile. A refused request
+//! (no controller, a refused input) takes no lease and extends none.
 
 pub mod rest;
 pub mod wire;
@@ -46,8 +47,15 @@ struct Lease {
     port: Port,
     outputs: broadcast::Sender<Arc<OperatorOutput>>,
     touched: Mutex<Instant>,
-    /// Cancelled when the lease ended (taken over, lapsed).
+    /// Cancelled when the lease ended (taken over, lapsed, or refused its first input).
     ended: CancellationToken,
+}
+
+impl Lease {
+    /// An input was taken: the lease runs [`REST_LEASE`] from now.
+    fn touch(&self) {
+        *self.touched.lock().unwrap_or_else(PoisonError::into_inner) = Instant::now();
+    }
 }
 
 impl Operators {
@@ -59,21 +67,21 @@ impl Operators {
         }
     }
 
-    /// The lease of `client_id` on `robot_id`: the live one, or a new attachment (refused
-    /// while another operator is attached).
+    /// The lease of `client_id` on `robot_id`: the live one, or (`true`) a new attachment,
+    /// refused while another operator is attached or no controller holds the robot. The
+    /// caller touches it once its input is taken.
     fn lease(
         self: &Arc<Self>,
         robot_id: &str,
         client_id: &str,
-    ) -> Result<(Arc<Lease>, broadcast::Receiver<Arc<OperatorOutput>>), ApiError> {
+    ) -> Result<(Arc<Lease>, broadcast::Receiver<Arc<OperatorOutput>>, bool), ApiError> {
         let mut leases = self.leases.lock().unwrap_or_else(PoisonError::into_inner);
         if let Some(l) = leases.get(robot_id).filter(|l| !l.ended.is_cancelled()) {
             if l.client_id == client_id {
-                *l.touched.lock().unwrap_or_else(PoisonError::into_inner) = Instant::now();
-                return Ok((l.clone(), l.outputs.subscribe()));
+                return Ok((l.clone(), l.outputs.subscribe(), false));
             }
         }
-        let mut attached = self.sessions.attach(
+        let mut attached = self.sessions.attach_controlled(
             robot_id,
             &AttachRequest {
                 client_id,
@@ -105,6 +113,7 @@ impl Operators {
                         None => break,
                     },
                     _ = attached.displaced.cancelled() => break,
+                    _ = l.ended.cancelled() => break,
                     _ = tokio::time::sleep_until(touched + REST_LEASE) => {
                         let now = *l.touched.lock().unwrap_or_else(PoisonError::into_inner);
                         if now == touched {
@@ -121,7 +130,7 @@ impl Operators {
             drop(leases);
             drop(attached);
         });
-        Ok((lease, rx))
+        Ok((lease, rx, true))
     }
 }
 

@@ -83,6 +83,9 @@ pub async fn post_robot_frames(
             expected: "image/jpeg or image/png",
         });
     }
+    // Before the body is read: a wrong robot id or a robot without a controller costs the
+    // client no upload.
+    state.operators.sessions.controlled_desk(&robot_id)?;
     let limit = state.engine.config().server.max_body_bytes;
     let bytes = read_limited(request.into_body(), limit).await?;
     if bytes.is_empty() {
@@ -130,6 +133,7 @@ pub async fn post_robot_keypoints(
     request: Request,
 ) -> Result<Json<OperatorResponse>, ApiError> {
     crate::api::http::keypoints::require_json(request.headers())?;
+    state.operators.sessions.controlled_desk(&robot_id)?;
     let bytes = read_limited(
         request.into_body(),
         state.engine.config().server.max_body_bytes,
@@ -179,8 +183,18 @@ async fn feed(
     hands: bool,
 ) -> Result<Json<OperatorResponse>, ApiError> {
     let operators = &state.operators;
-    let (lease, mut rx) = operators.lease(robot_id, &client_id(principal, "rest"))?;
-    let tag = lease.port.submit(input).map_err(refusal)?;
+    let (lease, mut rx, fresh) = operators.lease(robot_id, &client_id(principal, "rest"))?;
+    let tag = match lease.port.submit(input) {
+        Ok(tag) => tag,
+        Err(r) => {
+            // The controller left since the attach: the lease this request made ends now.
+            if fresh {
+                lease.ended.cancel();
+            }
+            return Err(refusal(r));
+        }
+    };
+    lease.touch();
     let timeout = state.engine.config().request_timeout();
     let step = result_of(&lease, &mut rx, tag, field, timeout).await?;
     Ok(Json(OperatorResponse {

@@ -158,6 +158,7 @@ fn teleop_fatal(e: &TeleopError) -> Fatal {
         TeleopError::OperatorHeld { .. } | TeleopError::Held { .. } => "already_attached",
         TeleopError::TooManyRobots { .. } | TeleopError::TooManySessions { .. } => "overloaded",
         TeleopError::Busy { .. } => "unavailable",
+        TeleopError::NoController { .. } => "no_controller",
         TeleopError::NotOwner(_) => "wrong_replica",
         TeleopError::Engine(e) => e.kind(),
     };
