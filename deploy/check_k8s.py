@@ -108,8 +108,11 @@ def check_cluster(base, docs, binary, config_text):
     if not ups:
         sys.exit("router/nginx.conf has no upstream")
     for up, (hashes, servers) in ups.items():
-        if hashes != ["hash $posebridge_robot;"]:
-            sys.exit(f"router upstream {up}: needs exactly `hash $posebridge_robot;` (plain, not consistent), has {hashes}")
+        # StopAll's upstream is round robin (any replica fans it out to all); the robots'
+        # are hashed.
+        want_hash = [] if up == "posebridge_teleop_unary" else ["hash $posebridge_robot;"]
+        if hashes != want_hash:
+            sys.exit(f"router upstream {up}: needs exactly {want_hash or 'no hash'} (plain, not consistent), has {hashes}")
         hosts = [s.rsplit(":", 1)[0] for s in servers]
         want = [f"{name}-{i}" for i in range(n)]
         if hosts != want:
@@ -125,8 +128,12 @@ def check_cluster(base, docs, binary, config_text):
         f.flush()
         env_vars = dict(os.environ, POSEBRIDGE_CLUSTER_REPLICAS=str(n), POSEBRIDGE_CLUSTER_ORDINAL=str(n - 1))
         cluster = checked_config(binary, f.name, env_vars)["cluster"]
-    if cluster != {"replicas": n, "ordinal": n - 1}:
+    if (cluster["replicas"], cluster["ordinal"]) != (n, n - 1):
         sys.exit(f"the last replica's effective [cluster] is {cluster}, want replicas {n}, ordinal {n - 1}")
+    # StopAll reaches every replica at its per-pod Service's unary port.
+    peer = (cluster.get("peer_url") or "").replace("{ordinal}", "0")
+    if not peer.startswith(f"https://{name}-0:"):
+        sys.exit(f"[cluster] peer_url {cluster.get('peer_url')!r} must name the per-pod Services {name}-{{ordinal}}")
     nginx_syntax(base)
     print(f"cluster: {n} replicas, the router's {len(ups)} upstreams list them in ordinal order")
 

@@ -42,5 +42,14 @@ data:
     client_ca_file = "/etc/posebridge/tls/ca.crt"
     client_cert_optional = true
 
+    # The teleop replicas' peers: StopAll fans out to each at its per-pod Service's unary
+    # port (teleop-service.yaml), verified as the router verifies them. The StatefulSet
+    # sets replicas and ordinal; with one replica (the API Deployment) nothing fans out.
+    [cluster]
+    peer_url = "https://posebridge-teleop-{ordinal}:50051"
+    peer_ca_file = "/etc/posebridge/tls/ca.crt"
+    peer_tls_name = "posebridge-teleop"
+    peer_timeout_ms = 1000
+
     [logging]
     format = "json"

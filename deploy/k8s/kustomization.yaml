@@ -28,6 +28,7 @@ configMapGenerator:
       - router/routing.conf
       - router/grpc.conf
       - router/rest.conf
+      - router/stop_all.conf
 images:
   - name: posebridge
     newName: ghcr.io/posebridge/posebridge

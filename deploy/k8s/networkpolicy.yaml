@@ -4,7 +4,8 @@
 # API pods drive no robots); the operations port (metrics, probes; plain HTTP) only from
 # the monitoring namespace (kubelet probes come from the node and are not subject to
 # NetworkPolicy).
-# posebridge itself opens no connections: all egress is denied.
+# posebridge opens no connections but one: a teleop replica fans StopAll out to the other
+# replicas' unary port (policy posebridge-teleop); all other egress is denied.
 apiVersion: networking.k8s.io/v1
 kind: NetworkPolicy
 metadata:
@@ -30,6 +31,8 @@ spec:
 ---
 # The teleop port, on the teleop replicas only. Reached through the router, or directly (a
 # replica refuses another's robots, so a direct client cannot make two pods drive one).
+# And StopAll between the replicas: each reaches the others' unary port (by the per-pod
+# Services' names, so DNS too), docs/scaling.md.
 apiVersion: networking.k8s.io/v1
 kind: NetworkPolicy
 metadata:
@@ -37,7 +40,7 @@ metadata:
 spec:
   podSelector:
     matchLabels: {app.kubernetes.io/name: posebridge, app.kubernetes.io/component: teleop}
-  policyTypes: [Ingress]
+  policyTypes: [Ingress, Egress]
   ingress:
     - from:
         - namespaceSelector: {}
@@ -45,6 +48,24 @@ spec:
             matchLabels: {posebridge.io/client: "true"}
       ports:
         - {protocol: TCP, port: 50052}
+    - from:
+        - podSelector:
+            matchLabels: {app.kubernetes.io/name: posebridge, app.kubernetes.io/component: teleop}
+      ports:
+        - {protocol: TCP, port: 50051}
+  egress:
+    - to:
+        - podSelector:
+            matchLabels: {app.kubernetes.io/name: posebridge, app.kubernetes.io/component: teleop}
+      ports:
+        - {protocol: TCP, port: 50051}
+    - to:
+        - namespaceSelector: {}
+          podSelector:
+            matchLabels: {k8s-app: kube-dns}
+      ports:
+        - {protocol: UDP, port: 53}
+        - {protocol: TCP, port: 53}
 ---
 # The router: clients in, the teleop replicas and DNS out.
 apiVersion: networking.k8s.io/v1
@@ -70,6 +91,8 @@ spec:
       ports:
         - {protocol: TCP, port: 8080}
         - {protocol: TCP, port: 50052}
+        # StopAll (stop_all.conf).
+        - {protocol: TCP, port: 50051}
     - to:
         - namespaceSelector: {}
           podSelector:

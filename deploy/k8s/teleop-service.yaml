@@ -42,7 +42,8 @@ spec:
   ports:
     - {name: teleop, port: 50052, targetPort: teleop}
     - {name: http, port: 8080, targetPort: http}
-    # Unary gRPC: StopAll reaches one replica's robots, so it is sent to each (docs/scaling.md).
+    # Unary gRPC: StopAll through the router, and the replicas' fan-out to each other
+    # ([cluster] peer_url, docs/scaling.md).
     - {name: grpc, port: 50051, targetPort: grpc}
 ---
 apiVersion: v1

@@ -33,6 +33,7 @@ mod operator;
 #[allow(dead_code)]
 mod process;
 mod replicas;
+mod replicas_stop_all;
 mod retarget_cases;
 mod security_cost;
 mod slow_clients;

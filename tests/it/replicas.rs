@@ -30,7 +30,7 @@ const OPERATOR_ATTACH: bool = true;
 const OPERATOR_CAPTURE_US: u64 = 77;
 
 /// The nginx binary: `POSEBRIDGE_NGINX`, else on PATH, else Debian's /usr/sbin/nginx.
-fn nginx_binary() -> PathBuf {
+pub(crate) fn nginx_binary() -> PathBuf {
     if let Some(p) = std::env::var_os("POSEBRIDGE_NGINX") {
         return PathBuf::from(p);
     }
@@ -47,13 +47,13 @@ fn nginx_binary() -> PathBuf {
     found
 }
 
-fn free_port() -> SocketAddr {
+pub(crate) fn free_port() -> SocketAddr {
     let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
     l.local_addr().unwrap()
 }
 
 /// A private (0700) temp dir, removed when dropped.
-struct TempDir(PathBuf);
+pub(crate) struct TempDir(PathBuf);
 
 impl TempDir {
     fn new(tag: &str) -> Self {
@@ -76,15 +76,15 @@ impl Drop for TempDir {
 }
 
 /// nginx in the foreground (`daemon off`), routing to `replicas` in ordinal order.
-struct Nginx {
+pub(crate) struct Nginx {
     child: Child,
     dir: TempDir,
-    rest: SocketAddr,
-    grpc: SocketAddr,
+    pub(crate) rest: SocketAddr,
+    pub(crate) grpc: SocketAddr,
 }
 
 impl Nginx {
-    fn start(replicas: &[&common::FullServer]) -> Self {
+    pub(crate) fn start(replicas: &[&common::FullServer]) -> Self {
         let dir = TempDir::new("nginx");
         let router = Path::new(env!("CARGO_MANIFEST_DIR")).join("deploy/k8s/router");
         let (rest, grpc) = (free_port(), free_port());
@@ -127,11 +127,17 @@ http {{
     upstream posebridge_teleop_rest {{
         hash $posebridge_robot;
 {rest_peers}    }}
+    upstream posebridge_teleop_unary {{
+{unary_peers}    }}
     server {{
         listen {grpc} http2;
         location / {{
             include {r}/grpc.conf;
             grpc_pass grpc://posebridge_teleop_grpc;
+        }}
+        location = /posebridge.v1.Inference/StopAll {{
+            include {r}/stop_all.conf;
+            grpc_pass grpc://posebridge_teleop_unary;
         }}
     }}
     server {{
@@ -145,6 +151,11 @@ http {{
 ",
             grpc_peers = peers(|s| s.teleop),
             rest_peers = peers(|s| s.http),
+            // As the router's: failover (default max_fails), any replica fans out.
+            unary_peers = replicas
+                .iter()
+                .map(|r| format!("        server {};\n", r.grpc))
+                .collect::<String>(),
         );
         let conf_path = dir.0.join("nginx.conf");
         std::fs::write(&conf_path, conf).unwrap();
@@ -170,7 +181,7 @@ http {{
         nginx
     }
 
-    fn log(&self) -> String {
+    pub(crate) fn log(&self) -> String {
         std::fs::read_to_string(self.dir.0.join("error.log")).unwrap_or_default()
     }
 
@@ -195,7 +206,7 @@ http {{
         }
     }
 
-    fn url(&self, path: &str) -> String {
+    pub(crate) fn url(&self, path: &str) -> String {
         format!("http://{}{path}", self.rest)
     }
 }
@@ -207,16 +218,29 @@ impl Drop for Nginx {
     }
 }
 
-/// Replica `ordinal` of two, every listener on loopback.
-async fn replica(ordinal: u32) -> common::FullServer {
-    let mut c = common::test_config();
-    c.cluster.replicas = 2;
-    c.cluster.ordinal = ordinal;
-    common::serve_all(c, true).await
+/// Two replicas (ordinals 0 and 1), every listener on loopback, each knowing the other's
+/// unary gRPC address (`cluster.peers`, for StopAll); `edit` adjusts replica N's config.
+pub(crate) async fn pair(edit: impl Fn(u32, &mut posebridge::config::Config)) -> [common::FullServer; 2] {
+    let listeners = [common::bind_loopback().await, common::bind_loopback().await];
+    let peers: Vec<String> = listeners
+        .iter()
+        .map(|l| format!("http://{}", l.addrs().unwrap().1))
+        .collect();
+    let mut servers = Vec::new();
+    for (ordinal, l) in (0u32..).zip(listeners) {
+        let mut c = common::test_config();
+        c.cluster.replicas = 2;
+        c.cluster.ordinal = ordinal;
+        c.cluster.peers = peers.clone();
+        edit(ordinal, &mut c);
+        servers.push(common::serve_on(c, l, true).await);
+    }
+    let [a, b]: [common::FullServer; 2] = servers.try_into().ok().unwrap();
+    [a, b]
 }
 
 /// The first `arm-N` robot id replica `owner` of two owns.
-fn robot_of(owner: u32) -> String {
+pub(crate) fn robot_of(owner: u32) -> String {
     let shard = Shard {
         ordinal: owner,
         replicas: 2,
@@ -228,7 +252,7 @@ fn robot_of(owner: u32) -> String {
 }
 
 /// A ur5e session for `robot_id`, at home.
-fn config_for(robot_id: &str) -> pb::TeleopRequest {
+pub(crate) fn config_for(robot_id: &str) -> pb::TeleopRequest {
     let mut c = config("ur5e");
     if let Some(pb::teleop_request::Msg::Config(c)) = &mut c.msg {
         c.robot_id = robot_id.to_string();
@@ -280,11 +304,11 @@ async fn first_reply(
     }
 }
 
-fn meta(m: &tonic::metadata::MetadataMap, key: &str) -> Option<String> {
+pub(crate) fn meta(m: &tonic::metadata::MetadataMap, key: &str) -> Option<String> {
     m.get(key).and_then(|v| v.to_str().ok()).map(str::to_string)
 }
 
-fn header(r: &reqwest::Response, key: &str) -> Option<String> {
+pub(crate) fn header(r: &reqwest::Response, key: &str) -> Option<String> {
     r.headers()
         .get(key)
         .and_then(|v| v.to_str().ok())
@@ -318,7 +342,7 @@ async fn operator(http: &reqwest::Client, nginx: &Nginx, robot_id: &str) -> Stri
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_robot_s_controller_and_operator_meet_on_its_replica_and_no_other_replica_takes_it() {
-    let replicas = [replica(0).await, replica(1).await];
+    let replicas = pair(|_, _| {}).await;
     let nginx = Nginx::start(&[&replicas[0], &replicas[1]]);
     let router = format!("http://{}", nginx.grpc);
     let http = reqwest::Client::new();
@@ -433,7 +457,7 @@ async fn a_robot_s_controller_and_operator_meet_on_its_replica_and_no_other_repl
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn nginx_puts_robot_ids_where_the_replicas_own_them_and_the_header_must_match() {
-    let replicas = [replica(0).await, replica(1).await];
+    let replicas = pair(|_, _| {}).await;
     let nginx = Nginx::start(&[&replicas[0], &replicas[1]]);
     let http = reqwest::Client::new();
     let shard = Shard {

@@ -143,6 +143,24 @@ impl FullServer {
 
 /// Starts every listener through `posebridge::server::serve`, as `main` does.
 pub async fn serve_all(config: Config, warm: bool) -> FullServer {
+    serve_on(config, bind_loopback().await, warm).await
+}
+
+/// Three loopback port-0 listeners (REST, gRPC, teleop), bound before the server's
+/// config is written (replicas that must know each other's addresses).
+pub async fn bind_loopback() -> posebridge::server::Listeners {
+    let loopback: SocketAddr = "127.0.0.1:0".parse().unwrap();
+    posebridge::server::Listeners::bind_addrs(loopback, loopback, loopback)
+        .await
+        .unwrap()
+}
+
+/// Serves `config` on `listeners` (from [`bind_loopback`]).
+pub async fn serve_on(
+    config: Config,
+    listeners: posebridge::server::Listeners,
+    warm: bool,
+) -> FullServer {
     let metrics = Arc::new(Metrics::new(&MODEL_NAMES));
     let engine = Arc::new(
         Engine::load(&config, metrics.clone()).expect("engine loads (run `make setup` first)"),
@@ -150,10 +168,6 @@ pub async fn serve_all(config: Config, warm: bool) -> FullServer {
     if warm {
         engine.warm_up().await.expect("warm-up");
     }
-    let loopback: SocketAddr = "127.0.0.1:0".parse().unwrap();
-    let listeners = posebridge::server::Listeners::bind_addrs(loopback, loopback, loopback)
-        .await
-        .unwrap();
     let (http, grpc, teleop) = listeners.addrs().unwrap();
     let shutdown = tokio_util::sync::CancellationToken::new();
     let done = tokio::spawn(posebridge::server::serve(
