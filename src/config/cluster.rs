@@ -96,7 +96,11 @@ mod tests {
         c.cluster.peers.push("http://b:2".into());
         c.validate().unwrap();
         c.cluster.peer_timeout_ms = 0;
-        assert!(err(&c).starts_with("cluster.peer_timeout_ms"), "{}", err(&c));
+        assert!(
+            err(&c).starts_with("cluster.peer_timeout_ms"),
+            "{}",
+            err(&c)
+        );
     }
 
     #[test]

@@ -161,7 +161,10 @@ impl Sessions {
         let no_controller = || TeleopError::NoController {
             robot_id: robot_id.to_string(),
         };
-        let desk = self.robots.existing_desk(robot_id)?.ok_or_else(no_controller)?;
+        let desk = self
+            .robots
+            .existing_desk(robot_id)?
+            .ok_or_else(no_controller)?;
         if desk.controller().connected {
             Ok(desk)
         } else {

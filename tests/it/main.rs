@@ -30,6 +30,7 @@ mod ik_eval;
 mod jpeg_decode;
 mod labels;
 mod operator;
+mod operator_hostile;
 #[allow(dead_code)]
 mod process;
 mod replicas;

@@ -15,11 +15,11 @@ use posebridge::api::grpc::pb;
 use serde_json::{json, Value};
 use tokio_tungstenite::tungstenite::Message;
 
-type Ws =
+pub(crate) type Ws =
     tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
 
 /// The right arm reaching forward with the wrist at `wrist_x`, as REST/WebSocket JSON.
-fn arm_json(wrist_x: f32) -> Value {
+pub(crate) fn arm_json(wrist_x: f32) -> Value {
     let kps: Vec<Value> = right_arm(wrist_x)
         .into_iter()
         .map(|k| json!({"name": k.name, "x": k.x, "y": k.y, "z": k.z}))
@@ -27,7 +27,7 @@ fn arm_json(wrist_x: f32) -> Value {
     Value::Array(kps)
 }
 
-async fn post_keypoints(
+pub(crate) async fn post_keypoints(
     server: &common::FullServer,
     robot_id: &str,
     wrist_x: f32,
@@ -46,7 +46,7 @@ async fn post_keypoints(
     r.send().await.unwrap()
 }
 
-async fn ws(server: &common::FullServer, robot_id: &str, hello: Value) -> Ws {
+pub(crate) async fn ws(server: &common::FullServer, robot_id: &str, hello: Value) -> Ws {
     let url = format!("ws://{}/v1/robots/{robot_id}/operate", server.http);
     let (mut ws, _) = tokio_tungstenite::connect_async(url).await.unwrap();
     ws.send(Message::text(hello.to_string())).await.unwrap();
@@ -54,7 +54,7 @@ async fn ws(server: &common::FullServer, robot_id: &str, hello: Value) -> Ws {
 }
 
 /// The next JSON message of `type` (others skipped), within 10 s.
-async fn next_of(ws: &mut Ws, ty: &str) -> Value {
+pub(crate) async fn next_of(ws: &mut Ws, ty: &str) -> Value {
     tokio::time::timeout(Duration::from_secs(10), async {
         loop {
             match ws.next().await {
@@ -74,7 +74,7 @@ async fn next_of(ws: &mut Ws, ty: &str) -> Value {
 }
 
 /// The next event of `kind`.
-async fn event_of(ws: &mut Ws, kind: &str) -> Value {
+pub(crate) async fn event_of(ws: &mut Ws, kind: &str) -> Value {
     loop {
         let e = next_of(ws, "event").await;
         if e["kind"] == kind {
@@ -83,7 +83,7 @@ async fn event_of(ws: &mut Ws, kind: &str) -> Value {
     }
 }
 
-fn hello() -> Value {
+pub(crate) fn hello() -> Value {
     json!({"type": "hello", "api_key": null, "take_over": false, "hands": true})
 }
 
@@ -172,11 +172,16 @@ async fn without_a_controller_409_and_one_operator_at_a_time() {
     assert_eq!(r.status(), 409);
     let body: Value = r.json().await.unwrap();
     assert_eq!(body["kind"], "no_controller", "{body}");
-    // The REST operator's lease holds the robot: a WebSocket operator is refused.
+    // The refused REST operator holds nothing: a WebSocket operator attaches at once,
+    // and once the controller is up a REST operator is refused while it is attached.
     let mut second = ws(&server, "so101", hello()).await;
-    let e = next_of(&mut second, "error").await;
-    assert_eq!(e["code"], "already_attached", "{e}");
-    assert!(e["message"].as_str().unwrap().contains("\"rest\""), "{e}");
+    assert_eq!(next_of(&mut second, "attached").await["robot_id"], "so101");
+    let _c = started_patient(&server, "so101").await;
+    let r = post_keypoints(&server, "so101", 0.0, 1, None).await;
+    assert_eq!(r.status(), 409);
+    let body: Value = r.json().await.unwrap();
+    assert_eq!(body["kind"], "already_attached", "{body}");
+    drop(second);
     // Another robot: a WebSocket operator attaches, and a REST one is refused.
     let mut first = ws(&server, "ur5e-1", hello()).await;
     let a = next_of(&mut first, "attached").await;
@@ -186,7 +191,7 @@ async fn without_a_controller_409_and_one_operator_at_a_time() {
     let r = post_keypoints(&server, "ur5e-1", 0.0, 1, None).await;
     assert_eq!(r.status(), 409);
     let body: Value = r.json().await.unwrap();
-    assert_eq!(body["kind"], "already_attached", "{body}");
+    assert_eq!(body["kind"], "no_controller", "{body}");
     // Frames with no controller are answered and drive nothing.
     first
         .send(Message::text(
@@ -332,9 +337,14 @@ async fn operator_routes_need_the_robots_teleop_scope() {
     let h = json!({"type": "hello", "api_key": tokens["viewer"]});
     let mut w = ws(&server, "so101", h).await;
     assert_eq!(next_of(&mut w, "error").await["code"], "forbidden");
-    // The REST lease of this key ends 5 s after its request; its WebSocket waits for it.
-    tokio::time::sleep(posebridge::api::http::operator::REST_LEASE + Duration::from_millis(500))
-        .await;
+    let h = json!({"type": "hello", "api_key": tokens["so101-op"]});
+    let mut w = ws(&server, "ur5e", h).await;
+    assert_eq!(
+        next_of(&mut w, "error").await["code"],
+        "forbidden",
+        "another robot's key"
+    );
+    // The refused REST request took no lease: this key's WebSocket attaches at once.
     let h = json!({"type": "hello", "api_key": tokens["so101-op"]});
     let mut w = ws(&server, "so101", h).await;
     assert_eq!(next_of(&mut w, "attached").await["robot_id"], "so101");

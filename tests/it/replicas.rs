@@ -220,7 +220,9 @@ impl Drop for Nginx {
 
 /// Two replicas (ordinals 0 and 1), every listener on loopback, each knowing the other's
 /// unary gRPC address (`cluster.peers`, for StopAll); `edit` adjusts replica N's config.
-pub(crate) async fn pair(edit: impl Fn(u32, &mut posebridge::config::Config)) -> [common::FullServer; 2] {
+pub(crate) async fn pair(
+    edit: impl Fn(u32, &mut posebridge::config::Config),
+) -> [common::FullServer; 2] {
     let listeners = [common::bind_loopback().await, common::bind_loopback().await];
     let peers: Vec<String> = listeners
         .iter()

@@ -112,11 +112,7 @@ pub async fn stop_all(
             value: response.encode_to_vec(),
         }],
     };
-    let mut s = Status::with_details(
-        Code::Unavailable,
-        message,
-        details.encode_to_vec().into(),
-    );
+    let mut s = Status::with_details(Code::Unavailable, message, details.encode_to_vec().into());
     if let Ok(v) = ordinals.join(",").parse() {
         s.metadata_mut().insert(UNREACHED_HEADER, v);
     }

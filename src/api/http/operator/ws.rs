@@ -25,6 +25,12 @@ use crate::teleop::types::SessionInput;
 /// A send that does not complete in this long ends the connection (a client that does
 /// not read is not waited for).
 const SEND_TIMEOUT: Duration = Duration::from_secs(5);
+/// The largest JSON message (hello, keypoints, e-stop...): 33 keypoints are a few KiB, so
+/// anything near the frame limit is refused before it is parsed, not parsed on the
+/// connection's task (binary frames may use the whole `server.max_body_bytes`).
+pub const MAX_TEXT_BYTES: usize = 64 * 1024;
+/// The longest `client_id` a hello may name (it appears in events, logs and audits).
+pub const MAX_CLIENT_ID: usize = 128;
 
 /// Put in a request's extensions by the auth middleware when a WebSocket came without a
 /// credential: the handler authenticates the `hello`'s `api_key` with it.
@@ -73,14 +79,18 @@ pub async fn operate(
     hello_auth: Option<axum::Extension<HelloAuth>>,
     peer: Option<axum::Extension<PeerInfo>>,
     ws: WebSocketUpgrade,
-) -> Response {
+) -> Result<Response, crate::api::http::error::ApiError> {
+    // Before the upgrade: a malformed robot id is a 422 naming it, not an open socket.
+    crate::teleop::settings::check_robot_id("robot_id", &robot_id)
+        .map_err(crate::engine::EngineError::InvalidInput)?;
     let limit = state.engine.config().server.max_body_bytes;
     let known = Known {
         principal: principal.map(|p| p.0),
         hello_auth: hello_auth.map(|h| h.0 .0),
         peer: peer.map(|p| p.0),
     };
-    ws.max_message_size(limit + 8)
+    Ok(ws
+        .max_message_size(limit + 8)
         .max_frame_size(limit + 8)
         .on_upgrade(move |socket| async move {
             let mut c = Conn { socket };
@@ -94,7 +104,7 @@ pub async fn operate(
                     })))
                     .await;
             }
-        })
+        }))
 }
 
 /// What the HTTP request said about the client.
@@ -134,6 +144,7 @@ impl Fatal {
         match self.code {
             "unauthenticated" | "forbidden" | "already_attached" | "taken_over" => 1008,
             "shutting_down" => 1001,
+            "too_large" => 1009,
             "detached"
             | "invalid_argument"
             | "timeout"
@@ -163,6 +174,33 @@ fn teleop_fatal(e: &TeleopError) -> Fatal {
         TeleopError::Engine(e) => e.kind(),
     };
     Fatal::new(code, None, e.to_string())
+}
+
+/// A `client_id` the operator named: printable, at most [`MAX_CLIENT_ID`] bytes (refused,
+/// not cut: events and audits must name the station it said it is).
+fn check_client_id(n: &str) -> Result<(), Fatal> {
+    if n.len() <= MAX_CLIENT_ID && n.chars().all(|c| !c.is_control()) {
+        Ok(())
+    } else {
+        Err(Fatal::new(
+            "invalid_argument",
+            Some("client_id"),
+            format!("at most {MAX_CLIENT_ID} bytes, no control characters"),
+        ))
+    }
+}
+
+/// A WebSocket protocol error (a message over the size limit, a malformed frame, a reset).
+fn wire_fatal(e: &axum::Error) -> Fatal {
+    let text = crate::auth::truncated(&e.to_string());
+    // axum hides tungstenite's error type; its capacity error reads "Space limit exceeded:
+    // Message too long: N > MAX" (tungstenite::error::Error::Capacity).
+    let too_large = text.contains("Space limit exceeded");
+    if too_large {
+        Fatal::new("too_large", Some("message"), text)
+    } else {
+        Fatal::new("closed", None, text)
+    }
 }
 
 impl Conn {
@@ -205,9 +243,19 @@ async fn hello(
                 "the first message must be a JSON hello",
             ))
         }
-        Some(Err(e)) => return Err(Fatal::new("closed", None, e.to_string())),
+        Some(Err(e)) => return Err(wire_fatal(&e)),
         None => return Err(Fatal::new("closed", None, "closed before its hello")),
     };
+    if text.len() > MAX_TEXT_BYTES {
+        return Err(Fatal::new(
+            "invalid_argument",
+            Some("hello"),
+            format!(
+                "{} bytes; a JSON message is at most {MAX_TEXT_BYTES}",
+                text.len()
+            ),
+        ));
+    }
     match serde_json::from_str::<ClientMessage>(text.as_str()) {
         Ok(ClientMessage::Hello {
             api_key,
@@ -266,7 +314,10 @@ async fn session(
         None => None,
     };
     let client_id = match named {
-        Some(n) if !n.is_empty() => crate::auth::truncated(&n),
+        Some(n) if !n.is_empty() => {
+            check_client_id(&n)?;
+            n
+        }
         _ => super::client_id(principal.as_ref(), "ws"),
     };
     let attached = operators
@@ -332,8 +383,10 @@ async fn run(
                         return Ok(());
                     }
                 }
-                // The client closed, or the wire failed: detach.
-                Some(Err(_)) | None => return Ok(()),
+                // The wire failed (an oversized or malformed frame): told, then detached.
+                Some(Err(e)) => return Err(wire_fatal(&e)),
+                // The client closed: detach.
+                None => return Ok(()),
             },
         }
     }
@@ -408,6 +461,14 @@ async fn inbound(
                 c.event("input_rejected", format!("{}: {r}", refused(&r)))
                     .await?;
             }
+            return Ok(true);
+        }
+        Message::Text(t) if t.len() > MAX_TEXT_BYTES => {
+            let detail = format!(
+                "message: {} bytes; a JSON message is at most {MAX_TEXT_BYTES} (frames go in binary messages)",
+                t.len()
+            );
+            c.event("input_rejected", detail).await?;
             return Ok(true);
         }
         Message::Text(t) => t,
