@@ -51,6 +51,9 @@ struct Lease {
     ended: CancellationToken,
 }
 
+/// A lease, its outputs for this request, and whether this request made it.
+type Leased = (Arc<Lease>, broadcast::Receiver<Arc<OperatorOutput>>, bool);
+
 impl Lease {
     /// An input was taken: the lease runs [`REST_LEASE`] from now.
     fn touch(&self) {
@@ -74,7 +77,7 @@ impl Operators {
         self: &Arc<Self>,
         robot_id: &str,
         client_id: &str,
-    ) -> Result<(Arc<Lease>, broadcast::Receiver<Arc<OperatorOutput>>, bool), ApiError> {
+    ) -> Result<Leased, ApiError> {
         let mut leases = self.leases.lock().unwrap_or_else(PoisonError::into_inner);
         if let Some(l) = leases.get(robot_id).filter(|l| !l.ended.is_cancelled()) {
             if l.client_id == client_id {
