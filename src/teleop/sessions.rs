@@ -144,14 +144,7 @@ impl Sessions {
     ) -> Result<Attached, TeleopError> {
         super::settings::check_robot_id("robot_id", robot_id).map_err(EngineError::from)?;
         let attached = self.robots.desk(robot_id)?.attach(request)?;
-        tracing::info!(
-            robot_id,
-            operator = %attached.info.operator_id,
-            client_id = %attached.info.client_id,
-            take_over = request.take_over,
-            "operator attached"
-        );
-        Ok(attached)
+        Ok(logged(robot_id, request, attached))
     }
 
     /// The desk of `robot_id` while a controller holds it: a REST operator's request checks
@@ -180,15 +173,8 @@ impl Sessions {
         robot_id: &str,
         request: &AttachRequest<'_>,
     ) -> Result<Attached, TeleopError> {
-        super::settings::check_robot_id("robot_id", robot_id).map_err(EngineError::from)?;
         let attached = self.controlled_desk(robot_id)?.attach_controlled(request)?;
-        tracing::info!(
-            robot_id,
-            operator = %attached.info.operator_id,
-            client_id = %attached.info.client_id,
-            "operator attached (rest)"
-        );
-        Ok(attached)
+        Ok(logged(robot_id, request, attached))
     }
 
     /// Whether this server allows taking a robot over.
@@ -352,4 +338,16 @@ impl Sessions {
             outputs,
         })
     }
+}
+
+/// Logs an operator's attach.
+fn logged(robot_id: &str, request: &AttachRequest<'_>, attached: Attached) -> Attached {
+    tracing::info!(
+        robot_id,
+        operator = %attached.info.operator_id,
+        client_id = %attached.info.client_id,
+        take_over = request.take_over,
+        "operator attached"
+    );
+    attached
 }
