@@ -30,9 +30,11 @@ mod ik_eval;
 mod jpeg_decode;
 mod labels;
 mod operator;
+mod operator_hostile;
 #[allow(dead_code)]
 mod process;
 mod replicas;
+mod replicas_stop_all;
 mod retarget_cases;
 mod security_cost;
 mod slow_clients;
