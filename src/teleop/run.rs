@@ -9,6 +9,10 @@
 //! from the newest percept if one arrived, else continuing towards the last target,
 //! holding once input is missing for the hold timeout, and holding for a latched stop
 //! before anything else. So the robot's command stream is steady whatever the input does.
+//! A new percept's command is not held back to its period's boundary: it goes out as soon
+//! as the percept is ready, in the slot whose period is running (same execution time).
+//! Nothing polls: the loop wakes on an input, a perception done, a control message, a
+//! stop, or the next deadline.
 
 use std::future::Future;
 use std::pin::Pin;
@@ -229,6 +233,20 @@ impl<D: Driver, X> Loop<D, X> {
         })
     }
 
+    /// When the next command goes out. Without a new percept: at its slot's boundary.
+    /// With one: as soon as that slot's period has begun (the previous slot's boundary),
+    /// which is at once in practice, so a percept is commanded the moment it is ready
+    /// instead of waiting up to a period for the boundary. Each slot still gets exactly
+    /// one command with the same execution time, so the governor steps over the same
+    /// intervals and the watchdog and holds keep their timing.
+    fn command_deadline(&self) -> Instant {
+        let due = self.schedule.due();
+        match self.pending {
+            Some(_) => due.checked_sub(self.schedule.period()).unwrap_or(due),
+            None => due,
+        }
+    }
+
     fn hold_kind(
         &mut self,
         now: Instant,
@@ -387,7 +405,7 @@ pub async fn run<D: Driver, X: Send + 'static>(
     let ended = match early {
         Err(Stop(e)) => e,
         Ok(()) => loop {
-            let due = l.schedule.due();
+            let due = l.command_deadline();
             let idle_at = l.last_valid + config.idle_timeout;
             let idle = matches!(perception, Perception::Idle(_));
             let throttled = next_allowed > Instant::now();

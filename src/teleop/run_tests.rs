@@ -229,6 +229,31 @@ async fn irregular_input_gives_a_steady_schedule_one_command_per_period() {
 }
 
 #[tokio::test(start_paused = true)]
+async fn a_percept_is_commanded_when_ready_not_at_the_next_boundary() {
+    let mut r = rig(config(), 1000, false);
+    tokio::time::sleep(Duration::from_millis(12)).await;
+    // Perception takes 3 ms: ready at 15 ms, between the 10 and 20 ms boundaries.
+    r.mailbox.put(input(1003));
+    tokio::time::sleep(Duration::from_micros(3_500)).await;
+    let out = drain(&mut r.out);
+    let s = steps(&out);
+    assert_eq!(s.len(), 2, "slot 1 at 10 ms, then the percept's at 15 ms");
+    assert_eq!(s[1].capture_us, 1003, "sent when ready, not at 20 ms");
+    let calls = r.calls.lock().unwrap().clone();
+    // Slot 2 (whose period began at 10 ms), executing where the grid puts it.
+    assert_eq!(calls[1].0.index, 2);
+    assert_eq!(s[1].execute_at_us - s[0].execute_at_us, 10_000);
+    // The 20 ms boundary's slot is taken: nothing more until slot 3 at 30 ms.
+    tokio::time::sleep(Duration::from_millis(10)).await;
+    assert!(steps(&drain(&mut r.out)).is_empty(), "never two in one slot");
+    tokio::time::sleep(Duration::from_millis(5)).await;
+    let calls = r.calls.lock().unwrap().clone();
+    assert_eq!(calls.len(), 3);
+    assert_eq!((calls[2].0.index, calls[2].1), (3, None));
+    r.task.abort();
+}
+
+#[tokio::test(start_paused = true)]
 async fn an_estop_wins_over_the_input_being_perceived() {
     let mut r = rig(config(), 1000, true);
     tokio::time::sleep(Duration::from_millis(15)).await;
