@@ -139,6 +139,9 @@ overrides! {
     /// Path of libopenvino_c.so.
     #[arg(long, env = "POSEBRIDGE_OPENVINO_LIB")]
     openvino_lib: PathBuf => runtime.openvino_library,
+    /// OpenVINO's compiled-model cache directory.
+    #[arg(long, env = "POSEBRIDGE_OPENVINO_CACHE_DIR")]
+    openvino_cache_dir: PathBuf => runtime.openvino_cache_dir,
     /// Sessions (worker threads) per model.
     #[arg(long, env = "POSEBRIDGE_WORKERS")]
     workers: usize => runtime.workers,

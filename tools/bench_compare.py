@@ -24,6 +24,7 @@ import argparse
 import json
 import os
 import re
+import shutil
 import statistics
 import subprocess
 import sys
@@ -54,7 +55,11 @@ TELEOP = {
     "onnxruntime exact, lane": TIERS["onnxruntime exact"],
     "openvino exact, no lane": TIERS["openvino exact"] + ["--teleop-threads", "0"],
     "openvino exact, lane": TIERS["openvino exact"],
+    "openvino fastest, lane": TIERS["openvino fastest"],
 }
+# OpenVINO's model cache, emptied before the servers start: the first server of each tier
+# compiles (cold), and one more start of `openvino exact` at the end imports (warm).
+OV_CACHE = OUT / "openvino-cache"
 MEDIAPIPE = [("static", 1), ("tracking", 1), ("static", 2), ("tracking", 2), ("sequence", 1)]
 STREAMS = [1, 2, 4]
 
@@ -72,7 +77,8 @@ class Server:
         self.proc = subprocess.Popen(
             [str(BIN), "serve", "--http-addr", f"127.0.0.1:{self.http}", "--grpc-addr", f"127.0.0.1:{self.grpc}",
              "--teleop-addr", f"127.0.0.1:{self.teleop}", *flags],
-            stdout=logf, stderr=subprocess.STDOUT, cwd=ROOT)
+            stdout=logf, stderr=subprocess.STDOUT, cwd=ROOT,
+            env={**os.environ, "POSEBRIDGE_OPENVINO_CACHE_DIR": str(OV_CACHE)})
 
     def wait_ready(self, timeout: float = 300.0) -> None:
         start = time.time()
@@ -129,7 +135,7 @@ def rest(server: Server, seconds: float) -> dict:
 
 def in_process(flags: list[str], seconds: float) -> dict:
     out = run([BIN, "bench", "--frames", FIXTURES, "--rounds", 1, "--concurrency", 2, "--seconds", seconds,
-               *flags], timeout=seconds * 10 + 120)
+               "--openvino-cache-dir", OV_CACHE, *flags], timeout=seconds * 10 + 120)
     bare = float(re.search(r"\| bare sessions \(2 threads\) \| ([\d.]+) \|", out).group(1))
     pipeline = float(re.search(r"\| in-process pipeline \(2 callers\) \| ([\d.]+) \|", out).group(1))
     return {"bare_fps": bare, "pipeline_fps": pipeline}
@@ -241,7 +247,8 @@ def report(results: dict[tuple, list[dict]], meta: dict) -> tuple[str, dict]:
                      f"the path before (target ≤ 0.5×); p50 {median(one, 'p50'):.1f} ms against MediaPipe's "
                      f"{seq_ms:.1f} ms tracking (target ≤ 1×: {median(one, 'p50') / seq_ms:.2f}×); four streams drop "
                      f"{median(four, 'dropped_pct'):.1f} % (target ≤ 10 %).")
-    lines += ["", "Start to ready (models loaded, compiled and warmed; one server at a time): " + ", ".join(
+    lines += ["", "Start to ready (models loaded, compiled or imported from OpenVINO's cache, warmed; one server "
+              "at a time, in this order, the cache empty before the first): " + ", ".join(
         f"{t} {s:.1f} s" for t, s in meta["ready"].items()) + "."]
     lines += ["", f"Plot: [{PLOT.name}]({PLOT.name}).", "", END]
     return "\n".join(lines), figures
@@ -286,6 +293,7 @@ def main() -> None:
             raise SystemExit(f"{p} is missing: cargo build --release --workspace --example teleop_client")
     OUT.mkdir(parents=True, exist_ok=True)
     run([CLIENT, "--save-frames", STREAM_FRAMES], timeout=120)
+    shutil.rmtree(OV_CACHE, ignore_errors=True)
     started, load_before = time.time(), os.getloadavg()[0]
     servers: dict[str, Server] = {}
     try:
@@ -295,6 +303,10 @@ def main() -> None:
                 continue
             servers[name] = Server(name, flags, 18400 + 10 * i)
             servers[name].wait_ready()
+        # Start to ready again with the cache the first `openvino exact` start filled.
+        warm = Server("openvino exact, cache warm", TIERS["openvino exact"], 18490)
+        warm.wait_ready()
+        warm.stop()
         todo = cells(servers)
         results: dict[tuple, list[dict]] = {c: [] for c in todo}
         with open(OUT / "results.jsonl", "w") as raw:
@@ -315,7 +327,8 @@ def main() -> None:
         "rounds": args.rounds, "seconds": args.seconds,
         "load_before": f"{load_before:.1f}", "load_after": f"{os.getloadavg()[0]:.1f}",
         "minutes": (time.time() - started) / 60,
-        "ready": {n: s.ready_s for n, s in servers.items() if n in TIERS or "no lane" in n},
+        "ready": {**{n: s.ready_s for n, s in servers.items() if n in TIERS or "no lane" in n},
+                  warm.name: warm.ready_s},
         "command": f"tools/.venv-reference/bin/python tools/bench_compare.py --rounds {args.rounds} --seconds {args.seconds:g}",
     }
     section, figures = report(results, meta)

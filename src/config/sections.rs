@@ -193,6 +193,13 @@ pub struct RuntimeConfig {
     pub ort_library: Option<PathBuf>,
     /// Path of `libopenvino_c.so`; found automatically when unset.
     pub openvino_library: Option<PathBuf>,
+    /// Whether OpenVINO keeps compiled models in a cache directory, so that later starts
+    /// import them instead of compiling every model again.
+    pub openvino_cache: bool,
+    /// The cache directory (created 0700; used only if this user's alone); unset:
+    /// `$CACHE_DIRECTORY`, `$XDG_CACHE_HOME/posebridge` or `~/.cache/posebridge`, in an
+    /// `openvino-<release>` subdirectory.
+    pub openvino_cache_dir: Option<PathBuf>,
     /// Directory holding the ONNX models and `manifest.json`; found automatically when unset.
     pub models_dir: Option<PathBuf>,
     pub execution_provider: ExecutionProvider,
@@ -296,6 +303,8 @@ impl Default for RuntimeConfig {
             precision: Precision::Exact,
             ort_library: None,
             openvino_library: None,
+            openvino_cache: true,
+            openvino_cache_dir: None,
             models_dir: None,
             execution_provider: ExecutionProvider::Cpu,
             workers: 2,

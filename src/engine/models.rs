@@ -136,6 +136,14 @@ pub fn runtime_options(config: &Config) -> RuntimeOptions {
         },
         ort_library: r.ort_library.clone(),
         openvino_library: r.openvino_library.clone(),
+        openvino_cache: r
+            .openvino_cache
+            .then(|| {
+                r.openvino_cache_dir
+                    .clone()
+                    .or_else(|| crate::runtime::openvino::cache::default_dir(|k| std::env::var_os(k)))
+            })
+            .flatten(),
         global_pool: config.global_pool(),
     }
 }

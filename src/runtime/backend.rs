@@ -155,13 +155,22 @@ pub struct RuntimeOptions {
     pub session: SessionOptions,
     pub ort_library: Option<PathBuf>,
     pub openvino_library: Option<PathBuf>,
+    /// OpenVINO's compiled-model cache directory (`None`: compile at every start).
+    pub openvino_cache: Option<PathBuf>,
     pub global_pool: Option<GlobalPool>,
 }
 
 /// A loaded runtime, ready to build sessions.
 pub enum Runtime {
-    Onnxruntime { env: Environment, path: PathBuf },
-    Openvino(&'static OpenVino),
+    Onnxruntime {
+        env: Environment,
+        path: PathBuf,
+    },
+    Openvino {
+        ov: &'static OpenVino,
+        /// The model cache, when its directory is usable.
+        cache: Option<PathBuf>,
+    },
 }
 
 impl Runtime {
@@ -173,9 +182,19 @@ impl Runtime {
                     library::init(options.ort_library.as_deref(), options.global_pool)?;
                 Runtime::Onnxruntime { env, path }
             }
-            BackendKind::Openvino => {
-                Runtime::Openvino(OpenVino::init(options.openvino_library.as_deref())?)
-            }
+            BackendKind::Openvino => Runtime::Openvino {
+                ov: OpenVino::init(options.openvino_library.as_deref())?,
+                cache: options.openvino_cache.as_deref().and_then(|dir| {
+                    openvino::cache::prepare(dir)
+                        .inspect(|dir| {
+                            tracing::info!(dir = %dir.display(), "OpenVINO model cache")
+                        })
+                        .map_err(|why| {
+                            tracing::warn!(%why, "OpenVINO model cache off: every model compiles at start")
+                        })
+                        .ok()
+                }),
+            },
         })
     }
 
@@ -183,7 +202,7 @@ impl Runtime {
     pub fn library(&self) -> &Path {
         match self {
             Runtime::Onnxruntime { path, .. } => path,
-            Runtime::Openvino(ov) => ov.path(),
+            Runtime::Openvino { ov, .. } => ov.path(),
         }
     }
 
@@ -213,7 +232,7 @@ impl Runtime {
                 session::Model::load(env, dir, manifest, name, roles, &options.session)
                     .map(Session::Onnxruntime)
             }
-            Runtime::Openvino(ov) => ov
+            Runtime::Openvino { ov, cache } => ov
                 .load(
                     dir,
                     manifest,
@@ -221,6 +240,7 @@ impl Runtime {
                     roles,
                     element,
                     options.session.intra_threads,
+                    cache.as_deref(),
                 )
                 .map(Session::Openvino),
         }

@@ -8,8 +8,10 @@
 //! Every model is compiled with its precision hint and CPU pinning set explicitly
 //! (OpenVINO defaults to bf16 on AMX CPUs and pins threads, which halves throughput with
 //! two compiled models), one stream, `intra_threads` threads, and its input reshaped to a
-//! static batch of 1; a batch of `n` items runs as `n` inferences.
+//! static batch of 1; a batch of `n` items runs as `n` inferences. With a cache directory
+//! (`cache`), a compiled model is imported from it instead of compiled again.
 
+pub mod cache;
 mod ffi;
 
 use std::ffi::{c_void, CString};
@@ -92,7 +94,10 @@ impl OpenVino {
     }
 
     /// Reads `name` from `dir` (checksum verified), fixes its input to batch 1 and
-    /// compiles it for the CPU at `element` precision with `threads` inference threads.
+    /// compiles it for the CPU at `element` precision with `threads` inference threads,
+    /// or imports it from `cache` (a directory [`cache::prepare`] accepted) when an
+    /// earlier start compiled it with the same settings.
+    #[allow(clippy::too_many_arguments)]
     pub fn load(
         &'static self,
         dir: &Path,
@@ -101,6 +106,7 @@ impl OpenVino {
         roles: &[&str],
         element: Element,
         threads: usize,
+        cache: Option<&Path>,
     ) -> Result<Model, RuntimeError> {
         let err = |message: String| RuntimeError::Session {
             model: name.to_string(),
@@ -162,6 +168,12 @@ impl OpenVino {
             ("ENABLE_CPU_PINNING", "NO".to_string()),
             ("INFERENCE_NUM_THREADS", threads.max(1).to_string()),
             ("NUM_STREAMS", "1".to_string()),
+            // OpenVINO keys a blob by the model (after the reshape) and these properties,
+            // so a changed model or setting compiles afresh. Empty: no cache.
+            (
+                "CACHE_DIR",
+                cache.map_or_else(String::new, |d| d.display().to_string()),
+            ),
         ];
         let c = |s: &str| CString::new(s).map_err(|e| err(e.to_string()));
         let props = keys
@@ -171,8 +183,8 @@ impl OpenVino {
         let device = c("CPU")?;
         let mut compiled = Owned::new(api.compiled_model_free);
         api.check(
-            // SAFETY: 8 variadic C-string arguments, as `property_args_size` says; every string
-            // outlives the call.
+            // SAFETY: 10 variadic C-string arguments, as `property_args_size` says; every
+            // string outlives the call.
             unsafe {
                 (api.compile_model)(
                     self.core,
@@ -188,6 +200,8 @@ impl OpenVino {
                     props[2].1.as_ptr(),
                     props[3].0.as_ptr(),
                     props[3].1.as_ptr(),
+                    props[4].0.as_ptr(),
+                    props[4].1.as_ptr(),
                 )
             },
             "compile_model",
