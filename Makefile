@@ -171,12 +171,13 @@ ik-data: tools/.venv-train/.done
 ik-data2: tools/.venv-train/.done
 	tools/.venv-train/bin/python tools/ik_gen2.py --out tests/fixtures/ik2 --self-check
 	tools/.venv-train/bin/python tools/ik_gen2.py --train 200000 --train-out .local/ik2_train.npz
+	tools/.venv-train/bin/python tools/ik_gen2.py --seed 5555 --out .local/ik2_tune
 
 ## Retrain the elbow MLPs (seeded) into models/ and the manifest.
 ik-train: tools/.venv-train/.done
 	OPENBLAS_NUM_THREADS=1 nice -n 10 tools/.venv-train/bin/python tools/train_ik_mlp.py --data .local/ik_train.npz --out models --only ik_mlp_thesis --thesis-epochs 10
-	OPENBLAS_NUM_THREADS=1 nice -n 10 tools/.venv-train/bin/python tools/train_ik_mlp.py --data .local/ik_train.npz --out models --only ik_mlp_posebridge --epochs 12 --max-samples 1200000 --shoulder-placement 0.5
-	OPENBLAS_NUM_THREADS=1 nice -n 10 tools/.venv-train/bin/python tools/train_ik_mlp.py --data .local/ik_train.npz --out models --only ik_mlp_posebridge_seq --epochs 12 --max-samples 1200000 --shoulder-placement 0.5
+	OPENBLAS_NUM_THREADS=1 nice -n 10 tools/.venv-train/bin/python tools/train_ik_mlp.py --data .local/ik_train.npz --out models --only ik_mlp_posebridge --epochs 12 --max-samples 1200000 --shoulder-placement 0.5 --swivel-share 0.3
+	OPENBLAS_NUM_THREADS=1 nice -n 10 tools/.venv-train/bin/python tools/train_ik_mlp.py --data .local/ik_train.npz --out models --only ik_mlp_posebridge_seq --epochs 12 --max-samples 1200000 --shoulder-placement 0.5 --swivel-share 0.3
 
 ## Fit the served expected-error map on the calibration slice (make ik-data); the printed
 ## knots go into src/ik/expected_error.rs (SERVED_KNOTS).

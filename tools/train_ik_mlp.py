@@ -112,31 +112,57 @@ def target(truth: np.ndarray, obs: np.ndarray, side: int) -> np.ndarray:
 
 ISOTROPIC_SHARE = 0.5  # of corrupted detections that carry isotropic noise instead of a drift
 ISOTROPIC_SIGMA = (0.02, 0.3)  # metres, per axis
+# Issue 17, second round: of the drifts, this share goes in a random direction (away from
+# the body as often as toward it) by 5-30 cm, and this share is a stale detection (the
+# detector froze: the elbow of 0.1-1.5 s earlier, when the sequence has it).
+ANY_DIRECTION_SHARE = 0.35
+STALE_SHARE = 0.15
 
 
-def occlusion_drift(truth_x: np.ndarray, rng, magnitude=None, isotropic=None) -> np.ndarray:
+def occlusion_drift(truth_x: np.ndarray, rng, magnitude=None, isotropic=None, broad=False) -> np.ndarray:
     """An occluded detection's error. Half are tools/ik_data.py's own (a drift of 5–20 cm
     toward the body's centre line plus 3 cm of noise per axis); the other half noise of
     an unknown scale (2–30 cm per axis) in no particular direction: a detector other than
     the generator's, whose detection says more or less where the elbow is. The network
     cannot tell the two apart and learns how much a detection is worth on average, down to
     nothing (then the swivel is unknown and it falls back to what the geometry gives).
-    `magnitude` and `isotropic` fix the drift and the kind for a whole episode."""
+    `magnitude` and `isotropic` fix the drift and the kind for a whole episode. `broad`
+    (issue 17's second round) sends `ANY_DIRECTION_SHARE` of the drifts in a random
+    direction by 5-30 cm instead of toward the centre line."""
     n = truth_x.shape
     m = rng.uniform(0.05, 0.2, n) if magnitude is None else magnitude
     iso = rng.random(n) < ISOTROPIC_SHARE if isotropic is None else np.full(n, isotropic)
     sigma = rng.uniform(*ISOTROPIC_SIGMA, n) if isotropic is None else np.full(n, rng.uniform(*ISOTROPIC_SIGMA))
     drift = -np.sign(truth_x)[..., None] * np.array([1.0, 0.0, 0.0]) * np.asarray(m)[..., None] + rng.normal(0, 0.03, n + (3,))
+    if broad:
+        if magnitude is None:
+            way = rng.normal(0, 1, n + (3,))
+            far = rng.uniform(0.05, 0.3, n)
+            anywhere = rng.random(n) < ANY_DIRECTION_SHARE
+        else:  # one direction for the whole episode
+            way = np.broadcast_to(rng.normal(0, 1, 3), n + (3,))
+            far = np.full(n, rng.uniform(0.05, 0.3))
+            anywhere = np.full(n, rng.random() < ANY_DIRECTION_SHARE)
+        way = way / np.linalg.norm(way, axis=-1, keepdims=True)
+        drift = np.where(anywhere[..., None], way * far[..., None] + rng.normal(0, 0.02, n + (3,)), drift)
     return np.where(iso[..., None], rng.normal(0, 1, n + (3,)) * sigma[..., None], drift)
 
 
-def occlude(obs: np.ndarray, vis: np.ndarray, truth: np.ndarray, rng) -> tuple[np.ndarray, np.ndarray]:
-    """Augmentation: copies of the frames with their elbows corrupted as occlusion corrupts
-    them, so the network learns how far to trust a low-visibility detection."""
+def occlude(obs: np.ndarray, vis: np.ndarray, truth: np.ndarray, rng, broad=False) -> tuple[np.ndarray, np.ndarray]:
+    """Augmentation: copies of the frames (sequences × frames × joints × 3) with their
+    elbows corrupted as occlusion corrupts them, so the network learns how far to trust a
+    low-visibility detection. `broad` adds drifts in any direction and, for
+    `STALE_SHARE` of the frames, a detector frozen 3-45 frames earlier."""
+    fresh = obs
     obs, vis = obs.copy(), vis.copy()
     for joint in (LE, RE):
-        obs[..., joint, :] += occlusion_drift(truth[..., joint, 0], rng)
+        obs[..., joint, :] += occlusion_drift(truth[..., joint, 0], rng, broad=broad)
         vis[..., joint] = rng.uniform(0.0, 0.45, obs.shape[:-2])
+        if broad:
+            n, frames = obs.shape[:2]
+            earlier = np.maximum(np.arange(frames)[None, :] - rng.integers(3, 46, (n, frames)), 0)
+            stale = fresh[np.arange(n)[:, None], earlier, joint]
+            obs[..., joint, :] = np.where((rng.random((n, frames)) < STALE_SHARE)[..., None], stale, obs[..., joint, :])
     return obs, vis
 
 
@@ -152,10 +178,12 @@ def calibrated_bones(obs: np.ndarray, vis: np.ndarray, side: int, upto: int) -> 
                      np.median(np.linalg.norm(obs[idx, w] - obs[idx, e], axis=-1))])
 
 
-def sequence_dataset(obs, truth, vis, bones_true, rng) -> tuple[np.ndarray, np.ndarray]:
+def sequence_dataset(obs, truth, vis, bones_true, rng, broad=False) -> tuple[np.ndarray, np.ndarray]:
     """Occlusion episodes cut into the training sequences where the elbow was visible: each
     has one drift throughout (as the generator's do), starts after a confident frame, and
-    lasts 9–45 frames. Every frame of it is a sample with that history."""
+    lasts 9–45 frames. Every frame of it is a sample with that history. `broad`: drifts in
+    any direction too, and `STALE_SHARE` of the episodes a detector frozen at the last
+    confident elbow."""
     n_seq, frames = obs.shape[:2]
     xs, ys = [], []
     for side in (0, 1):
@@ -173,8 +201,11 @@ def sequence_dataset(obs, truth, vis, bones_true, rng) -> tuple[np.ndarray, np.n
                 span = np.arange(start, start + length)
                 usable = (vis[n, span, s] >= 0.5) & (vis[n, span, w] >= 0.5) & (vis[n, span, e] >= 0.5)
                 o, v = obs[n, span].copy(), vis[n, span].copy()
-                o[:, e] += occlusion_drift(truth[n, span, e, 0], rng, rng.uniform(0.05, 0.2),
-                                           bool(rng.random() < ISOTROPIC_SHARE))
+                if broad and rng.random() < STALE_SHARE:
+                    o[:, e] = obs[n, g, e]
+                else:
+                    o[:, e] += occlusion_drift(truth[n, span, e, 0], rng, rng.uniform(0.05, 0.2),
+                                               bool(rng.random() < ISOTROPIC_SHARE), broad)
                 v[:, e] = rng.uniform(0.0, 0.45, length)
                 last_e, last_w = relative(obs[n, g], e, side), relative(obs[n, g], w, side)
                 onset = relative(o[0], e, side) - last_e
@@ -189,10 +220,10 @@ def sequence_dataset(obs, truth, vis, bones_true, rng) -> tuple[np.ndarray, np.n
     return x[order], y[order]
 
 
-def frame_dataset(obs, truth, vis, bones_true, ours: bool, rng) -> tuple[np.ndarray, np.ndarray]:
+def frame_dataset(obs, truth, vis, bones_true, ours: bool, rng, broad=False) -> tuple[np.ndarray, np.ndarray]:
     """Frames with a visible shoulder and wrist. posebridge's model also gets an
     occlusion-corrupted copy of every frame; the thesis replica gets the frames as they are."""
-    views = [(obs, vis)] + ([occlude(obs, vis, truth, rng)] if ours else [])
+    views = [(obs, vis)] + ([occlude(obs, vis, truth, rng, broad)] if ours else [])
     xs, ys = [], []
     for o, v in views:
         for side in (0, 1):
@@ -228,6 +259,33 @@ def place_shoulders(obs, truth, share: float, rng) -> tuple[np.ndarray, np.ndarr
             arr[:, :, j] += delta
         for j in (RS, RE, RW):
             arr[:, :, j] -= delta
+    return obs, truth
+
+
+def rotate_about(v: np.ndarray, axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """Rodrigues: vectors v [..., 3] turned by `angle` [...] about unit `axis` [..., 3]."""
+    c, s = np.cos(angle)[..., None], np.sin(angle)[..., None]
+    return v * c + np.cross(axis, v) * s + axis * (axis * v).sum(-1, keepdims=True) * (1 - c)
+
+
+def place_swivels(obs, truth, share: float, rng) -> tuple[np.ndarray, np.ndarray]:
+    """Augmentation (issue 17, second round): for `share` of the sequences each arm's elbow
+    is turned about its shoulder–wrist axis by one angle (uniform, the whole sequence), and
+    its observation moves with it. Shoulder, wrist and bones stay, so every frame is still
+    a two-bone arm; only where on its circle the elbow sits changes. Both generators'
+    samplers put the swivel where their own joint-angle assumptions do, and they disagree
+    (docs/ik.md); this teaches the network how little a pose prior says about the swivel."""
+    if share <= 0:
+        return obs, truth
+    obs, truth = obs.copy(), truth.copy()
+    n = obs.shape[0]
+    for s, e, w in ((LS, LE, LW), (RS, RE, RW)):
+        angle = np.where(rng.random(n) < share, rng.uniform(-np.pi, np.pi, n), 0.0)[:, None]
+        axis = truth[:, :, w] - truth[:, :, s]
+        axis = axis / np.maximum(np.linalg.norm(axis, axis=-1, keepdims=True), 1e-6)
+        turned = truth[:, :, s] + rotate_about(truth[:, :, e] - truth[:, :, s], axis, np.broadcast_to(angle, axis.shape[:2]))
+        obs[:, :, e] += turned - truth[:, :, e]
+        truth[:, :, e] = turned
     return obs, truth
 
 
@@ -359,6 +417,80 @@ def to_onnx(net: Mlp, name: str, n_in: int, n_out: int) -> onnx.ModelProto:
     return model
 
 
+class Ensemble:
+    """K members whose elbows are averaged; the expected error combines the members' mean
+    error head with their disagreement: √(head² + c·spread²), spread² the members' mean
+    squared distance from their mean elbow. Out of distribution the heads are confidently
+    wrong, but members trained from other seeds on other rows disagree there more than on
+    what they have seen (issue 17). Exported as one graph, so the batcher runs it in one
+    call and the service reads the same 4 outputs as from one network."""
+
+    def __init__(self, members: list, spread_weight: float):
+        self.members, self.c = members, spread_weight
+
+    def predict(self, x):
+        ys = np.stack([m.predict(x) for m in self.members], 1)  # (n, K, 4)
+        mean = ys.mean(1)
+        spread2 = ((ys[..., :3] - mean[:, None, :3]) ** 2).sum(-1).mean(1)
+        err = np.sqrt(mean[:, 3] ** 2 + self.c * spread2)
+        return np.concatenate([mean[:, :3], err[:, None]], -1)
+
+
+def ensemble_to_onnx(ens: Ensemble, name: str, n_in: int) -> onnx.ModelProto:
+    """[`Ensemble.predict`] as one ONNX graph (MatMul/Add/Tanh per member, then Concat,
+    Reshape, ReduceMean, Mul, Sqrt): input [batch, n_in], output `elbow` [batch, 4]."""
+    k = len(ens.members)
+    nodes, inits = [], []
+    heads = []
+    for j, net in enumerate(ens.members):
+        cur = "input"
+        for i, (w, b) in enumerate(zip(net.w, net.b)):
+            inits += [numpy_helper.from_array(w, f"m{j}_w{i}"), numpy_helper.from_array(b, f"m{j}_b{i}")]
+            nodes += [helper.make_node("MatMul", [cur, f"m{j}_w{i}"], [f"m{j}_mm{i}"]),
+                      helper.make_node("Add", [f"m{j}_mm{i}", f"m{j}_b{i}"], [f"m{j}_z{i}"])]
+            cur = f"m{j}_z{i}"
+            if i < len(net.w) - 1:
+                nodes.append(helper.make_node("Tanh", [cur], [f"m{j}_h{i}"]))
+                cur = f"m{j}_h{i}"
+        heads.append(cur)
+    consts = {
+        "shape_k4": np.array([-1, k, 4], np.int64),
+        "mask_xyz": np.array([1, 1, 1, 0], np.float32),
+        "pick_xyz": np.eye(4, 3, dtype=np.float32),
+        "pick_err": np.array([[0], [0], [0], [1]], np.float32),
+        "spread_weight": np.array([ens.c], np.float32),
+        "axis_xyz": np.array([2], np.int64),
+    }
+    inits += [numpy_helper.from_array(v, n) for n, v in consts.items()]
+    nodes += [
+        helper.make_node("Concat", heads, ["all"], axis=1),
+        helper.make_node("Reshape", ["all", "shape_k4"], ["members"]),
+        helper.make_node("ReduceMean", ["members"], ["mean_k"], axes=[1], keepdims=1),
+        helper.make_node("Sub", ["members", "mean_k"], ["dev"]),
+        helper.make_node("Mul", ["dev", "dev"], ["dev2"]),
+        helper.make_node("Mul", ["dev2", "mask_xyz"], ["dev2_xyz"]),
+        helper.make_node("ReduceSum", ["dev2_xyz", "axis_xyz"], ["dist2"], keepdims=0),
+        helper.make_node("ReduceMean", ["dist2"], ["spread2"], axes=[1], keepdims=1),
+        helper.make_node("ReduceMean", ["members"], ["mean"], axes=[1], keepdims=0),
+        helper.make_node("MatMul", ["mean", "pick_xyz"], ["xyz"]),
+        helper.make_node("MatMul", ["mean", "pick_err"], ["head"]),
+        helper.make_node("Mul", ["head", "head"], ["head2"]),
+        helper.make_node("Mul", ["spread2", "spread_weight"], ["spread2_w"]),
+        helper.make_node("Add", ["head2", "spread2_w"], ["err2"]),
+        helper.make_node("Sqrt", ["err2"], ["err"]),
+        helper.make_node("Concat", ["xyz", "err"], ["elbow"], axis=1),
+    ]
+    graph = helper.make_graph(
+        nodes, name,
+        [helper.make_tensor_value_info("input", TensorProto.FLOAT, ["batch", n_in])],
+        [helper.make_tensor_value_info("elbow", TensorProto.FLOAT, ["batch", 4])],
+        inits)
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)], producer_name="posebridge tools/train_ik_mlp.py")
+    model.ir_version = 8
+    onnx.checker.check_model(model)
+    return model
+
+
 FRAME_INPUTS = 20
 SEQUENCE_INPUTS = FRAME_INPUTS + 12
 WIDTH_COLUMN = 16  # the shoulder width in metres, in both networks' inputs
@@ -381,6 +513,17 @@ def main() -> None:
                         help="rows posebridge's networks train on (a seeded subset), so training takes minutes")
     parser.add_argument("--only", nargs="*", help="train only these models")
     parser.add_argument("--hidden", type=int, default=128, help="width of posebridge's two hidden layers")
+    parser.add_argument("--members", type=int, default=1,
+                        help="posebridge's networks as an ensemble of this many members (one graph)")
+    parser.add_argument("--spread-weight", type=float, default=4.0,
+                        help="c in the ensemble's expected error √(head² + c·spread²)")
+    parser.add_argument("--from-sequence", type=int, default=0,
+                        help="posebridge's networks train on the training sequences from this one on "
+                             "(5333: issue 17's broad sampler only)")
+    parser.add_argument("--swivel-share", type=float, default=0.0,
+                        help="share of sequences whose elbows turn about the shoulder-wrist axis (place_swivels)")
+    parser.add_argument("--broad-occlusion", action="store_true",
+                        help="occluded detections also drift in any direction and freeze (issue 17)")
     parser.add_argument("--shoulder-placement", type=float, default=0.5,
                         help="share of sequences whose shoulders move along the shoulder line (place_shoulders)")
     args = parser.parse_args()
@@ -411,15 +554,22 @@ def main() -> None:
         rng = np.random.default_rng(args.seed)
         obs, truth, vis = d["observed"], d["truth"], d["visibility"]
         if kind == "thesis":
-            obs, truth, vis = (a[:args.thesis_sequences] for a in (obs, truth, vis))
+            obs, truth, vis, bt = (a[:args.thesis_sequences] for a in (obs, truth, vis, bones_true))
         else:
+            obs, truth, vis, bt = (a[args.from_sequence:] for a in (obs, truth, vis, bones_true))
             obs, truth = place_shoulders(obs, truth, args.shoulder_placement, rng)
+            obs, truth = place_swivels(obs, truth, args.swivel_share, rng)
         if kind == "sequence":
-            x, y = sequence_dataset(obs, truth, vis, bones_true, rng)
+            x, y = sequence_dataset(obs, truth, vis, bt, rng, args.broad_occlusion)
         else:
-            x, y = frame_dataset(obs, truth, vis, bones_true, kind == "frame", rng)
+            x, y = frame_dataset(obs, truth, vis, bt, kind == "frame", rng, args.broad_occlusion)
+        members = 1 if kind == "thesis" else args.members
         if kind == "thesis":
             x, y = x[:args.thesis_samples], y[:args.thesis_samples]
+        elif members > 1:
+            # The last 5 % are no member's: the ensemble's own validation.
+            n_val = len(x) // 20
+            xv, yv, x, y = x[-n_val:], y[-n_val:], x[:-n_val], y[:-n_val]
         else:
             x, y = x[:args.max_samples], y[:args.max_samples]  # already shuffled
         assert x.shape[1] == sizes[0], (name, x.shape)
@@ -429,9 +579,25 @@ def main() -> None:
         # generator's rare 10 cm outliers pull less than a squared loss does).
         thesis = kind == "thesis"
         loss = "mse" if thesis else "distance"
-        net, val = train(name, x, y, sizes, act, batch, lr, epochs, rng,
-                         scale_column=None if thesis else WIDTH_COLUMN, decay=not thesis, loss=loss)
-        model = to_onnx(net, name, sizes[0], sizes[-1])
+        if members > 1:
+            nets = []
+            for k in range(members):
+                # Each member: its own seed and its own rows.
+                mrng = np.random.default_rng(args.seed * 100 + k)
+                idx = mrng.choice(len(x), min(args.max_samples, len(x)), replace=False)
+                net, _ = train(f"{name}[{k}]", x[idx], y[idx], sizes, act, batch, lr, epochs, mrng,
+                               scale_column=WIDTH_COLUMN, decay=True, loss=loss)
+                nets.append(net)
+            ens = Ensemble(nets, args.spread_weight)
+            metres = xv[:, WIDTH_COLUMN:WIDTH_COLUMN + 1]
+            val = float(np.mean(((ens.predict(xv)[:, :3] - yv) * metres) ** 2))
+            print(f"{name} ensemble of {members}: validation RMS {np.sqrt(val * 3) * 1e3:.1f} mm"
+                  f"{expected_error_report(ens, xv, yv, metres)}", flush=True)
+            model = ensemble_to_onnx(ens, name, sizes[0])
+        else:
+            net, val = train(name, x, y, sizes, act, batch, lr, epochs, rng,
+                             scale_column=None if thesis else WIDTH_COLUMN, decay=not thesis, loss=loss)
+            model = to_onnx(net, name, sizes[0], sizes[-1])
         data = model.SerializeToString()
         (args.out / f"{name}.onnx").write_bytes(data)
         # Read again: another run (`--only` the other model) may have written it meanwhile.
@@ -444,7 +610,7 @@ def main() -> None:
                 "trained_by": "tools/train_ik_mlp.py",
                 "seed": args.seed,
                 "data": f"tools/ik_data.py train split (sha256 {data_sha})",
-                "samples": len(x),
+                "samples": min(len(x), args.max_samples) if members > 1 else len(x),
                 "shoulder_placement_share": 0.0 if thesis else args.shoulder_placement,
                 "epochs": epochs,
                 "batch": batch,
@@ -452,6 +618,10 @@ def main() -> None:
                 "learning_rate_schedule": "fixed" if thesis else "halved at 50, 75 and 90 % of the epochs",
                 "loss": "mean squared error" if thesis else "mean Euclidean distance",
                 "hidden": sizes[1:-1],
+                "members": members,
+                "spread_weight": args.spread_weight if members > 1 else None,
+                "broad_occlusion": bool(args.broad_occlusion) and not thesis,
+                "swivel_share": 0.0 if thesis else args.swivel_share,
                 "activation": act,
                 "validation_mse_m2": val,
             },

@@ -19,6 +19,13 @@ pub const BONE_DOUBT_ESTIMATED_M: f32 = 0.04;
 /// doubt: the swivel from an occluded detection is about this good (docs/ik.md).
 pub const GEOMETRIC_ERROR_PER_RADIUS: f32 = 0.6;
 
+/// How much more the blend ([`blend`]) doubts the anchor than its own expected error says.
+/// The network reads the same low-visibility detection the anchor is built from, so the
+/// two errors are not independent, and an inverse-variance blend of them would count the
+/// detection twice. Chosen on the training generator's calibration slice and on a
+/// separate seed of the second generator that no table reports (docs/ik.md).
+pub const ANCHOR_DOUBT_IN_BLEND: f32 = 2.0;
+
 /// A filled wrist's expected error per metre of forearm (docs/ik.md).
 pub const WRIST_ERROR_PER_FOREARM: f32 = 0.45;
 
@@ -58,8 +65,9 @@ impl Anchor {
 }
 
 /// The default fill: the network's elbow drawn toward what the geometry guarantees
-/// ([`Anchor`]), weighted by inverse variance. Where the network is sure, its elbow
-/// stands; where it doubts more than the geometry does, the elbow moves to the anchor.
+/// ([`Anchor`]), weighted by inverse variance, the anchor's error taken
+/// [`ANCHOR_DOUBT_IN_BLEND`] times. Where the network is sure, its elbow stands; where it
+/// doubts more than the geometry does, the elbow moves to the anchor.
 ///
 /// The returned `expected_error_m` is *raw*, before [`ErrorMap`]: the combination's
 /// error, grown by how far the two disagree beyond what their own errors allow (with
@@ -69,7 +77,9 @@ impl Anchor {
 ///
 /// ```
 /// use posebridge::ik::{fill::{blend, Anchor}, mlp::Prediction, Point};
-/// let anchor = Anchor { elbow: Point::zeros(), expected_error_m: 0.1 };
+/// use posebridge::ik::expected_error::ANCHOR_DOUBT_IN_BLEND;
+/// // An anchor that weighs as an error of 0.1 m in the blend.
+/// let anchor = Anchor { elbow: Point::zeros(), expected_error_m: 0.1 / ANCHOR_DOUBT_IN_BLEND };
 /// let sure = blend(&Prediction { elbow: Point::y() * 0.1, expected_error_m: 0.0 }, &anchor);
 /// assert_eq!(sure.elbow, Point::y() * 0.1);
 /// let even = blend(&Prediction { elbow: Point::y() * 0.1, expected_error_m: 0.1 }, &anchor);
@@ -84,7 +94,10 @@ impl Anchor {
 /// assert_eq!(p.elbow, Point::zeros());
 /// ```
 pub fn blend(prediction: &Prediction, anchor: &Anchor) -> Prediction {
-    let (a, e) = (anchor.expected_error_m, prediction.expected_error_m);
+    let (a, e) = (
+        anchor.expected_error_m * ANCHOR_DOUBT_IN_BLEND,
+        prediction.expected_error_m,
+    );
     let total = a * a + e * e;
     if total <= 0.0 {
         return *prediction;
@@ -195,27 +208,29 @@ impl ErrorMap {
 }
 
 /// [`ErrorMap::SERVED`]'s knots (raw, served), metres, for bones from proportions.
-const SERVED_ESTIMATED_BONES: [(f32, f32); 8] = [
-    (0.0147, 0.0200),
-    (0.0206, 0.0230),
-    (0.0245, 0.0234),
-    (0.0289, 0.0304),
-    (0.0372, 0.0382),
-    (0.0484, 0.0404),
-    (0.0617, 0.0462),
-    (0.0825, 0.0610),
+const SERVED_ESTIMATED_BONES: [(f32, f32); 9] = [
+    (0.0198, 0.0227),
+    (0.0279, 0.0248),
+    (0.0324, 0.0264),
+    (0.0370, 0.0295),
+    (0.0422, 0.0351),
+    (0.0475, 0.0389),
+    (0.0526, 0.0427),
+    (0.0635, 0.0466),
+    (0.0886, 0.0571),
 ];
 
 /// [`ErrorMap::SERVED`]'s knots for given or calibrated bones.
-const SERVED_GIVEN_BONES: [(f32, f32); 8] = [
-    (0.0095, 0.0246),
-    (0.0218, 0.0294),
-    (0.0335, 0.0306),
-    (0.0385, 0.0331),
-    (0.0434, 0.0353),
-    (0.0498, 0.0385),
-    (0.0599, 0.0433),
-    (0.0829, 0.0641),
+const SERVED_GIVEN_BONES: [(f32, f32); 9] = [
+    (0.0140, 0.0224),
+    (0.0198, 0.0265),
+    (0.0274, 0.0277),
+    (0.0326, 0.0299),
+    (0.0381, 0.0335),
+    (0.0448, 0.0369),
+    (0.0525, 0.0435),
+    (0.0629, 0.0485),
+    (0.0853, 0.0584),
 ];
 
 /// The expected error of a geometric elbow on `ring`.
