@@ -459,6 +459,7 @@ mod tests {
     fn the_cluster_s_ordinal_must_be_one_of_its_replicas() {
         let mut c = Config::default();
         c.cluster.replicas = 2;
+        c.cluster.peer_url = Some("http://teleop-{ordinal}:50051".into());
         c.cluster.ordinal = 2;
         let err = c.validate().unwrap_err().to_string();
         assert!(err.starts_with("cluster.ordinal = 2"), "{err}");

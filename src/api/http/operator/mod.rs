@@ -73,11 +73,7 @@ impl Operators {
     /// The lease of `client_id` on `robot_id`: the live one, or (`true`) a new attachment,
     /// refused while another operator is attached or no controller holds the robot. The
     /// caller touches it once its input is taken.
-    fn lease(
-        self: &Arc<Self>,
-        robot_id: &str,
-        client_id: &str,
-    ) -> Result<Leased, ApiError> {
+    fn lease(self: &Arc<Self>, robot_id: &str, client_id: &str) -> Result<Leased, ApiError> {
         let mut leases = self.leases.lock().unwrap_or_else(PoisonError::into_inner);
         if let Some(l) = leases.get(robot_id).filter(|l| !l.ended.is_cancelled()) {
             if l.client_id == client_id {
