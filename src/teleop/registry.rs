@@ -39,6 +39,22 @@ struct Entry<M> {
     kept: Arc<tokio::sync::Mutex<M>>,
     /// Who displaced the last holder, for its TAKEN_OVER event.
     displaced_by: Mutex<Option<String>>,
+    /// Whether a controller ever claimed it (what it keeps is then a robot's).
+    claimed: std::sync::atomic::AtomicBool,
+}
+
+impl<M> Entry<M> {
+    /// Whether nothing would be lost with it: never claimed, not latched, and nobody holds
+    /// it, its desk (an operator, a session) or its latch (an e-stop about to be set).
+    /// Called under the registry's lock, where every handle to an entry is made.
+    fn spent(self: &Arc<Self>) -> bool {
+        !self.claimed.load(Ordering::Acquire)
+            && self.latch.get().is_none()
+            && Arc::strong_count(self) == 1
+            && Arc::strong_count(&self.desk) == 1
+            // The entry's and the desk's own.
+            && Arc::strong_count(&self.latch) == 2
+    }
 }
 
 /// Every robot with (or that had) a session.
@@ -104,8 +120,12 @@ impl<M: Default + Send + 'static> Registry<M> {
     /// The entry of `robot_id`, made if new (within `max_robots`).
     fn entry(&self, robot_id: &str) -> Result<Arc<Entry<M>>, TeleopError> {
         let mut robots = lock(&self.robots);
-        let n = robots.len();
-        if !robots.contains_key(robot_id) && n >= self.max_robots {
+        if !robots.contains_key(robot_id) && robots.len() >= self.max_robots {
+            // Ids an operator attached to and left without a controller ever coming (a
+            // typo, or a client inventing ids) must not lock real robots out.
+            robots.retain(|_, e| !e.spent());
+        }
+        if !robots.contains_key(robot_id) && robots.len() >= self.max_robots {
             return Err(TeleopError::TooManyRobots {
                 limit: self.max_robots,
             });
@@ -125,6 +145,7 @@ impl<M: Default + Send + 'static> Registry<M> {
                     holder: Mutex::new(None),
                     kept: Arc::default(),
                     displaced_by: Mutex::new(None),
+                    claimed: Default::default(),
                 })
             })
             .clone())
@@ -186,6 +207,7 @@ impl<M: Default + Send + 'static> Registry<M> {
                 displaced: displaced.clone(),
             });
             drop(holder);
+            entry.claimed.store(true, Ordering::Release);
             entry
         };
         let kept =
@@ -299,6 +321,32 @@ mod tests {
         drop(a);
         let b = r.claim(&req("bob", false)).await.unwrap();
         assert_eq!(*b.kept, 7, "what the robot's last session kept");
+    }
+
+    #[tokio::test]
+    async fn ids_left_by_operators_alone_make_room_but_latched_or_claimed_ones_stay() {
+        let r: Registry<u32> = Registry::new(3, false, Duration::from_millis(50));
+        // A real robot, claimed once and released: what it kept must survive.
+        let mut a = r.claim(&req("alice", false)).await.unwrap();
+        *a.kept = 7;
+        drop(a);
+        // An operator e-stopped a robot before its controller came: the latch must stay.
+        let early = r.desk("early").unwrap();
+        r.latch("early").unwrap().set(StopKind::EStop, "operator");
+        drop(early);
+        // An id an operator attached to and left.
+        drop(r.desk("typo").unwrap());
+        // Full, but the typo makes room.
+        let held = r.desk("new").unwrap();
+        assert!(r.latch("typo").is_none());
+        assert!(r.latch("early").unwrap().get().is_some());
+        // Full again, and nothing is spent: the new id's desk is held.
+        let e = r.desk("another").err().unwrap();
+        assert!(matches!(e, TeleopError::TooManyRobots { limit: 3 }), "{e}");
+        drop(held);
+        assert!(r.desk("another").is_ok());
+        let b = r.claim(&req("bob", false)).await.unwrap();
+        assert_eq!(*b.kept, 7, "the claimed robot's entry was never evicted");
     }
 
     #[tokio::test]
