@@ -11,7 +11,9 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 secs="${1:-10}"
-cargo build --release --locked --bin posebridge --example teleop_client >/dev/null
+# The same build as `make bench-compare`'s (whole workspace): a narrower one unifies features
+# differently and rebuilds every dependency.
+cargo build --release --locked --workspace --bins --example teleop_client >/dev/null
 bin=target/release/posebridge
 client=target/release/examples/teleop_client
 out=target/teleop

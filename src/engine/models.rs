@@ -139,9 +139,9 @@ pub fn runtime_options(config: &Config) -> RuntimeOptions {
         openvino_cache: r
             .openvino_cache
             .then(|| {
-                r.openvino_cache_dir
-                    .clone()
-                    .or_else(|| crate::runtime::openvino::cache::default_dir(|k| std::env::var_os(k)))
+                r.openvino_cache_dir.clone().or_else(|| {
+                    crate::runtime::openvino::cache::default_dir(|k| std::env::var_os(k))
+                })
             })
             .flatten(),
         global_pool: config.global_pool(),

@@ -245,7 +245,10 @@ async fn a_percept_is_commanded_when_ready_not_at_the_next_boundary() {
     assert_eq!(s[1].execute_at_us - s[0].execute_at_us, 10_000);
     // The 20 ms boundary's slot is taken: nothing more until slot 3 at 30 ms.
     tokio::time::sleep(Duration::from_millis(10)).await;
-    assert!(steps(&drain(&mut r.out)).is_empty(), "never two in one slot");
+    assert!(
+        steps(&drain(&mut r.out)).is_empty(),
+        "never two in one slot"
+    );
     tokio::time::sleep(Duration::from_millis(5)).await;
     let calls = r.calls.lock().unwrap().clone();
     assert_eq!(calls.len(), 3);
