@@ -313,7 +313,7 @@ impl Default for RuntimeConfig {
             worker_nice: 5,
             spinning: false,
             teleop_threads: 2,
-            teleop_lane_streams: 2,
+            teleop_lane_streams: 1,
         }
     }
 }

@@ -1,5 +1,5 @@
 //! The teleop lane: the pose models' own sessions for streams, each run on
-//! `runtime.teleop_threads` intra-op threads, so that with one or two operators a frame
+//! `runtime.teleop_threads` intra-op threads, so that with one operator a frame
 //! uses every core instead of one (the REST pool runs one thread per session, which is
 //! what maximises frames per second, not the time of one frame). Its queue is its own, so
 //! a stream's frame never waits behind REST frames; its workers keep normal priority,
