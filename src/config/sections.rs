@@ -351,7 +351,7 @@ impl Default for RuntimeConfig {
             worker_nice: 5,
             spinning: false,
             teleop_threads: 2,
-            teleop_lane_streams: 2,
+            teleop_lane_streams: 1,
         }
     }
 }
