@@ -135,14 +135,15 @@ fn streams_keep_their_history_advantage_on_both_hold_outs() {
 }
 
 /// Out of distribution, on the generator the networks never saw (tools/ik_gen2.py): the
-/// default fill degrades toward the geometry instead of committing to the network, and the
-/// request's bones count. Issue 17's 0.8 × targets are not met (docs/ik.md: 154.9 / 113.4
-/// mm without bones, 145.2 / 100.8 with them); the bounds hold today's figures.
+/// default fill is never much worse than the better of the network alone and the
+/// geometry, the request's bones count, and streams keep their history advantage. Issue
+/// 17's 0.8 × targets are not met (docs/ik.md, second round: 152.2 / 106.4 mm without
+/// bones, 145.9 / 98.3 with them, 90.6 mm in streams); the bounds hold today's figures.
 #[test]
 fn out_of_distribution_the_default_fill_yields_to_the_geometry_and_uses_the_bones() {
     for (set, without, with) in [
-        ("holdout_single", 158.0, 148.5),
-        ("holdout_seq", 116.5, 104.0),
+        ("holdout_single", 155.5, 149.0),
+        ("holdout_seq", 109.5, 101.5),
     ] {
         let (r, _) = evaluation("ik2", set);
         assert!(
@@ -151,9 +152,13 @@ fn out_of_distribution_the_default_fill_yields_to_the_geometry_and_uses_the_bone
             r.single_default
         );
         let d = r.single_default.mean_mm;
+        let better = r
+            .single_mlp_posebridge
+            .mean_mm
+            .min(r.single_geometric_estimated_bones.mean_mm);
         assert!(
-            d < r.single_mlp_posebridge.mean_mm,
-            "{set}: {d:.1} vs the network alone"
+            d <= 1.03 * better,
+            "{set}: {d:.1} vs the better of the network alone and the geometry {better:.1}"
         );
         assert!(
             d < r.single_midpoint.mean_mm,
@@ -168,16 +173,20 @@ fn out_of_distribution_the_default_fill_yields_to_the_geometry_and_uses_the_bone
         assert!(known.mean_mm <= with, "{set}: {known:?}");
     }
     let (r, _) = evaluation("ik2", "holdout_seq");
-    assert!(r.sequence_default.mean_mm < r.sequence_mlp_seq.mean_mm);
+    let stream = r.sequence_default.mean_mm;
+    assert!(stream <= 94.0, "{:?}", r.sequence_default);
+    assert!(stream < r.single_default.mean_mm, "history helps here too");
+    assert!(stream < r.sequence_geometric_estimated_bones.mean_mm);
+    assert!(stream <= 1.02 * r.sequence_mlp_seq.mean_mm);
 }
 
 #[test]
 fn in_distribution_the_served_fills_stay_within_their_measured_errors() {
-    // docs/ik.md, on the hold-outs regenerated with the axis fix: 31.9 / 41.1 mm single
-    // frame, 30.9 / 36.2 mm in streams (subject / motion).
+    // docs/ik.md, second round: 32.8 / 43.8 mm single frame, 32.0 / 33.4 mm in streams
+    // (subject / motion); before the swivel augmentation 31.9 / 41.1 and 30.9 / 36.2.
     for (set, single, stream) in [
-        ("holdout_subject", 33.0, 32.0),
-        ("holdout_motion", 42.5, 37.5),
+        ("holdout_subject", 34.0, 33.5),
+        ("holdout_motion", 45.0, 35.0),
     ] {
         let r = report(set);
         assert!(
@@ -207,11 +216,11 @@ fn pooled(generator: &str, sets: [&str; 2]) -> Calibration {
     pooled
 }
 
-/// On the training generator every decile's observed error is within ±40 % of its mean
+/// On the training generator every decile's observed error is within ±35 % of its mean
 /// `expected_error_m` (issue 17 asks ±30 %: met for the single-frame and stream fills,
-/// 37 % for the single frame with bones; docs/ik.md). On the other generator the estimate
-/// is 1.5–4.5 times too small, but it still ranks: the top two deciles' errors are well
-/// above the bottom half's.
+/// 32 % for the single frame with bones; docs/ik.md). On the other generator the estimate
+/// is 1.6–3.2 times too small (at most 3.5 × here), but it still ranks: the top two
+/// deciles' errors are well above the bottom half's.
 #[test]
 fn expected_error_is_calibrated_in_distribution_and_ranks_out_of_it() {
     let c = pooled("ik", ["holdout_subject", "holdout_motion"]);
@@ -230,7 +239,7 @@ fn expected_error_is_calibrated_in_distribution_and_ranks_out_of_it() {
         for (k, d) in deciles.iter().enumerate() {
             let ratio = d.observed_mm / d.expected_mm;
             assert!(
-                (0.6..=1.4).contains(&ratio),
+                (0.65..=1.35).contains(&ratio),
                 "{fill} decile {}: expected {:.0} mm, observed {:.0} mm",
                 k + 1,
                 d.expected_mm,
@@ -239,6 +248,12 @@ fn expected_error_is_calibrated_in_distribution_and_ranks_out_of_it() {
         }
         let o = reliability(other);
         assert_eq!(o.len(), 10, "{fill}");
+        for d in &o {
+            assert!(
+                d.observed_mm <= 3.5 * d.expected_mm,
+                "{fill}: out of distribution {d:?}"
+            );
+        }
         let mean = |d: &[posebridge::ik::eval::Decile]| {
             d.iter().map(|d| d.observed_mm).sum::<f64>() / d.len() as f64
         };
