@@ -392,19 +392,26 @@ def train(name, x, y, sizes, activation, batch, lr, epochs, rng, scale_column=No
     return net, val
 
 
-def to_onnx(net: Mlp, name: str, n_in: int, n_out: int) -> onnx.ModelProto:
-    nodes, inits = [], []
+def mlp_nodes(net: Mlp, prefix: str, nodes: list, inits: list) -> str:
+    """Appends `net`'s MatMul/Add/activation nodes (from "input", every name prefixed) and
+    its weights; returns the name of its output."""
     cur = "input"
     for i, (w, b) in enumerate(zip(net.w, net.b)):
-        inits += [numpy_helper.from_array(w, f"w{i}"), numpy_helper.from_array(b, f"b{i}")]
-        nodes += [helper.make_node("MatMul", [cur, f"w{i}"], [f"mm{i}"]),
-                  helper.make_node("Add", [f"mm{i}", f"b{i}"], [f"z{i}"])]
-        cur = f"z{i}"
+        inits += [numpy_helper.from_array(w, f"{prefix}w{i}"), numpy_helper.from_array(b, f"{prefix}b{i}")]
+        nodes += [helper.make_node("MatMul", [cur, f"{prefix}w{i}"], [f"{prefix}mm{i}"]),
+                  helper.make_node("Add", [f"{prefix}mm{i}", f"{prefix}b{i}"], [f"{prefix}z{i}"])]
+        cur = f"{prefix}z{i}"
         if i < len(net.w) - 1:
             op = "Softmax" if net.activation == "softmax" else "Tanh"
             attrs = {"axis": -1} if op == "Softmax" else {}
-            nodes.append(helper.make_node(op, [cur], [f"h{i}"], **attrs))
-            cur = f"h{i}"
+            nodes.append(helper.make_node(op, [cur], [f"{prefix}h{i}"], **attrs))
+            cur = f"{prefix}h{i}"
+    return cur
+
+
+def to_onnx(net: Mlp, name: str, n_in: int, n_out: int) -> onnx.ModelProto:
+    nodes, inits = [], []
+    cur = mlp_nodes(net, "", nodes, inits)
     nodes.append(helper.make_node("Identity", [cur], ["elbow"]))
     graph = helper.make_graph(
         nodes, name,
@@ -441,18 +448,7 @@ def ensemble_to_onnx(ens: Ensemble, name: str, n_in: int) -> onnx.ModelProto:
     Reshape, ReduceMean, Mul, Sqrt): input [batch, n_in], output `elbow` [batch, 4]."""
     k = len(ens.members)
     nodes, inits = [], []
-    heads = []
-    for j, net in enumerate(ens.members):
-        cur = "input"
-        for i, (w, b) in enumerate(zip(net.w, net.b)):
-            inits += [numpy_helper.from_array(w, f"m{j}_w{i}"), numpy_helper.from_array(b, f"m{j}_b{i}")]
-            nodes += [helper.make_node("MatMul", [cur, f"m{j}_w{i}"], [f"m{j}_mm{i}"]),
-                      helper.make_node("Add", [f"m{j}_mm{i}", f"m{j}_b{i}"], [f"m{j}_z{i}"])]
-            cur = f"m{j}_z{i}"
-            if i < len(net.w) - 1:
-                nodes.append(helper.make_node("Tanh", [cur], [f"m{j}_h{i}"]))
-                cur = f"m{j}_h{i}"
-        heads.append(cur)
+    heads = [mlp_nodes(net, f"m{j}_", nodes, inits) for j, net in enumerate(ens.members)]
     consts = {
         "shape_k4": np.array([-1, k, 4], np.int64),
         "mask_xyz": np.array([1, 1, 1, 0], np.float32),
