@@ -18,6 +18,10 @@
   start of the occlusion, the calibrated bones and the age. It trains on occlusion
   episodes cut into the training sequences, each with one drift throughout.
 
+Issue 17's second round added `--swivel-share` (served: 0.3; `place_swivels`), and, tried and
+not served, `--broad-occlusion`, `--from-sequence` and `--members` (an ensemble exported as one
+graph with the same four outputs); docs/ik.md has what each did on both generators.
+
 All train on `tools/ik_data.py`'s train split (observed, noisy joints; the true elbow as
 target). numpy only: the networks have 1k–20k parameters, and PyPI's Linux PyTorch wheel
 pulls gigabytes of CUDA libraries to train them; the maths is the same, and every run is
