@@ -17,7 +17,7 @@ use super::Point;
 use crate::pose::topology::Side;
 
 /// One hold-out set.
-#[derive(Debug, Deserialize)]
+#[derive(Clone, Debug, Deserialize)]
 pub struct Dataset {
     pub joints: Vec<String>,
     pub fps: u32,
@@ -25,7 +25,7 @@ pub struct Dataset {
 }
 
 /// One sequence: per frame, per joint (`Dataset::joints` order).
-#[derive(Debug, Deserialize)]
+#[derive(Clone, Debug, Deserialize)]
 pub struct Sequence {
     pub motion: String,
     pub bones: TrueBones,
@@ -35,7 +35,7 @@ pub struct Sequence {
 }
 
 /// The subject's true lengths.
-#[derive(Debug, Deserialize)]
+#[derive(Clone, Debug, Deserialize)]
 pub struct TrueBones {
     pub upper_arm: f32,
     pub forearm: f32,
@@ -179,7 +179,7 @@ struct Case {
 
 /// A data-set frame as the service sees it: the eight arm and hip joints at their
 /// BlazePose indices.
-fn as_frame(data: &Dataset, obs: &[[f32; 3]], vis: &[f32]) -> Frame {
+pub(crate) fn as_frame(data: &Dataset, obs: &[[f32; 3]], vis: &[f32]) -> Frame {
     let mut frame: Frame = [None; crate::pose::topology::BODY_LANDMARKS];
     for (j, name) in data.joints.iter().enumerate() {
         if let Some(i) = crate::pose::topology::index_of(name) {

@@ -26,6 +26,8 @@ pub mod geometric;
 pub mod history;
 pub mod joint;
 pub mod mlp;
+pub mod sides;
+pub mod sides_eval;
 
 /// A point in BlazePose world coordinates (metres).
 pub type Point = nalgebra::Vector3<f32>;
