@@ -7,6 +7,7 @@ use anyhow::Context;
 use posebridge::config::Config;
 use posebridge::ik::eval::{evaluate, evaluate_with, reliability, Calibration, Dataset};
 use posebridge::ik::expected_error::ErrorMap;
+use posebridge::ik::sides_eval::{flips_from_tags, repaired, Confusion, Mode};
 use posebridge::runtime::session::{Model, SessionOptions};
 use posebridge::runtime::{library, manifest::Manifest};
 
@@ -34,8 +35,25 @@ pub fn run(
     dirs: &[PathBuf],
     threshold: f32,
     calibrate: Option<&Path>,
+    sides_only: bool,
     config: &Config,
 ) -> anyhow::Result<()> {
+    if sides_only {
+        for generator in dirs {
+            println!("\n## {}: left/right swaps\n", generator.display());
+            let mut rows = Vec::new();
+            for path in sets_in(generator)? {
+                let data = load_set(&path)?;
+                let flips = load_flips(&path, &data)?;
+                for mode in MODES {
+                    let (_, c) = repaired(&data, threshold, mode, flips.as_deref());
+                    rows.push((set_name(&path), mode, c));
+                }
+            }
+            print_confusion(&rows);
+        }
+        return Ok(());
+    }
     let (_, env) = library::init(config.runtime.ort_library.as_deref(), config.global_pool())?;
     let dir = config.models_dir();
     let manifest = Manifest::load(&dir)?;
@@ -91,32 +109,147 @@ pub fn run(
         }
         let mut reports = Vec::new();
         let mut pooled = Calibration::default();
+        let mut confusion = Vec::new();
         for path in &sets {
             let data = load_set(path)?;
             let run = |m: &mut Model, x: &[f32]| {
                 m.run(x).map(|mut o| o.remove(0).data).unwrap_or_default()
             };
-            let (report, calibration) = evaluate(
-                &data,
-                threshold,
-                &mut |x| run(&mut thesis, x),
-                &mut |x| run(&mut ours, x),
-                &mut |x| run(&mut seq, x),
-            );
-            pooled.single_default.extend(calibration.single_default);
+            let flips = load_flips(path, &data)?;
+            let mut eval = |d: &Dataset| {
+                evaluate(
+                    d,
+                    threshold,
+                    &mut |x| run(&mut thesis, x),
+                    &mut |x| run(&mut ours, x),
+                    &mut |x| run(&mut seq, x),
+                )
+            };
+            let (plain, _) = eval(&data);
+            // The same set with the swap repair of each served path: single frames without
+            // and with the true bones, and streams.
+            let mut variants = Vec::new();
+            for mode in MODES {
+                let (set, c) = repaired(&data, threshold, mode, flips.as_deref());
+                confusion.push((set_name(path), mode, c));
+                variants.push(eval(&set));
+            }
+            let [(single, cs), (known, ck), (stream, ct)] =
+                <[_; 3]>::try_from(variants).map_err(|_| anyhow::anyhow!("three modes"))?;
+            pooled.single_default.extend(cs.single_default);
             pooled
                 .single_default_known_bones
-                .extend(calibration.single_default_known_bones);
-            pooled.sequence_default.extend(calibration.sequence_default);
-            let name = path.file_stem().unwrap_or_default().to_string_lossy();
-            reports.push((name.into_owned(), serde_json::to_value(report)?));
+                .extend(ck.single_default_known_bones);
+            pooled.sequence_default.extend(ct.sequence_default);
+            let rows = with_repair(
+                serde_json::to_value(plain)?,
+                &serde_json::to_value(single)?,
+                &serde_json::to_value(known)?,
+                &serde_json::to_value(stream)?,
+            )?;
+            reports.push((set_name(path), rows));
         }
         println!("\n## {}\n", generator.display());
         print_scores(&reports)?;
         print_reliability(&pooled);
+        println!("\nleft/right swaps (src/ik/sides.rs), frames");
+        print_confusion(&confusion);
     }
     throughput(&mut thesis, &mut ours, &mut seq);
     Ok(())
+}
+
+/// The repair of each served path, in the order the tables use.
+const MODES: [Mode; 3] = [
+    Mode::Single { bones: false },
+    Mode::Single { bones: true },
+    Mode::Stream,
+];
+
+fn set_name(path: &Path) -> String {
+    path.file_stem()
+        .unwrap_or_default()
+        .to_string_lossy()
+        .into_owned()
+}
+
+/// The generator's record of its flips (`NAME.tags.json` beside `NAME.json`), if any.
+fn load_flips(path: &Path, data: &Dataset) -> anyhow::Result<Option<Vec<Vec<bool>>>> {
+    let tags = path.with_extension("tags.json");
+    if !tags.is_file() {
+        return Ok(None);
+    }
+    let bytes = std::fs::read(&tags).with_context(|| format!("reading {}", tags.display()))?;
+    flips_from_tags(&bytes, data)
+        .map(Some)
+        .with_context(|| format!("parsing {}", tags.display()))
+}
+
+/// The table's rows: the plain evaluation's, except that the served fills (`*_default`)
+/// are the repaired ones (what the service serves), the plain ones kept as
+/// `*_default_without_sides_repair`; and the baselines with the same repair as extra rows
+/// `*_sides_repaired`.
+fn with_repair(
+    plain: serde_json::Value,
+    single: &serde_json::Value,
+    known: &serde_json::Value,
+    stream: &serde_json::Value,
+) -> anyhow::Result<serde_json::Value> {
+    let mut rows = plain.as_object().context("report")?.clone();
+    let served = [
+        ("single_default", single),
+        ("single_default_known_bones", known),
+        ("sequence_default", stream),
+    ];
+    for (key, from) in served {
+        if let Some(v) = rows.insert(key.into(), from[key].clone()) {
+            rows.insert(format!("{key}_without_sides_repair"), v);
+        }
+    }
+    let baselines = [
+        ("single_midpoint", single),
+        ("single_geometric_estimated_bones", single),
+        ("single_geometric_known_bones", known),
+        ("single_mlp_posebridge", single),
+        ("single_mlp_posebridge_known_bones", known),
+        ("sequence_geometric_estimated_bones", stream),
+        ("sequence_geometric_known_bones", stream),
+        ("sequence_mlp_seq", stream),
+    ];
+    for (key, from) in baselines {
+        rows.insert(format!("{key}_sides_repaired"), from[key].clone());
+    }
+    Ok(serde_json::Value::Object(rows))
+}
+
+fn nats(v: Option<f32>) -> String {
+    v.map_or("–".into(), |v| format!("{v:.1}"))
+}
+
+/// The swap detector's confusion per set and served path.
+fn print_confusion(rows: &[(String, Mode, Confusion)]) {
+    println!("| set | repair | frames | flipped | caught (exactly) | missed | false swaps | ambiguous, left alone: flipped / not | evidence (nats): weakest flipped / strongest not |");
+    println!("|---|---|---|---|---|---|---|---|---|");
+    for (set, mode, c) in rows {
+        let mode = match mode {
+            Mode::Single { bones: false } => "single frame",
+            Mode::Single { bones: true } => "single frame, true bones",
+            Mode::Stream => "stream",
+        };
+        println!(
+            "| {set} | {mode} | {} | {} | {} ({}) | {} | {} | {} / {} | {} / {} |",
+            c.frames,
+            c.flipped,
+            c.caught,
+            c.caught_exactly,
+            c.flipped - c.caught,
+            c.false_swaps,
+            c.ambiguous_flipped,
+            c.ambiguous_unflipped,
+            nats(c.flipped_min_nats),
+            nats(c.unflipped_max_nats)
+        );
+    }
 }
 
 fn load_set(path: &Path) -> anyhow::Result<Dataset> {

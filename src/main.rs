@@ -86,6 +86,10 @@ enum Command {
         /// `.local/ik_calibration.json`) and print its knots, instead of the tables.
         #[arg(long)]
         calibrate: Option<PathBuf>,
+        /// Only the left/right swap detector's confusion on each set (no networks): for
+        /// choosing its margin on tuning data.
+        #[arg(long)]
+        sides_only: bool,
         #[command(flatten)]
         common: CommonArgs,
     },
@@ -398,10 +402,11 @@ fn main() {
                 sets,
                 threshold,
                 calibrate,
+                sides_only,
                 common,
-            } => common
-                .config()
-                .and_then(|config| ik_eval::run(&sets, threshold, calibrate.as_deref(), &config)),
+            } => common.config().and_then(|config| {
+                ik_eval::run(&sets, threshold, calibrate.as_deref(), sides_only, &config)
+            }),
             Command::BenchRobot { frames, common } => bench_robot(frames, &common),
             Command::HandEval { hands, common } => hand_eval(hands, &common),
             Command::CheckConfig { common } => common.config().and_then(|c| {

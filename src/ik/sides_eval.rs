@@ -21,7 +21,7 @@ pub enum Mode {
 }
 
 /// The detector against the truth, in frames.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
 pub struct Confusion {
     pub frames: usize,
     /// Frames the generator flipped.
@@ -37,6 +37,10 @@ pub struct Confusion {
     /// margin: flipped, and not.
     pub ambiguous_flipped: usize,
     pub ambiguous_unflipped: usize,
+    /// The weakest evidence for an exchange on a flipped frame, and the strongest on an
+    /// unflipped one (nats; the margin lies between when the detector separates them).
+    pub flipped_min_nats: Option<f32>,
+    pub unflipped_max_nats: Option<f32>,
 }
 
 #[derive(Deserialize)]
@@ -128,6 +132,12 @@ pub fn repaired(
             c.false_swaps += usize::from(!flipped && d.repair.any());
             c.ambiguous_flipped += usize::from(flipped && d.ambiguous);
             c.ambiguous_unflipped += usize::from(!flipped && d.ambiguous);
+            let e = d.evidence_nats;
+            if flipped {
+                c.flipped_min_nats = Some(c.flipped_min_nats.map_or(e, |m| m.min(e)));
+            } else {
+                c.unflipped_max_nats = Some(c.unflipped_max_nats.map_or(e, |m| m.max(e)));
+            }
             if !d.repair.any() {
                 continue;
             }
