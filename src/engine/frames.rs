@@ -284,9 +284,7 @@ impl Engine {
                     visibility: p.landmarks[i].visibility,
                 })
             });
-            let joints = self
-                .fill_frame(&frame, [None, None], &[None, None], deadline)
-                .await?;
+            let (frame, joints) = self.fill_repaired(&frame, [None, None], deadline).await?;
             if let (0, Some((r, s))) = (k, checked.command) {
                 command = Some(self.command(
                     r,

@@ -10,6 +10,7 @@ use super::{Admission, Engine, EngineError};
 use crate::ik::bones::ArmBones;
 use crate::ik::fill::{arm_bones, fill, mlp_rows, FillBones, Frame, Joint, JointSource, MlpInput};
 use crate::ik::mlp::History;
+use crate::ik::sides::{detect, mark};
 use crate::request::{CommandSpec, InvalidInput, KeypointsRequest};
 use crate::robot::registry::Robot;
 use crate::robot::retarget::{command as retarget, resume, Command, Inputs};
@@ -89,6 +90,24 @@ impl Engine {
         Ok(joints)
     }
 
+    /// One frame on its own (`/v1/keypoints`, `/v1/frames`): a left/right swap the
+    /// keypoints show clearly is repaired (the joints it moved flagged `side_swapped`),
+    /// then the frame is filled. Returns the repaired frame and its joints.
+    pub async fn fill_repaired(
+        &self,
+        frame: &Frame,
+        given: [Option<ArmBones>; 2],
+        deadline: Instant,
+    ) -> Result<(Frame, Vec<Joint>), EngineError> {
+        let sides = detect(frame, self.config.ik.threshold, given);
+        let frame = sides.repair.apply(frame);
+        let mut joints = self
+            .fill_frame(&frame, given, &[None, None], deadline)
+            .await?;
+        mark(&mut joints, sides.repair);
+        Ok((frame, joints))
+    }
+
     /// The stateless command for one frame's joints: governed from `spec.previous` (or from
     /// home at rest), checked for plausibility against the frame's bones. `spec` has been
     /// validated (its previous keypoints are `previous_joints`).
@@ -143,11 +162,10 @@ impl Engine {
             resume(r, request.previous.as_ref())
                 .map_err(|e| InvalidInput::new(e.field(), e.to_string()))?;
         }
-        let joints = self
-            .fill_frame(
+        let (frame, joints) = self
+            .fill_repaired(
                 &valid.frame,
                 valid.bones,
-                &[None, None],
                 started + self.config.request_timeout(),
             )
             .await?;
@@ -156,7 +174,7 @@ impl Engine {
                 r,
                 &request.command_spec(&r.name),
                 &joints,
-                &valid.frame,
+                &frame,
                 valid.bones,
                 valid.previous_joints.as_deref(),
             )?),

@@ -244,6 +244,7 @@ pub fn fill_with(
                 confidence: None,
                 clamped: false,
                 expected_error_m: None,
+                side_swapped: false,
             })
         })
         .collect();
@@ -259,6 +260,7 @@ pub fn fill_with(
                 confidence: Some(confidence.clamp(0.0, 1.0)),
                 clamped,
                 expected_error_m: Some(error),
+                side_swapped: false,
             });
         };
     for (k, side) in Side::BOTH.into_iter().enumerate() {

@@ -59,4 +59,8 @@ pub struct Joint {
     /// reliability on both generators' hold-outs is in docs/ik.md).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub expected_error_m: Option<f32>,
+    /// The detector had this joint under the other side's label (a left/right swap, seen
+    /// from the keypoints alone: `ik::sides`); it is returned under its repaired name.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub side_swapped: bool,
 }

@@ -18,8 +18,9 @@
 
 use super::bones::ArmBones;
 use super::fill::{Frame, MEAN_BONES};
+use super::joint::Joint;
 use super::Point;
-use crate::pose::topology::Side;
+use crate::pose::topology::{index_of, Side};
 
 /// How far (log-likelihood, nats) an exchange must beat the frame as labelled to be applied.
 /// Chosen on tools/ik_gen2.py's tuning seed and tools/ik_data.py's calibration slice, never
@@ -107,6 +108,16 @@ impl Repair {
     pub fn moved(self, i: usize) -> bool {
         let in_pair = |(l, r): (usize, usize)| i == l || i == r;
         (self.shoulders && in_pair(SHOULDERS)) || (self.arms && ARM_PAIRS.into_iter().any(in_pair))
+    }
+}
+
+/// Flags the joints whose labels `repair` exchanged (`Joint::side_swapped`).
+pub fn mark(joints: &mut [Joint], repair: Repair) {
+    if !repair.any() {
+        return;
+    }
+    for j in joints.iter_mut() {
+        j.side_swapped = index_of(j.name).is_some_and(|i| repair.moved(i));
     }
 }
 

@@ -86,6 +86,7 @@ impl CommandSpec<'_> {
                 confidence: None,
                 clamped: false,
                 expected_error_m: None,
+                side_swapped: false,
             });
         }
         Ok(Some(joints))

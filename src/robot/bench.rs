@@ -20,6 +20,7 @@ fn joint(name: &'static str, p: Vector3<f64>) -> Joint {
         confidence: None,
         clamped: false,
         expected_error_m: None,
+        side_swapped: false,
     }
 }
 

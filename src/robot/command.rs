@@ -39,11 +39,15 @@ pub enum Flag {
     /// The driving elbow was filled with an expected error above `ik.max_expected_error_m`:
     /// the joints it drives hold (decelerating) as for low confidence.
     UncertainFill,
+    /// The driving arm's labels were exchanged with the other side's in this frame (a
+    /// left/right swap, detected and repaired: `ik::sides`): the joints it drives hold
+    /// (decelerating) rather than follow a repair that may itself be wrong.
+    SideSwapped,
 }
 
 impl Flag {
     /// Every flag, for metrics labels.
-    pub const ALL: [Flag; 13] = [
+    pub const ALL: [Flag; 14] = [
         Flag::Held,
         Flag::Implausible,
         Flag::ImplausibleSpeed,
@@ -57,6 +61,7 @@ impl Flag {
         Flag::TrackingError,
         Flag::Engaging,
         Flag::UncertainFill,
+        Flag::SideSwapped,
     ];
 
     /// The label used in responses and metrics.
@@ -75,6 +80,7 @@ impl Flag {
             Flag::TrackingError => "tracking_error",
             Flag::Engaging => "engaging",
             Flag::UncertainFill => "uncertain_fill",
+            Flag::SideSwapped => "side_swapped",
         }
     }
 }

@@ -63,7 +63,7 @@ pub struct Inputs<'a> {
 /// use posebridge::robot::retarget::uncertain_fill;
 /// let elbow = |source, expected_error_m| Joint {
 ///     name: "right_elbow", x: 0.0, y: 0.0, z: 0.0, visibility: 0.1, source,
-///     confidence: Some(0.5), clamped: false, expected_error_m,
+///     confidence: Some(0.5), clamped: false, expected_error_m, side_swapped: false,
 /// };
 /// let at = |j: Joint| uncertain_fill(&[j], "right_elbow", 0.1);
 /// assert_eq!(at(elbow(JointSource::IkMlp, Some(0.11))), Some(0));
@@ -77,6 +77,23 @@ pub fn uncertain_fill(joints: &[Joint], elbow: &str, bound: f32) -> Option<usize
             && matches!(j.source, JointSource::IkMlp | JointSource::IkGeometric)
             && j.expected_error_m.is_some_and(|e| e > bound)
     })
+}
+
+/// The landmarks that drive the robot: the arm's shoulder, elbow and wrist, and its hand.
+fn driving_names(robot: &Robot) -> [&'static str; 6] {
+    let (s, e, w) = arm_names(robot);
+    let (i, p, t) = super::mapping::hand_names(robot);
+    [s, e, w, i, p, t]
+}
+
+/// Whether any landmark that drives the robot came under a repaired label this frame
+/// (`Joint::side_swapped`): the arm the robot follows may be the other human arm if the
+/// repair was wrong, so the frame drives nothing.
+pub fn side_swapped(robot: &Robot, joints: &[Joint]) -> bool {
+    let driving = driving_names(robot);
+    joints
+        .iter()
+        .any(|j| j.side_swapped && driving.contains(&j.name))
 }
 
 /// Whether the driving arm's measured bones are plausible against `reference` (see
@@ -111,32 +128,41 @@ pub fn command(
             ));
         }
     }
-    // An uncertain fill drives nothing: a copy of the frame in which that elbow has no
-    // confidence, so the joints it drives hold exactly as for a lost joint.
+    // An uncertain fill, or an arm whose labels were just repaired, drives nothing: a
+    // copy of the frame in which those joints have no confidence, so the joints they
+    // drive hold exactly as for a lost joint.
     let gated;
     let uncertain = uncertain_fill(inputs.joints, arm.1, inputs.max_expected_error_m);
-    let inputs = match uncertain {
-        Some(i) => {
-            let mut joints = inputs.joints.to_vec();
+    let swapped = side_swapped(robot, inputs.joints);
+    let inputs = if uncertain.is_some() || swapped {
+        let mut joints = inputs.joints.to_vec();
+        if let Some(i) = uncertain {
             joints[i].confidence = Some(0.0);
-            gated = joints;
-            &Inputs {
-                joints: &gated,
-                ..*inputs
+        }
+        if swapped {
+            let driving = driving_names(robot);
+            for j in joints.iter_mut().filter(|j| driving.contains(&j.name)) {
+                j.source = JointSource::Held;
             }
         }
-        None => inputs,
+        gated = joints;
+        &Inputs {
+            joints: &gated,
+            ..*inputs
+        }
+    } else {
+        inputs
     };
     let human = human_state(robot, inputs.joints);
     let mut command = match mode {
         RetargetMode::Joint => joint_command(robot, governor, &human, inputs.dt),
         RetargetMode::Cartesian => super::cartesian::command(robot, governor, inputs, &human),
     };
-    if uncertain.is_some() {
-        command.status.retain(|s| s != "ok");
-        command
-            .status
-            .push(Flag::UncertainFill.as_str().to_string());
+    for (flag, on) in [(Flag::UncertainFill, uncertain.is_some()), (Flag::SideSwapped, swapped)] {
+        if on {
+            command.status.retain(|s| s != "ok");
+            command.status.push(flag.as_str().to_string());
+        }
     }
     Some(command)
 }
@@ -202,6 +228,7 @@ mod tests {
             confidence: None,
             clamped: false,
             expected_error_m: None,
+            side_swapped: false,
         }
     }
 
@@ -368,6 +395,42 @@ mod tests {
             robot.config.home[..3],
             "held at rest"
         );
+    }
+
+    #[test]
+    fn a_repaired_driving_arm_holds_and_is_flagged_the_other_arm_does_not() {
+        let reg = registry();
+        let robot = reg.get("so101").unwrap();
+        let swapped = |name: &str| -> Vec<Joint> {
+            let mut joints = person(Vector3::new(-0.25, -0.35, -0.4), 0.05);
+            joints.push(joint("left_elbow", Vector3::new(0.22, -0.2, 0.0)));
+            for j in joints.iter_mut().filter(|j| j.name == name) {
+                j.side_swapped = true;
+            }
+            joints
+        };
+        let run = |joints: &[Joint]| {
+            let mut g = governor(robot, &home(robot), 1.0);
+            let mut last = None;
+            for _ in 0..30 {
+                let inputs = Inputs {
+                    joints,
+                    previous_joints: Some(joints),
+                    dt: Some(1.0 / 30.0),
+                    reference: &MEAN_BONES,
+                    max_expected_error_m: 0.1,
+                };
+                last = command(robot, RetargetMode::Joint, &mut g, &inputs);
+            }
+            last.unwrap()
+        };
+        // so101 follows the right arm.
+        let other = run(&swapped("left_elbow"));
+        assert!(!other.status.iter().any(|s| s == "side_swapped"), "{:?}", other.status);
+        assert_ne!(other.positions[..3], robot.config.home[..3], "drives");
+        let driving = run(&swapped("right_wrist"));
+        assert!(driving.status.iter().any(|s| s == "side_swapped"), "{:?}", driving.status);
+        assert_eq!(driving.positions[..3], robot.config.home[..3], "held at rest");
     }
 
     #[test]

@@ -98,6 +98,7 @@ mod tests {
             confidence: None,
             clamped: false,
             expected_error_m: None,
+            side_swapped: false,
         }
     }
 

@@ -10,6 +10,7 @@ use crate::engine::{Engine, EngineError, StreamSlot};
 use crate::ik::bones::ArmBones;
 use crate::ik::fill::{Frame, Joint, Observed};
 use crate::ik::history::ArmHistory;
+use crate::ik::sides::{mark, SideTracker};
 use crate::ik::Point;
 use crate::pose::landmarks::PoseLandmarks;
 use crate::pose::pipeline::PosePipeline;
@@ -31,6 +32,7 @@ pub struct Tracking {
     hand_roi: Option<NormRect>,
     filters: Vec<[OneEuro; 3]>,
     arms: [ArmHistory; 2],
+    sides: SideTracker,
     started: Instant,
     previous_joints: Option<Vec<Joint>>,
     last_input: Option<Instant>,
@@ -44,6 +46,7 @@ impl Default for Tracking {
             hand_roi: None,
             filters: vec![Default::default(); crate::pose::topology::BODY_LANDMARKS],
             arms: [ArmHistory::new(30), ArmHistory::new(30)],
+            sides: SideTracker::default(),
             started: Instant::now(),
             previous_joints: None,
             last_input: None,
@@ -211,13 +214,19 @@ impl Perceiver {
         t.last_input = Some(now);
         let t0 = Instant::now();
         let arm = match frame {
-            Some(mut frame) => {
-                smooth(t, &self.settings, &mut frame, dt_input);
+            Some(raw) => {
                 let t_s = now.saturating_duration_since(t.started).as_secs_f64();
+                // A left/right swap is repaired before the smoothing and the arms'
+                // histories, either of which would mix the two arms.
+                let calibrated = [t.arms[0].bones(), t.arms[1].bones()];
+                let sides = t.sides.observe(&raw, threshold, calibrated, t_s);
+                let mut frame = sides.repair.apply(&raw);
+                smooth(t, &self.settings, &mut frame, dt_input);
                 let history = [Side::Left, Side::Right]
                     .map(|side| t.arms[side as usize].observe(&frame, side, threshold, t_s));
                 let bones = [t.arms[0].bones(), t.arms[1].bones()];
-                let joints = engine.fill_frame(&frame, bones, &history, deadline).await?;
+                let mut joints = engine.fill_frame(&frame, bones, &history, deadline).await?;
+                mark(&mut joints, sides.repair);
                 let side = self.robot.config.arm.index();
                 let reference = crate::ik::fill::arm_bones(&frame, threshold, t.arms[side].bones());
                 Some(Arm { joints, reference })

@@ -132,6 +132,7 @@ pub fn joints(j: &[Joint]) -> Vec<pb::Joint> {
             confidence: j.confidence,
             clamped: j.clamped,
             expected_error_m: j.expected_error_m,
+            side_swapped: j.side_swapped,
         })
         .collect()
 }
