@@ -155,7 +155,44 @@ pub fn run(
         println!("\nleft/right swaps (src/ik/sides.rs), frames");
         print_confusion(&confusion);
     }
+    fixture_swaps(threshold)?;
     throughput(&mut thesis, &mut ours, &mut seq);
+    Ok(())
+}
+
+/// The swap detector on MediaPipe's own world keypoints of the pose fixtures' photos
+/// (tests/fixtures/pose/expected.json): none is swapped, so every repair is a false one.
+fn fixture_swaps(threshold: f32) -> anyhow::Result<()> {
+    use posebridge::ik::fill::{Frame, Observed};
+    use posebridge::ik::{sides::detect, Point};
+    use posebridge::pose::topology::{index_of, BODY_LANDMARKS};
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/pose/expected.json");
+    let expected: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?,
+    )?;
+    let (mut people, mut swaps, mut ambiguous) = (0, 0, 0);
+    let fixtures = expected["fixtures"].as_object().context("fixtures")?;
+    for person in fixtures.values().filter_map(|f| f["people"].as_array()).flatten() {
+        let mut frame: Frame = [None; BODY_LANDMARKS];
+        let (world, image) = (&person["world_keypoints"], &person["keypoints"]);
+        for (w, k) in world.as_array().into_iter().flatten().zip(image.as_array().into_iter().flatten()) {
+            let coord = |c: &str| w[c].as_f64().unwrap_or(f64::NAN) as f32;
+            if let Some(i) = w["name"].as_str().and_then(index_of) {
+                frame[i] = Some(Observed {
+                    position: Point::new(coord("x"), coord("y"), coord("z")),
+                    visibility: k["visibility"].as_f64().unwrap_or(0.0) as f32,
+                });
+            }
+        }
+        let d = detect(&frame, threshold, [None; 2]);
+        people += 1;
+        swaps += usize::from(d.repair.any());
+        ambiguous += usize::from(d.ambiguous);
+    }
+    println!(
+        "\nleft/right swaps on MediaPipe's keypoints of the fixtures' photos ({}): {people} people, {swaps} swapped, {ambiguous} ambiguous",
+        path.strip_prefix(env!("CARGO_MANIFEST_DIR")).unwrap_or(&path).display()
+    );
     Ok(())
 }
 

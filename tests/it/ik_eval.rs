@@ -264,3 +264,45 @@ fn expected_error_is_calibrated_in_distribution_and_ranks_out_of_it() {
         );
     }
 }
+
+/// A generator's set with the swap repair of one served path, and its confusion.
+fn repaired_set(
+    generator: &str,
+    set: &str,
+    mode: posebridge::ik::sides_eval::Mode,
+) -> (Dataset, posebridge::ik::sides_eval::Confusion) {
+    let dir = format!("{}/tests/fixtures/{generator}", env!("CARGO_MANIFEST_DIR"));
+    let data: Dataset =
+        serde_json::from_slice(&std::fs::read(format!("{dir}/{set}.json")).unwrap()).unwrap();
+    let flips = std::fs::read(format!("{dir}/{set}.tags.json"))
+        .ok()
+        .map(|t| posebridge::ik::sides_eval::flips_from_tags(&t, &data).unwrap());
+    posebridge::ik::sides_eval::repaired(&data, 0.5, mode, flips.as_deref())
+}
+
+#[test]
+fn the_swap_detector_catches_the_second_generators_flips_and_swaps_almost_nothing_else() {
+    use posebridge::ik::sides_eval::Mode;
+    let modes = [
+        Mode::Single { bones: false },
+        Mode::Single { bones: true },
+        Mode::Stream,
+    ];
+    for set in ["holdout_single", "holdout_seq"] {
+        for mode in modes {
+            let (_, c) = repaired_set("ik2", set, mode);
+            assert!(c.flipped >= 30, "{set}: the generator's flips are read");
+            assert!(c.caught * 100 >= c.flipped * 95, "{set} {mode:?}: {c:?}");
+            assert!(c.false_swaps <= 1, "{set} {mode:?}: {c:?}");
+        }
+    }
+    // tools/ik_data.py never flips: every swap is a false one (docs/ik.md: 1 in 10 800
+    // single frames without bones, none with bones or in streams).
+    for set in ["holdout_subject", "holdout_motion"] {
+        for mode in modes {
+            let (_, c) = repaired_set("ik", set, mode);
+            assert_eq!(c.flipped, 0);
+            assert!(c.false_swaps <= 2, "{set} {mode:?}: {c:?}");
+        }
+    }
+}

@@ -26,6 +26,7 @@ mod http_hands;
 mod http_keypoints;
 mod http_pose;
 mod http_robots;
+mod http_sides;
 mod ik_eval;
 mod jpeg_decode;
 mod labels;
