@@ -172,10 +172,19 @@ fn fixture_swaps(threshold: f32) -> anyhow::Result<()> {
     )?;
     let (mut people, mut swaps, mut ambiguous) = (0, 0, 0);
     let fixtures = expected["fixtures"].as_object().context("fixtures")?;
-    for person in fixtures.values().filter_map(|f| f["people"].as_array()).flatten() {
+    for person in fixtures
+        .values()
+        .filter_map(|f| f["people"].as_array())
+        .flatten()
+    {
         let mut frame: Frame = [None; BODY_LANDMARKS];
         let (world, image) = (&person["world_keypoints"], &person["keypoints"]);
-        for (w, k) in world.as_array().into_iter().flatten().zip(image.as_array().into_iter().flatten()) {
+        for (w, k) in world
+            .as_array()
+            .into_iter()
+            .flatten()
+            .zip(image.as_array().into_iter().flatten())
+        {
             let coord = |c: &str| w[c].as_f64().unwrap_or(f64::NAN) as f32;
             if let Some(i) = w["name"].as_str().and_then(index_of) {
                 frame[i] = Some(Observed {

@@ -201,7 +201,12 @@ fn torso(frame: &Frame) -> f32 {
 
 /// The upper arm's length against its bone, and the wrist's reach, for one side; and the
 /// upper arm's measured length and doubt, for the symmetry term.
-fn arm(frame: &Frame, side: Side, threshold: f32, given: Option<ArmBones>) -> (f32, Option<(f32, f32)>) {
+fn arm(
+    frame: &Frame,
+    side: Side,
+    threshold: f32,
+    given: Option<ArmBones>,
+) -> (f32, Option<(f32, f32)>) {
     let [s, e, w] = side.arm();
     let Some(shoulder) = frame[s] else {
         return (0.0, None);
@@ -256,17 +261,18 @@ fn motion(previous: &Frame, frame: &Frame, dt_s: f32, threshold: f32) -> f32 {
 }
 
 fn decide(scores: [f32; 4]) -> Decision {
-    let (best, top) = scores
-        .iter()
-        .enumerate()
-        .skip(1)
-        .fold((0, f32::NEG_INFINITY), |(bi, bs), (i, s)| {
-            if *s > bs {
-                (i, *s)
-            } else {
-                (bi, bs)
-            }
-        });
+    let (best, top) =
+        scores
+            .iter()
+            .enumerate()
+            .skip(1)
+            .fold((0, f32::NEG_INFINITY), |(bi, bs), (i, s)| {
+                if *s > bs {
+                    (i, *s)
+                } else {
+                    (bi, bs)
+                }
+            });
     let evidence = top - scores[0];
     if !evidence.is_finite() {
         return Decision::NONE;

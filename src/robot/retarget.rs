@@ -158,7 +158,10 @@ pub fn command(
         RetargetMode::Joint => joint_command(robot, governor, &human, inputs.dt),
         RetargetMode::Cartesian => super::cartesian::command(robot, governor, inputs, &human),
     };
-    for (flag, on) in [(Flag::UncertainFill, uncertain.is_some()), (Flag::SideSwapped, swapped)] {
+    for (flag, on) in [
+        (Flag::UncertainFill, uncertain.is_some()),
+        (Flag::SideSwapped, swapped),
+    ] {
         if on {
             command.status.retain(|s| s != "ok");
             command.status.push(flag.as_str().to_string());
@@ -426,11 +429,23 @@ mod tests {
         };
         // so101 follows the right arm.
         let other = run(&swapped("left_elbow"));
-        assert!(!other.status.iter().any(|s| s == "side_swapped"), "{:?}", other.status);
+        assert!(
+            !other.status.iter().any(|s| s == "side_swapped"),
+            "{:?}",
+            other.status
+        );
         assert_ne!(other.positions[..3], robot.config.home[..3], "drives");
         let driving = run(&swapped("right_wrist"));
-        assert!(driving.status.iter().any(|s| s == "side_swapped"), "{:?}", driving.status);
-        assert_eq!(driving.positions[..3], robot.config.home[..3], "held at rest");
+        assert!(
+            driving.status.iter().any(|s| s == "side_swapped"),
+            "{:?}",
+            driving.status
+        );
+        assert_eq!(
+            driving.positions[..3],
+            robot.config.home[..3],
+            "held at rest"
+        );
     }
 
     #[test]

@@ -17,9 +17,7 @@ fn body(swap: bool) -> Value {
             (false, s) => s,
         }
     }
-    let k = |name: String, x: f64, y: f64, z: f64, visibility: f64| {
-        json!({"name": name, "x": x, "y": y, "z": z, "visibility": visibility})
-    };
+    let k = |name: String, x: f64, y: f64, z: f64, visibility: f64| json!({"name": name, "x": x, "y": y, "z": z, "visibility": visibility});
     json!({"keypoints": [
         k("left_shoulder".into(), 0.19, -0.5, 0.0, 0.99),
         k("right_shoulder".into(), -0.19, -0.5, 0.0, 0.99),
@@ -74,7 +72,10 @@ async fn a_swapped_request_comes_back_repaired_and_flagged_and_its_command_holds
 
     let normal = post(&client, &server, &body(false)).await;
     assert!(swapped(&normal).is_empty(), "{normal}");
-    assert!(!status(&normal).contains(&"side_swapped".to_string()), "{normal}");
+    assert!(
+        !status(&normal).contains(&"side_swapped".to_string()),
+        "{normal}"
+    );
     assert_eq!(joint(&normal, "left_elbow")["source"], "ik_mlp");
 
     let repaired = post(&client, &server, &body(true)).await;
@@ -91,12 +92,23 @@ async fn a_swapped_request_comes_back_repaired_and_flagged_and_its_command_holds
     assert_eq!(joint(&repaired, "right_elbow")["source"], "detected");
     assert_eq!(joint(&repaired, "left_elbow")["source"], "ik_mlp");
     for k in ["x", "y", "z"] {
-        let (a, b) = (&joint(&repaired, "left_elbow")[k], &joint(&normal, "left_elbow")[k]);
-        assert!((a.as_f64().unwrap() - b.as_f64().unwrap()).abs() < 1e-4, "{k}: {a} vs {b}");
+        let (a, b) = (
+            &joint(&repaired, "left_elbow")[k],
+            &joint(&normal, "left_elbow")[k],
+        );
+        assert!(
+            (a.as_f64().unwrap() - b.as_f64().unwrap()).abs() < 1e-4,
+            "{k}: {a} vs {b}"
+        );
     }
-    assert!(joint(&repaired, "left_shoulder").get("side_swapped").is_none());
+    assert!(joint(&repaired, "left_shoulder")
+        .get("side_swapped")
+        .is_none());
     // so101 follows the right arm, whose labels were repaired: the command holds.
-    assert!(status(&repaired).contains(&"side_swapped".to_string()), "{repaired}");
+    assert!(
+        status(&repaired).contains(&"side_swapped".to_string()),
+        "{repaired}"
+    );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -13,6 +13,16 @@ fn report(set: &str) -> Report {
 /// One hold-out set of one generator: `ik` (tools/ik_data.py, which the networks train on)
 /// or `ik2` (tools/ik_gen2.py, never trained on).
 fn evaluation(generator: &str, set: &str) -> (Report, Calibration) {
+    let path = format!(
+        "{}/tests/fixtures/{generator}/{set}.json",
+        env!("CARGO_MANIFEST_DIR")
+    );
+    let data: Dataset = serde_json::from_slice(&std::fs::read(path).unwrap()).unwrap();
+    evaluation_of(&data)
+}
+
+/// Every method on `data`, through the real networks.
+fn evaluation_of(data: &Dataset) -> (Report, Calibration) {
     let config = Config::default();
     let (_, env) = library::init(None, config.global_pool()).expect("ONNX Runtime (make setup)");
     let dir = config.models_dir();
@@ -33,13 +43,8 @@ fn evaluation(generator: &str, set: &str) -> (Report, Calibration) {
         load("ik_mlp_posebridge"),
         load("ik_mlp_posebridge_seq"),
     );
-    let path = format!(
-        "{}/tests/fixtures/{generator}/{set}.json",
-        env!("CARGO_MANIFEST_DIR")
-    );
-    let data: Dataset = serde_json::from_slice(&std::fs::read(path).unwrap()).unwrap();
     evaluate(
-        &data,
+        data,
         0.5,
         &mut |x| thesis.run(x).unwrap().remove(0).data,
         &mut |x| ours.run(x).unwrap().remove(0).data,
@@ -305,4 +310,35 @@ fn the_swap_detector_catches_the_second_generators_flips_and_swaps_almost_nothin
             assert!(c.false_swaps <= 2, "{set} {mode:?}: {c:?}");
         }
     }
+}
+
+#[test]
+fn with_the_swap_repair_the_served_fill_meets_the_issues_ratio_out_of_distribution() {
+    use posebridge::ik::sides_eval::Mode;
+    // The issue's baselines are the plain ones (docs/ik.md gives the ratio against the
+    // repaired baselines too).
+    let (plain, _) = evaluation("ik2", "holdout_single");
+    let (single, _) =
+        evaluation_of(&repaired_set("ik2", "holdout_single", Mode::Single { bones: false }).0);
+    let (known, _) =
+        evaluation_of(&repaired_set("ik2", "holdout_single", Mode::Single { bones: true }).0);
+    let best = plain
+        .single_midpoint
+        .mean_mm
+        .min(plain.single_geometric_estimated_bones.mean_mm);
+    let d = single.single_default.mean_mm;
+    assert!(d <= 0.8 * best, "{d:.1} mm vs {best:.1} mm");
+    let k = known.single_default_known_bones.mean_mm;
+    let g = plain.single_geometric_known_bones.mean_mm;
+    assert!(k <= 0.8 * g, "{k:.1} mm vs {g:.1} mm");
+    // The repair is most of the gain: the fill stays level with the repaired geometry.
+    let repaired_best = single
+        .single_midpoint
+        .mean_mm
+        .min(single.single_geometric_estimated_bones.mean_mm);
+    assert!(
+        d <= 1.03 * repaired_best,
+        "{d:.1} mm vs {repaired_best:.1} mm"
+    );
+    assert!(d < plain.single_default.mean_mm - 30.0, "the repair gains");
 }
