@@ -345,6 +345,23 @@ mod tests {
         );
     }
 
+    /// The command after one second (30 steps from home) of the same frame.
+    fn steady(robot: &Robot, joints: &[Joint]) -> Command {
+        let mut g = governor(robot, &home(robot), 1.0);
+        let mut last = None;
+        for _ in 0..30 {
+            let inputs = Inputs {
+                joints,
+                previous_joints: Some(joints),
+                dt: Some(1.0 / 30.0),
+                reference: &MEAN_BONES,
+                max_expected_error_m: 0.1,
+            };
+            last = command(robot, RetargetMode::Joint, &mut g, &inputs);
+        }
+        last.unwrap()
+    }
+
     #[test]
     fn an_uncertain_filled_elbow_holds_the_joints_it_drives_and_is_flagged() {
         let reg = registry();
@@ -361,21 +378,7 @@ mod tests {
                 })
                 .collect()
         };
-        let run = |joints: &[Joint]| {
-            let mut g = governor(robot, &home(robot), 1.0);
-            let mut last = None;
-            for _ in 0..30 {
-                let inputs = Inputs {
-                    joints,
-                    previous_joints: Some(joints),
-                    dt: Some(1.0 / 30.0),
-                    reference: &MEAN_BONES,
-                    max_expected_error_m: 0.1,
-                };
-                last = command(robot, RetargetMode::Joint, &mut g, &inputs);
-            }
-            last.unwrap()
-        };
+        let run = |joints: &[Joint]| steady(robot, joints);
         let sure = run(&filled(0.05));
         assert!(
             !sure.status.iter().any(|s| s == "uncertain_fill"),
@@ -412,21 +415,7 @@ mod tests {
             }
             joints
         };
-        let run = |joints: &[Joint]| {
-            let mut g = governor(robot, &home(robot), 1.0);
-            let mut last = None;
-            for _ in 0..30 {
-                let inputs = Inputs {
-                    joints,
-                    previous_joints: Some(joints),
-                    dt: Some(1.0 / 30.0),
-                    reference: &MEAN_BONES,
-                    max_expected_error_m: 0.1,
-                };
-                last = command(robot, RetargetMode::Joint, &mut g, &inputs);
-            }
-            last.unwrap()
-        };
+        let run = |joints: &[Joint]| steady(robot, joints);
         // so101 follows the right arm.
         let other = run(&swapped("left_elbow"));
         assert!(

@@ -503,3 +503,49 @@ async fn an_occluded_elbow_in_a_stream_is_filled_by_the_sequence_model() {
         );
     }
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_left_right_swap_in_a_stream_is_flagged_on_each_command_it_lasts() {
+    let server = common::serve_all(common::test_config(), true).await;
+    let mut s = started_patient(&server, "so101").await;
+    // Both arms: the right one (which so101 follows) reaching, the left one hanging; with
+    // `swap`, the detector has exchanged the arms' labels.
+    let both = |swap: bool, t: u64| {
+        let mut k = right_arm(-0.3);
+        let left = |name: &str, x, y, z| pb::Keypoint3 {
+            name: name.to_string(),
+            x,
+            y,
+            z,
+            visibility: None,
+        };
+        k.push(left("left_elbow", 0.21, -0.19, 0.0));
+        k.push(left("left_wrist", 0.21, -0.09, -0.23));
+        if swap {
+            for p in &mut k {
+                let other = match p.name.as_str() {
+                    "left_elbow" => "right_elbow",
+                    "right_elbow" => "left_elbow",
+                    "left_wrist" => "right_wrist",
+                    "right_wrist" => "left_wrist",
+                    n => n,
+                };
+                p.name = other.to_string();
+            }
+        }
+        pb::TeleopRequest {
+            msg: Some(Msg::Keypoints(pb::KeypointsInput {
+                keypoints: k,
+                capture_time_us: t * 33_000,
+            })),
+        }
+    };
+    for (i, swap) in [false, false, false, false, true, true, true, false, false]
+        .into_iter()
+        .enumerate()
+    {
+        s.send(both(swap, i as u64 + 1)).await;
+        let (c, _) = s.command().await;
+        assert_eq!(has(&c, "side_swapped"), swap, "frame {i}: {:?}", c.status);
+    }
+}

@@ -32,7 +32,8 @@ async fn post(client: &Client, server: &common::Server, body: String) -> reqwest
         .unwrap()
 }
 
-fn joint<'a>(body: &'a Value, name: &str) -> &'a Value {
+/// The joint of that name in a keypoints response.
+pub(crate) fn joint<'a>(body: &'a Value, name: &str) -> &'a Value {
     body["joints"]
         .as_array()
         .unwrap()

@@ -3,6 +3,7 @@
 //! one, and MediaPipe's own keypoints of the fixtures' photos, are left alone.
 
 use crate::common;
+use crate::http_keypoints::joint;
 
 use reqwest::{Client, StatusCode};
 use serde_json::{json, Value};
@@ -40,15 +41,6 @@ async fn post(client: &Client, server: &common::Server, body: &Value) -> Value {
         .unwrap();
     assert_eq!(r.status(), StatusCode::OK);
     r.json().await.unwrap()
-}
-
-fn joint<'a>(body: &'a Value, name: &str) -> &'a Value {
-    body["joints"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|j| j["name"] == name)
-        .unwrap_or_else(|| panic!("{name} in {body}"))
 }
 
 fn swapped(body: &Value) -> Vec<String> {
