@@ -11,6 +11,8 @@
 //!   each arm for the sequence model.
 //! - [`fill`]: one frame's fill (the top-level `request` module validates `/v1/keypoints`), [`eval`]: the
 //!   hold-out evaluation behind docs/ik.md.
+//! - [`sides`]: left/right swaps, detected from the keypoints alone and repaired before
+//!   the fill; [`sides_eval`]: the detector on the hold-out sets.
 //! - [`joint`]: a joint as the fill returns it and where it came from;
 //!   [`expected_error`]: how far a filled joint is expected to be off, and the blend of a
 //!   network's elbow toward the geometry.
