@@ -24,6 +24,7 @@ import argparse
 import json
 import os
 import re
+import resource
 import shutil
 import statistics
 import subprocess
@@ -62,6 +63,7 @@ TELEOP = {
 OV_CACHE = OUT / "openvino-cache"
 MEDIAPIPE = [("static", 1), ("tracking", 1), ("static", 2), ("tracking", 2), ("sequence", 1)]
 STREAMS = [1, 2, 4]
+CORES = os.cpu_count() or 1
 
 
 def log(*a) -> None:
@@ -108,6 +110,16 @@ class Server:
             self.proc.kill()
 
 
+def cpu_class() -> str:
+    """The CPU the run is on and the vector extensions the tiers depend on: the bf16 tiers
+    run bf16 only where OpenVINO finds AMX or AVX-512 bf16, and fp32 elsewhere."""
+    info = Path("/proc/cpuinfo").read_text()
+    model = re.search(r"^model name\s*: (.*)$", info, re.M)
+    flags = set(re.search(r"^flags\s*: (.*)$", info, re.M).group(1).split())
+    have = [f for f in ("avx2", "avx512f", "avx512_bf16", "amx_bf16") if f in flags]
+    return f"{CORES} × {model.group(1) if model else 'unknown CPU'}, {' '.join(have) or 'no AVX2'}"
+
+
 def run(cmd: list, timeout: float) -> str:
     return subprocess.run([str(c) for c in cmd], check=True, capture_output=True, text=True, cwd=ROOT,
                           timeout=timeout).stdout
@@ -141,12 +153,30 @@ def in_process(flags: list[str], seconds: float) -> dict:
     return {"bare_fps": bare, "pipeline_fps": pipeline}
 
 
+def landmark_inference(server: Server) -> tuple[float, int]:
+    """Seconds spent in, and calls of, the pose landmark model so far, the REST pool's and
+    the teleop lane's sessions together (the server's /metrics)."""
+    with urllib.request.urlopen(f"http://127.0.0.1:{server.http}/metrics", timeout=5) as r:
+        text = r.read().decode()
+
+    def total(kind: str) -> float:
+        pattern = rf'^posebridge_inference_duration_seconds_{kind}{{model="pose_landmark_full(?:/teleop)?"}} (\S+)$'
+        return sum(float(v) for v in re.findall(pattern, text, re.M))
+    return total("sum"), int(total("count"))
+
+
 def teleop(server: Server, streams: int, seconds: float) -> dict:
+    cpu, (lm_s, lm_n) = server.cpu_s(), landmark_inference(server)
+    child = resource.getrusage(resource.RUSAGE_CHILDREN)
     out = run([CLIENT, "--addr", f"http://127.0.0.1:{server.teleop}", "--inference",
                f"http://127.0.0.1:{server.grpc}", "--streams", streams, "--fps", 30, "--seconds", seconds,
                "--quiet", "--json"], timeout=seconds * 4 + 60)
+    used = server.cpu_s() - cpu
+    lm_s2, lm_n2 = landmark_inference(server)
+    child2 = resource.getrusage(resource.RUSAGE_CHILDREN)
     rows = json.loads(out.strip().splitlines()[-1])
     sent = sum(r["sent"] for r in rows)
+    commands = sum(r["commands"] for r in rows)
     return {
         "p50": statistics.mean(r["p50_ms"] for r in rows),
         "p99": max(r["p99_ms"] for r in rows),
@@ -154,6 +184,12 @@ def teleop(server: Server, streams: int, seconds: float) -> dict:
         "server_p99": max(r["server_p99_ms"] for r in rows),
         "sent": sent,
         "dropped_pct": 100.0 * sum(r["dropped"] for r in rows) / max(sent, 1),
+        # Where two cores go: the server's CPU per frame it answered, the landmark model's
+        # share of it (wall time inside the model's calls, one thread each), and the client's.
+        "frames_per_s": commands / seconds,
+        "server_cpu_ms": 1e3 * used / max(commands, 1),
+        "landmark_ms": 1e3 * (lm_s2 - lm_s) / max(lm_n2 - lm_n, 1),
+        "client_cores": (child2.ru_utime + child2.ru_stime - child.ru_utime - child.ru_stime) / seconds,
     }
 
 
@@ -192,7 +228,7 @@ def report(results: dict[tuple, list[dict]], meta: dict) -> tuple[str, dict]:
     mp2_cpu = median(mp[("static", 2)], "cpu_ms_per_frame")
     lines = [BEGIN, "", f"Run of {meta['date']} ({meta['rounds']} rounds of {meta['seconds']:.0f} s per side, "
              f"interleaved; load average {meta['load_before']} before, {meta['load_after']} after; "
-             f"{meta['minutes']:.0f} min). Medians over rounds, [min–max] beside them.", "",
+             f"{meta['minutes']:.0f} min; {meta['cpu']}). Medians over rounds, [min–max] beside them.", "",
              "```sh", "make bench-compare   # = " + meta["command"], "```", "",
              "| side | frames/s [min–max] | ms/frame | vs MediaPipe static, 2 processes | CPU ms per frame | "
              "frames per CPU-second vs MediaPipe static, 2 processes |", "|---|---|---|---|---|---|"]
@@ -224,7 +260,8 @@ def report(results: dict[tuple, list[dict]], meta: dict) -> tuple[str, dict]:
     lines += ["", f"Teleop streams at 30 fps each, ROI tracking, end to end at the client (MediaPipe's tracking "
               f"mode on the same stream frames: {seq_ms:.2f} ms/frame):", "",
               "| server | streams | p50 ms (mean of streams) | p99 ms (worst stream) | server p50 / p99 ms | "
-              "dropped | p50 / MediaPipe tracking |", "|---|---|---|---|---|---|---|"]
+              "dropped | p50 / MediaPipe tracking | frames answered/s | server CPU ms per frame | "
+              "landmark model ms per call | client cores |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     figures["teleop"] = {}
     for t in TELEOP:
         for n in STREAMS:
@@ -233,9 +270,12 @@ def report(results: dict[tuple, list[dict]], meta: dict) -> tuple[str, dict]:
             figures["teleop"].setdefault(t, []).append((n, p50, p99))
             lines.append(f"| {t} | {n} | {p50:.1f} [{spread(rows, 'p50')}] | {p99:.1f} [{spread(rows, 'p99')}] | "
                          f"{median(rows, 'server_p50'):.1f} / {median(rows, 'server_p99'):.1f} | "
-                         f"{median(rows, 'dropped_pct'):.1f} % | {p50 / seq_ms:.2f} |")
+                         f"{median(rows, 'dropped_pct'):.1f} % | {p50 / seq_ms:.2f} | "
+                         f"{median(rows, 'frames_per_s'):.1f} | {median(rows, 'server_cpu_ms'):.1f} | "
+                         f"{median(rows, 'landmark_ms'):.1f} | {median(rows, 'client_cores'):.2f} |")
     # The targets of issue 18, each from this run's own figures.
     before = results[("teleop", "onnxruntime exact, no lane (before)", 1)]
+    mp_track2 = median(mp[("tracking", 2)], "fps")
     lines += ["", "Against the issue's targets, this run:", ""]
     for t in TIERS:
         lines.append(f"- REST at saturation, {t}: {median(results[('rest', t)], 'fps') / mp2:.2f}× MediaPipe "
@@ -246,7 +286,12 @@ def report(results: dict[tuple, list[dict]], meta: dict) -> tuple[str, dict]:
         lines.append(f"- One stream, {t}: p99 {median(one, 'p99'):.1f} ms = {median(one, 'p99') / median(before, 'p99'):.2f}× "
                      f"the path before (target ≤ 0.5×); p50 {median(one, 'p50'):.1f} ms against MediaPipe's "
                      f"{seq_ms:.1f} ms tracking (target ≤ 1×: {median(one, 'p50') / seq_ms:.2f}×); four streams drop "
-                     f"{median(four, 'dropped_pct'):.1f} % (target ≤ 10 %).")
+                     f"{median(four, 'dropped_pct'):.1f} % (target ≤ 10 %): {median(four, 'frames_per_s'):.0f} of "
+                     f"120 frames/s answered, {median(four, 'frames_per_s') / mp_track2:.2f}× MediaPipe's tracking "
+                     f"mode in two processes ({mp_track2:.1f} frames/s); at {median(four, 'server_cpu_ms'):.1f} CPU ms "
+                     f"per frame ({median(four, 'landmark_ms'):.1f} ms of it in the landmark model) and "
+                     f"{median(four, 'client_cores'):.2f} cores for the client, {CORES} cores hold at most "
+                     f"{(CORES - median(four, 'client_cores')) * 1e3 / median(four, 'server_cpu_ms'):.0f} frames/s.")
     lines += ["", "Start to ready (models loaded, compiled or imported from OpenVINO's cache, warmed; one server "
               "at a time, in this order, the cache empty before the first): " + ", ".join(
         f"{t} {s:.1f} s" for t, s in meta["ready"].items()) + "."]
@@ -327,6 +372,7 @@ def main() -> None:
         "rounds": args.rounds, "seconds": args.seconds,
         "load_before": f"{load_before:.1f}", "load_after": f"{os.getloadavg()[0]:.1f}",
         "minutes": (time.time() - started) / 60,
+        "cpu": cpu_class(),
         "ready": {**{n: s.ready_s for n, s in servers.items() if n in TIERS or "no lane" in n},
                   warm.name: warm.ready_s},
         "command": f"tools/.venv-reference/bin/python tools/bench_compare.py --rounds {args.rounds} --seconds {args.seconds:g}",
