@@ -337,7 +337,7 @@ impl Default for ServerConfig {
 impl Default for RuntimeConfig {
     fn default() -> Self {
         Self {
-            backend: BackendKind::Onnxruntime,
+            backend: BackendKind::default(),
             precision: Precision::Exact,
             ort_library: None,
             openvino_library: None,

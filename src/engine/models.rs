@@ -105,9 +105,12 @@ pub struct ModelInfo {
     pub workers: usize,
     /// The runtime running it.
     pub backend: BackendKind,
-    /// The configured precision tier.
+    /// The configured precision tier (what was asked, whatever the CPU can do).
     pub precision: Precision,
-    /// The precision this model computes at in that tier.
+    /// The element type the tier asks for this model.
+    pub requested_element: Element,
+    /// The element type it computes at, read back from the compiled model: `f32` where
+    /// the tier asks `bf16` on a CPU without bf16 (no AVX512_BF16 or AMX).
     pub element: Element,
     #[serde(flatten)]
     pub entry: ModelEntry,
@@ -148,6 +151,40 @@ pub fn runtime_options(config: &Config) -> RuntimeOptions {
     }
 }
 
+/// One warning at start when models compute at another element type than their tier
+/// asks (a bf16 tier on a CPU without bf16): results are then those of fp32, exact but
+/// not faster, and an operator who chose the tier for speed must hear it. Not an error:
+/// the same configuration can then run a mixed fleet, and nothing served is less
+/// accurate; `GET /v1/models` reports both element types per model.
+fn warn_on_fallback(runtime: &Runtime, precision: Precision, infos: &[ModelInfo]) {
+    let fallen: Vec<&ModelInfo> = infos
+        .iter()
+        .filter(|m| m.element != m.requested_element)
+        .collect();
+    let Some(first) = fallen.first() else {
+        return;
+    };
+    let names: Vec<&str> = fallen.iter().map(|m| m.name.as_str()).collect();
+    let capabilities = runtime
+        .capabilities()
+        .map_or_else(|e| format!("unknown ({e})"), |c| c.join(" "));
+    let cause = if capabilities.split(' ').any(|c| c == "BF16") {
+        "OpenVINO did not honour the bf16 hint"
+    } else {
+        "CPU has no bf16"
+    };
+    tracing::warn!(
+        "{cause}: runtime.precision = {} runs {} instead of {} on {} (OpenVINO's \
+         OPTIMIZATION_CAPABILITIES: {capabilities}): those models compute as in `exact`, \
+         no faster, and DCT-scaled JPEG decoding is the tier's only difference; \
+         GET /v1/models reports each model's requested_element and element",
+        precision.as_str(),
+        first.element.as_str(),
+        first.requested_element.as_str(),
+        names.join(", "),
+    );
+}
+
 /// The batchers of every model in the table, taken out by name as the pipelines are built.
 pub(super) struct Batchers {
     batchers: BTreeMap<&'static str, Batcher>,
@@ -179,13 +216,16 @@ impl Batchers {
                 .map(|_| runtime.load(dir, manifest, spec.name, spec.outputs, spec.role, &options))
                 .collect::<Result<Vec<_>, _>>()?;
             let entry = manifest.entry(spec.name)?;
+            let requested = r.precision.element(spec.role);
             infos.push(ModelInfo {
                 name: spec.name.to_string(),
                 path: dir.join(&entry.file),
                 workers: r.workers,
                 backend: r.backend,
                 precision: r.precision,
-                element: r.precision.element(spec.role),
+                requested_element: requested,
+                // Every worker's session is compiled alike; the first speaks for all.
+                element: sessions.first().map_or(requested, Session::element),
                 entry: entry.clone(),
             });
             metrics
@@ -195,6 +235,7 @@ impl Batchers {
             let batcher = Batcher::spawn(spec.name, sessions, batch, metrics.batch_series());
             batchers.insert(spec.name, batcher);
         }
+        warn_on_fallback(runtime, r.precision, &infos);
         Ok((Self { batchers }, infos))
     }
 

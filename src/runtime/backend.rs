@@ -18,10 +18,12 @@ use super::RuntimeError;
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "lowercase")]
 pub enum BackendKind {
-    /// ONNX Runtime (`libonnxruntime.so`), fp32 only.
-    #[default]
+    /// ONNX Runtime (`libonnxruntime.so`), fp32 only; the one with a CUDA provider.
     Onnxruntime,
     /// OpenVINO on the CPU (`libopenvino_c.so`), with bf16 tiers on CPUs that have it.
+    /// The default: same keypoints as ONNX Runtime at fp32 (docs/accuracy.md), faster
+    /// on the CPU (docs/performance.md).
+    #[default]
     Openvino,
 }
 
@@ -57,6 +59,9 @@ pub enum ModelRole {
 pub enum Element {
     F32,
     Bf16,
+    /// Never asked for; listed so that a CPU plugin running a bf16 hint at f16 (as it may
+    /// on ARM) is reported as what it is.
+    F16,
 }
 
 impl BackendKind {
@@ -75,7 +80,22 @@ impl Element {
         match self {
             Element::F32 => "f32",
             Element::Bf16 => "bf16",
+            Element::F16 => "f16",
         }
+    }
+
+    /// The element for OpenVINO's name of it; `None` for one posebridge does not know.
+    ///
+    /// ```
+    /// use posebridge::runtime::backend::Element;
+    /// assert_eq!(Element::from_openvino("bf16"), Some(Element::Bf16));
+    /// assert_eq!(Element::from_openvino("f32"), Some(Element::F32));
+    /// assert_eq!(Element::from_openvino("i8"), None);
+    /// ```
+    pub fn from_openvino(name: &str) -> Option<Self> {
+        [Element::F32, Element::Bf16, Element::F16]
+            .into_iter()
+            .find(|e| e.as_str() == name)
     }
 }
 
@@ -198,6 +218,15 @@ impl Runtime {
         })
     }
 
+    /// What the CPU can compute at as the runtime sees it (OpenVINO's
+    /// `OPTIMIZATION_CAPABILITIES`); empty for ONNX Runtime, which runs fp32 only.
+    pub fn capabilities(&self) -> Result<Vec<String>, RuntimeError> {
+        match self {
+            Runtime::Onnxruntime { .. } => Ok(Vec::new()),
+            Runtime::Openvino { ov, .. } => ov.capabilities(),
+        }
+    }
+
     /// The shared library the runtime came from.
     pub fn library(&self) -> &Path {
         match self {
@@ -262,6 +291,15 @@ impl Session {
         }
     }
 
+    /// The element type the model computes at: f32 on ONNX Runtime; on OpenVINO what
+    /// the compiled model reports, which a CPU without bf16 turns from bf16 into f32.
+    pub fn element(&self) -> Element {
+        match self {
+            Session::Onnxruntime(_) => Element::F32,
+            Session::Openvino(m) => m.element(),
+        }
+    }
+
     /// Runs a batch (items back to back); outputs in the order of the roles at load.
     pub fn run(&mut self, input: &[f32]) -> Result<Vec<Output>, RuntimeError> {
         match self {
@@ -283,7 +321,7 @@ mod tests {
         for p in [Precision::Exact, Precision::Fast, Precision::Fastest] {
             assert_eq!(serde_json::to_value(p).unwrap(), p.as_str());
         }
-        for e in [Element::F32, Element::Bf16] {
+        for e in [Element::F32, Element::Bf16, Element::F16] {
             assert_eq!(serde_json::to_value(e).unwrap(), e.as_str());
         }
     }

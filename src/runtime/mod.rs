@@ -29,7 +29,8 @@ pub enum RuntimeError {
     LibraryLoad { path: PathBuf, message: String },
     #[error(
         "OpenVINO {version} C library not found (looked in: {searched}); run `make setup`, \
-         or set {env}=/path/to/libopenvino_c.so"
+         or set {env}=/path/to/libopenvino_c.so, or run ONNX Runtime instead \
+         (runtime.backend = \"onnxruntime\", --backend onnxruntime)"
     )]
     OpenVinoNotFound {
         version: &'static str,

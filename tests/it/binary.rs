@@ -1,5 +1,5 @@
 //! The `posebridge` binary itself: serving on the embedded defaults, graceful shutdown on
-//! SIGTERM, the `pose` command, and the one-line error when ONNX Runtime is missing.
+//! SIGTERM, the `pose` command, and the one-line error when a runtime library is missing.
 
 use std::process::Command;
 use std::time::Duration;
@@ -9,7 +9,13 @@ use crate::process::BIN;
 #[test]
 fn missing_onnx_runtime_is_one_clear_line_and_exit_1() {
     let out = Command::new(BIN)
-        .args(["serve", "--http-addr", "127.0.0.1:0"])
+        .args([
+            "serve",
+            "--http-addr",
+            "127.0.0.1:0",
+            "--backend",
+            "onnxruntime",
+        ])
         .env("POSEBRIDGE_ORT_LIB", "/nonexistent/libonnxruntime.so")
         .output()
         .unwrap();
@@ -27,16 +33,12 @@ fn missing_onnx_runtime_is_one_clear_line_and_exit_1() {
     assert!(!stderr.contains("panicked"), "{stderr}");
 }
 
+/// OpenVINO is the default backend, so its absence names both ways out.
 #[test]
 fn missing_openvino_is_one_clear_line_and_exit_1() {
     let out = Command::new(BIN)
-        .args([
-            "serve",
-            "--http-addr",
-            "127.0.0.1:0",
-            "--backend",
-            "openvino",
-        ])
+        .args(["serve", "--http-addr", "127.0.0.1:0"])
+        .env_remove("POSEBRIDGE_BACKEND")
         .env("POSEBRIDGE_OPENVINO_LIB", "/nonexistent/libopenvino_c.so")
         .output()
         .unwrap();
@@ -51,13 +53,25 @@ fn missing_openvino_is_one_clear_line_and_exit_1() {
         last.contains("make setup") && last.contains("POSEBRIDGE_OPENVINO_LIB"),
         "{stderr}"
     );
+    assert!(
+        last.contains("runtime.backend = \"onnxruntime\""),
+        "{stderr}"
+    );
     assert!(!stderr.contains("panicked"), "{stderr}");
 }
 
 #[test]
 fn a_bf16_tier_on_onnx_runtime_is_refused_by_name() {
     let out = Command::new(BIN)
-        .args(["serve", "--http-addr", "127.0.0.1:0", "--precision", "fast"])
+        .args([
+            "serve",
+            "--http-addr",
+            "127.0.0.1:0",
+            "--backend",
+            "onnxruntime",
+            "--precision",
+            "fast",
+        ])
         .output()
         .unwrap();
     assert_eq!(out.status.code(), Some(1));

@@ -95,6 +95,7 @@ async fn unary_calls_mirror_rest() {
         assert_eq!(g.backend, r["backend"], "{}", g.name);
         assert_eq!(g.precision, r["precision"], "{}", g.name);
         assert_eq!(g.element, r["element"], "{}", g.name);
+        assert_eq!(g.requested_element, r["requested_element"], "{}", g.name);
     }
 
     // A frame with a robot command, encoded and raw.

@@ -91,9 +91,12 @@ const EXACT: Bounds = Bounds {
     world_cm: MAX_WORLD_CM,
 };
 
+/// ONNX Runtime, named: the default is OpenVINO, whose own test follows.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn keypoints_match_mediapipe_on_every_fixture() {
-    parity(common::test_config(), &EXACT).await;
+    let mut c = common::test_config();
+    c.runtime.backend = BackendKind::Onnxruntime;
+    parity(c, &EXACT).await;
 }
 
 fn openvino(precision: Precision) -> posebridge::config::Config {
@@ -122,12 +125,41 @@ async fn openvino_fastest_tier_stays_within_its_documented_bounds() {
     parity(openvino(Precision::Fastest), &FASTEST).await;
 }
 
+/// Whether this CPU computes bf16, as OpenVINO's device (not a compiled model) reports
+/// it; held against the CPU's own flags, so a wrong reading fails on a CPU without bf16.
+fn cpu_runs_bf16(library: Option<&std::path::Path>) -> bool {
+    let ov = posebridge::runtime::openvino::OpenVino::init(library)
+        .expect("OpenVINO loads (run `make setup` first)");
+    let capabilities = ov.capabilities().unwrap();
+    assert!(capabilities.iter().any(|c| c == "FP32"), "{capabilities:?}");
+    let bf16 = capabilities.iter().any(|c| c == "BF16");
+    // x86 bf16 needs one of these (OpenVINO's CPU plugin: AVX512_BF16, AMX or AVX2-VNNI-2,
+    // whose conversions are avx_ne_convert); without any, a claimed BF16 is wrong.
+    let cpuinfo = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+    let flags: Vec<&str> = cpuinfo
+        .lines()
+        .find(|l| l.starts_with("flags"))
+        .map(|l| l.split_whitespace().collect())
+        .unwrap_or_default();
+    if cfg!(target_arch = "x86_64") && !flags.is_empty() {
+        let has = ["avx512_bf16", "amx_bf16", "avx_ne_convert"]
+            .iter()
+            .any(|f| flags.contains(f));
+        assert!(
+            has || !bf16,
+            "OpenVINO claims BF16 on a CPU without it: {capabilities:?}"
+        );
+    }
+    bf16
+}
+
 async fn parity(config: posebridge::config::Config, bounds: &Bounds) {
     println!(
         "parity: backend {:?}, precision {:?}",
         config.runtime.backend, config.runtime.precision
     );
     let (backend, precision) = (config.runtime.backend, config.runtime.precision);
+    let library = config.runtime.openvino_library.clone();
     let server = common::serve(config, true).await;
     // `/v1/models` says which runtime and tier produced what follows, per model.
     let listed = common::get_json(&reqwest::Client::new(), &server, "/v1/models").await;
@@ -143,7 +175,15 @@ async fn parity(config: posebridge::config::Config, bounds: &Bounds) {
             Precision::Fast => m["name"].as_str().unwrap().contains("detection"),
             Precision::Fastest => !m["name"].as_str().unwrap().starts_with("ik_"),
         };
-        assert_eq!(m["element"], if bf16 { "bf16" } else { "f32" }, "{m}");
+        let requested = if bf16 { "bf16" } else { "f32" };
+        assert_eq!(m["requested_element"], requested, "{m}");
+        // What runs: bf16 only where the CPU has it; elsewhere the tier runs f32 and says so.
+        let runs = if bf16 && cpu_runs_bf16(library.as_deref()) {
+            "bf16"
+        } else {
+            "f32"
+        };
+        assert_eq!(m["element"], runs, "{m}");
     }
     let expected: Value = serde_json::from_slice(&common::fixture("expected.json")).unwrap();
     let client = reqwest::Client::new();

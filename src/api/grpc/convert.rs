@@ -30,6 +30,7 @@ pub fn model(m: &ModelInfo, details: bool) -> pb::Model {
         workers: m.workers as u32,
         backend: m.backend.as_str().to_string(),
         precision: m.precision.as_str().to_string(),
+        requested_element: m.requested_element.as_str().to_string(),
         element: m.element.as_str().to_string(),
     }
 }

@@ -66,6 +66,12 @@ pub struct Api {
     pub shape_create: unsafe extern "C" fn(i64, *const i64, *mut Shape) -> Status,
     pub shape_free: unsafe extern "C" fn(*mut Shape) -> Status,
     pub last_error: unsafe extern "C" fn() -> *const c_char,
+    pub compiled_model_get_property:
+        unsafe extern "C" fn(Handle, *const c_char, *mut *mut c_char) -> Status,
+    pub core_get_property:
+        unsafe extern "C" fn(Handle, *const c_char, *const c_char, *mut *mut c_char) -> Status,
+    /// `ov_free`: releases a string the library allocated (a property value).
+    pub free: unsafe extern "C" fn(*const c_char),
 }
 
 impl Api {
@@ -104,6 +110,9 @@ impl Api {
             shape_create: sym!("ov_shape_create"),
             shape_free: sym!("ov_shape_free"),
             last_error: sym!("ov_get_last_err_msg"),
+            compiled_model_get_property: sym!("ov_compiled_model_get_property"),
+            core_get_property: sym!("ov_core_get_property"),
+            free: sym!("ov_free"),
             _lib: lib,
         })
     }
@@ -123,5 +132,29 @@ impl Api {
             }
         };
         Err(format!("{what} failed (status {status}): {}", msg.trim()))
+    }
+
+    /// A string property: `get` fills the out-pointer (an `ov_*_get_property` call);
+    /// the value is copied out and the library's allocation freed.
+    pub fn string_property(
+        &self,
+        get: impl FnOnce(*mut *mut c_char) -> Status,
+        what: &str,
+    ) -> Result<String, String> {
+        let mut value: *mut c_char = std::ptr::null_mut();
+        self.check(get(&mut value), what)?;
+        if value.is_null() {
+            return Err(format!("{what}: no value"));
+        }
+        // SAFETY: on success the C API hands over a NUL-terminated string it allocated,
+        // to be released once with `ov_free`, which happens right after the copy.
+        let text = unsafe {
+            let text = std::ffi::CStr::from_ptr(value)
+                .to_string_lossy()
+                .into_owned();
+            (self.free)(value);
+            text
+        };
+        Ok(text)
     }
 }

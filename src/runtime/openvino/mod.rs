@@ -93,6 +93,31 @@ impl OpenVino {
         &self.path
     }
 
+    /// The CPU plugin's `OPTIMIZATION_CAPABILITIES` (`FP32`, `INT8`, `BF16`, ...): what
+    /// this machine can compute at, as OpenVINO sees it.
+    pub fn capabilities(&self) -> Result<Vec<String>, RuntimeError> {
+        let not_read = |message: String| RuntimeError::OpenVinoLoad {
+            path: self.path.clone(),
+            message,
+        };
+        let (device, key) = (c"CPU", c"OPTIMIZATION_CAPABILITIES");
+        let api = &self.api;
+        let value = api
+            .string_property(
+                // SAFETY: the core is valid and both strings are static.
+                |out| unsafe {
+                    (api.core_get_property)(self.core, device.as_ptr(), key.as_ptr(), out)
+                },
+                "get OPTIMIZATION_CAPABILITIES",
+            )
+            .map_err(not_read)?;
+        Ok(value
+            .split(|ch: char| ch.is_whitespace() || ch == ',')
+            .filter(|s| !s.is_empty())
+            .map(str::to_string)
+            .collect())
+    }
+
     /// Reads `name` from `dir` (checksum verified), fixes its input to batch 1 and
     /// compiles it for the CPU at `element` precision with `threads` inference threads,
     /// or imports it from `cache` (a directory [`cache::prepare`] accepted) when an
@@ -207,6 +232,22 @@ impl OpenVino {
             "compile_model",
         )
         .map_err(err)?;
+        let key = c("INFERENCE_PRECISION_HINT")?;
+        // What the plugin will compute at, which is not always what was asked: a CPU
+        // without bf16 (no AVX512_BF16 or AMX) compiles a bf16 hint as f32.
+        let effective = api
+            .string_property(
+                // SAFETY: the compiled model is valid and `key` outlives the call.
+                |out| unsafe { (api.compiled_model_get_property)(compiled.0, key.as_ptr(), out) },
+                "get INFERENCE_PRECISION_HINT",
+            )
+            .map_err(err)?;
+        let effective = Element::from_openvino(effective.trim()).ok_or_else(|| {
+            err(format!(
+                "the compiled model reports INFERENCE_PRECISION_HINT {effective:?}, \
+                 not an element type posebridge knows (f32, bf16, f16)"
+            ))
+        })?;
         let mut request = Owned::new(api.infer_request_free);
         api.check(
             // SAFETY: out-pointer to a local; the compiled model is valid.
@@ -219,6 +260,7 @@ impl OpenVino {
             name: name.to_string(),
             item_shape,
             outputs,
+            element: effective,
             request,
             _compiled: compiled,
         })
@@ -249,6 +291,7 @@ pub struct Model {
     name: String,
     item_shape: Vec<usize>,
     outputs: Vec<CString>,
+    element: Element,
     // Declared before `_compiled` so the request is freed first.
     request: Owned,
     _compiled: Owned,
@@ -267,6 +310,12 @@ impl Model {
     /// Values in one input item.
     pub fn item_len(&self) -> usize {
         self.item_shape.iter().product()
+    }
+
+    /// The element type the compiled model computes at, read back from OpenVINO (not
+    /// the hint it was compiled with).
+    pub fn element(&self) -> Element {
+        self.element
     }
 
     /// Runs `input` (items back to back, one inference each) and returns the selected
