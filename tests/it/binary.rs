@@ -6,16 +6,19 @@ use std::time::Duration;
 
 use crate::process::BIN;
 
+/// `serve` on ONNX Runtime (OpenVINO is the default), on any free port.
+const SERVE_ONNX_RUNTIME: [&str; 5] = [
+    "serve",
+    "--http-addr",
+    "127.0.0.1:0",
+    "--backend",
+    "onnxruntime",
+];
+
 #[test]
 fn missing_onnx_runtime_is_one_clear_line_and_exit_1() {
     let out = Command::new(BIN)
-        .args([
-            "serve",
-            "--http-addr",
-            "127.0.0.1:0",
-            "--backend",
-            "onnxruntime",
-        ])
+        .args(SERVE_ONNX_RUNTIME)
         .env("POSEBRIDGE_ORT_LIB", "/nonexistent/libonnxruntime.so")
         .output()
         .unwrap();
@@ -63,15 +66,8 @@ fn missing_openvino_is_one_clear_line_and_exit_1() {
 #[test]
 fn a_bf16_tier_on_onnx_runtime_is_refused_by_name() {
     let out = Command::new(BIN)
-        .args([
-            "serve",
-            "--http-addr",
-            "127.0.0.1:0",
-            "--backend",
-            "onnxruntime",
-            "--precision",
-            "fast",
-        ])
+        .args(SERVE_ONNX_RUNTIME)
+        .args(["--precision", "fast"])
         .output()
         .unwrap();
     assert_eq!(out.status.code(), Some(1));
