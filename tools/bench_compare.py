@@ -289,7 +289,7 @@ def report(results: dict[tuple, list[dict]], meta: dict) -> tuple[str, dict]:
                      f"{median(four, 'dropped_pct'):.1f} % (target ≤ 10 %): {median(four, 'frames_per_s'):.0f} of "
                      f"120 frames/s answered, {median(four, 'frames_per_s') / mp_track2:.2f}× MediaPipe's tracking "
                      f"mode in two processes ({mp_track2:.1f} frames/s); at {median(four, 'server_cpu_ms'):.1f} CPU ms "
-                     f"per frame ({median(four, 'landmark_ms'):.1f} ms of it in the landmark model) and "
+                     f"per frame (a landmark model call {median(four, 'landmark_ms'):.1f} ms, wall) and "
                      f"{median(four, 'client_cores'):.2f} cores for the client, {CORES} cores hold at most "
                      f"{(CORES - median(four, 'client_cores')) * 1e3 / median(four, 'server_cpu_ms'):.0f} frames/s.")
     lines += ["", "Start to ready (models loaded, compiled or imported from OpenVINO's cache, warmed; one server "
