@@ -54,6 +54,7 @@ pub struct Metrics {
     pub queue_wait: HistogramVec,
     pub rejections: IntCounterVec,
     pub ik_fills: IntCounterVec,
+    pub ik_sides: IntCounterVec,
     pub safety_interventions: IntCounterVec,
     pub ready: IntGauge,
     pub build_info: IntGaugeVec,
@@ -186,6 +187,14 @@ impl Metrics {
                 &["source"],
             )
             .expect("valid counter"),
+            ik_sides: IntCounterVec::new(
+                Opts::new(
+                    "posebridge_ik_sides_total",
+                    "Frames whose left/right labels were exchanged before the fill (shoulders, arms, both), or left alone though an exchange was likelier (ambiguous).",
+                ),
+                &["verdict"],
+            )
+            .expect("valid counter"),
             safety_interventions: IntCounterVec::new(
                 Opts::new(
                     "posebridge_safety_interventions_total",
@@ -271,6 +280,7 @@ impl Metrics {
             Box::new(m.queue_wait.clone()),
             Box::new(m.rejections.clone()),
             Box::new(m.ik_fills.clone()),
+            Box::new(m.ik_sides.clone()),
             Box::new(m.safety_interventions.clone()),
             Box::new(m.ready.clone()),
             Box::new(m.build_info.clone()),
@@ -326,6 +336,9 @@ impl Metrics {
         }
         for source in crate::ik::fill::JointSource::FILLED {
             m.ik_fills.with_label_values(&[source.as_str()]);
+        }
+        for verdict in ["shoulders", "arms", "both", "ambiguous"] {
+            m.ik_sides.with_label_values(&[verdict]);
         }
         for stage in STAGES {
             m.stage_duration.with_label_values(&[stage]);

@@ -10,6 +10,7 @@ use super::hands::{hand, Hand, HandSpec};
 use super::keypoints::{world_keypoints, WorldKeypoint};
 use super::{Admission, Engine, EngineError};
 use crate::ik::fill::{Frame, Joint, Observed};
+use crate::ik::sides::Repair;
 use crate::ik::Point;
 use crate::pose::landmarks::PoseLandmarks;
 use crate::pose::topology::LANDMARK_NAMES;
@@ -284,7 +285,7 @@ impl Engine {
                     visibility: p.landmarks[i].visibility,
                 })
             });
-            let (frame, joints) = self.fill_repaired(&frame, [None, None], deadline).await?;
+            let (frame, joints, repair) = self.fill_repaired(&frame, [None, None], deadline).await?;
             if let (0, Some((r, s))) = (k, checked.command) {
                 command = Some(self.command(
                     r,
@@ -295,7 +296,7 @@ impl Engine {
                     checked.previous_joints.as_deref(),
                 )?);
             }
-            out.push(person(p, width, height, joints));
+            out.push(person(&relabelled(p, repair), width, height, joints));
         }
         // Nobody in view: the robot holds, decelerating from its previous command.
         if let (None, Some((r, s))) = (&command, checked.command) {
@@ -373,6 +374,15 @@ impl Engine {
 }
 
 /// A person: the landmarks scaled from normalised coordinates to pixels, and named.
+/// A person's landmarks under a left/right repair's labels, so that its image keypoints,
+/// world keypoints and joints name each joint alike.
+pub fn relabelled(p: &PoseLandmarks, repair: Repair) -> PoseLandmarks {
+    let mut p = p.clone();
+    repair.relabel(&mut p.landmarks);
+    repair.relabel(&mut p.world);
+    p
+}
+
 pub fn person(p: &PoseLandmarks, width: u32, height: u32, joints: Vec<Joint>) -> Person {
     let (w, h) = (width as f32, height as f32);
     Person {
@@ -393,5 +403,61 @@ pub fn person(p: &PoseLandmarks, width: u32, height: u32, joints: Vec<Joint>) ->
             .collect(),
         world_keypoints: world_keypoints(&p.world, &LANDMARK_NAMES),
         joints,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::pose::landmarks::Landmark;
+    use crate::vision::rect::NormRect;
+
+    /// Landmark `i` at x = i in both the image and the world, so a name shows its index.
+    fn numbered() -> PoseLandmarks {
+        let landmark = |i: usize| Landmark {
+            x: i as f32,
+            y: 0.0,
+            z: 0.0,
+            visibility: 1.0,
+            presence: 1.0,
+        };
+        PoseLandmarks {
+            score: 1.0,
+            roi: NormRect {
+                x_center: 0.5,
+                y_center: 0.5,
+                width: 1.0,
+                height: 1.0,
+                rotation: 0.0,
+            },
+            landmarks: (0..33).map(landmark).collect(),
+            auxiliary: Vec::new(),
+            world: (0..33).map(|i| [i as f32, 0.0, 0.0]).collect(),
+        }
+    }
+
+    fn x_of(p: &Person, name: &str) -> (f32, f32) {
+        let image = p.keypoints.iter().find(|k| k.name == name).map(|k| k.x);
+        let world = p.world_keypoints.iter().find(|k| k.name == name).map(|k| k.x);
+        (image.unwrap_or(f32::NAN), world.unwrap_or(f32::NAN))
+    }
+
+    #[test]
+    fn a_repaired_person_names_its_image_and_world_keypoints_as_its_joints() {
+        let p = numbered();
+        let arms = Repair {
+            shoulders: false,
+            arms: true,
+        };
+        let shown = person(&relabelled(&p, arms), 1, 1, Vec::new());
+        // BlazePose: 13/14 the elbows, 21/22 the thumbs, 11/12 the shoulders.
+        assert_eq!(x_of(&shown, "left_elbow"), (14.0, 14.0));
+        assert_eq!(x_of(&shown, "right_thumb"), (21.0, 21.0));
+        assert_eq!(x_of(&shown, "left_shoulder"), (11.0, 11.0));
+        let both = person(&relabelled(&p, Repair::ALL[3]), 1, 1, Vec::new());
+        assert_eq!(x_of(&both, "left_shoulder"), (12.0, 12.0));
+        assert_eq!(x_of(&both, "left_hip"), (23.0, 23.0));
+        // No repair: as the model gave them.
+        assert_eq!(relabelled(&p, Repair::default()), p);
     }
 }

@@ -10,7 +10,7 @@ use super::{Admission, Engine, EngineError};
 use crate::ik::bones::ArmBones;
 use crate::ik::fill::{arm_bones, fill, mlp_rows, FillBones, Frame, Joint, JointSource, MlpInput};
 use crate::ik::mlp::History;
-use crate::ik::sides::{detect, mark};
+use crate::ik::sides::{detect, mark, Decision, Repair};
 use crate::request::{CommandSpec, InvalidInput, KeypointsRequest};
 use crate::robot::registry::Robot;
 use crate::robot::retarget::{command as retarget, resume, Command, Inputs};
@@ -92,20 +92,33 @@ impl Engine {
 
     /// One frame on its own (`/v1/keypoints`, `/v1/frames`): a left/right swap the
     /// keypoints show clearly is repaired (the joints it moved flagged `side_swapped`),
-    /// then the frame is filled. Returns the repaired frame and its joints.
+    /// then the frame is filled. Returns the repaired frame, its joints and the repair
+    /// (for the caller's other per-landmark outputs, [`Repair::relabel`]).
     pub async fn fill_repaired(
         &self,
         frame: &Frame,
         given: [Option<ArmBones>; 2],
         deadline: Instant,
-    ) -> Result<(Frame, Vec<Joint>), EngineError> {
+    ) -> Result<(Frame, Vec<Joint>, Repair), EngineError> {
         let sides = detect(frame, self.config.ik.threshold, given);
+        self.count_sides(&sides);
         let frame = sides.repair.apply(frame);
         let mut joints = self
             .fill_frame(&frame, given, &[None, None], deadline)
             .await?;
         mark(&mut joints, sides.repair);
-        Ok((frame, joints))
+        Ok((frame, joints, sides.repair))
+    }
+
+    /// Counts a left/right verdict that was not plain (`posebridge_ik_sides_total`): a
+    /// repair by what it exchanged, or a frame left alone as ambiguous.
+    pub fn count_sides(&self, sides: &Decision) {
+        let verdict = match sides.repair.as_str() {
+            Some(exchange) => exchange,
+            None if sides.ambiguous => "ambiguous",
+            None => return,
+        };
+        self.metrics.ik_sides.with_label_values(&[verdict]).inc();
     }
 
     /// The stateless command for one frame's joints: governed from `spec.previous` (or from
@@ -162,7 +175,7 @@ impl Engine {
             resume(r, request.previous.as_ref())
                 .map_err(|e| InvalidInput::new(e.field(), e.to_string()))?;
         }
-        let (frame, joints) = self
+        let (frame, joints, _) = self
             .fill_repaired(
                 &valid.frame,
                 valid.bones,

@@ -91,23 +91,56 @@ impl Repair {
     /// The frame with this repair's labels exchanged.
     pub fn apply(self, frame: &Frame) -> Frame {
         let mut out = *frame;
-        let mut pairs: Vec<(usize, usize)> = Vec::new();
-        if self.shoulders {
-            pairs.push(SHOULDERS);
-        }
-        if self.arms {
-            pairs.extend(ARM_PAIRS);
-        }
-        for (l, r) in pairs {
-            out.swap(l, r);
-        }
+        self.relabel(&mut out);
         out
+    }
+
+    /// Exchanges this repair's labels in any per-landmark list indexed as BlazePose's 33
+    /// (a frame, a person's image landmarks, its world landmarks), so that every output
+    /// of a person names the same joint the same way. A list too short for a pair keeps
+    /// that pair as it is.
+    ///
+    /// ```
+    /// use posebridge::ik::sides::Repair;
+    /// let mut names: Vec<usize> = (0..33).collect();
+    /// Repair { shoulders: true, arms: false }.relabel(&mut names);
+    /// assert_eq!((names[11], names[12], names[13]), (12, 11, 13));
+    /// Repair { shoulders: false, arms: true }.relabel(&mut names);
+    /// assert_eq!((names[13], names[14], names[21], names[22]), (14, 13, 22, 21));
+    /// let mut short = vec![0, 1];
+    /// Repair::ALL[3].relabel(&mut short); // nothing to exchange below index 11
+    /// assert_eq!(short, [0, 1]);
+    /// ```
+    pub fn relabel<T>(self, items: &mut [T]) {
+        for (l, r) in self.pairs() {
+            if r < items.len() {
+                items.swap(l, r);
+            }
+        }
     }
 
     /// Whether the landmark at BlazePose index `i` had its label exchanged.
     pub fn moved(self, i: usize) -> bool {
-        let in_pair = |(l, r): (usize, usize)| i == l || i == r;
-        (self.shoulders && in_pair(SHOULDERS)) || (self.arms && ARM_PAIRS.into_iter().any(in_pair))
+        self.pairs().any(|(l, r)| i == l || i == r)
+    }
+
+    /// The metric label of a repair that exchanged something.
+    pub fn as_str(self) -> Option<&'static str> {
+        match (self.shoulders, self.arms) {
+            (false, false) => None,
+            (true, false) => Some("shoulders"),
+            (false, true) => Some("arms"),
+            (true, true) => Some("both"),
+        }
+    }
+
+    /// The landmark index pairs this repair exchanges.
+    fn pairs(self) -> impl Iterator<Item = (usize, usize)> {
+        let arms = if self.arms { &ARM_PAIRS[..] } else { &[] };
+        self.shoulders
+            .then_some(SHOULDERS)
+            .into_iter()
+            .chain(arms.iter().copied())
     }
 }
 

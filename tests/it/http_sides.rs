@@ -70,7 +70,12 @@ async fn a_swapped_request_comes_back_repaired_and_flagged_and_its_command_holds
     );
     assert_eq!(joint(&normal, "left_elbow")["source"], "ik_mlp");
 
+    let arms = "posebridge_ik_sides_total{verdict=\"arms\"}";
+    let before = common::metrics_text(&client, &server).await;
+    assert_eq!(common::metric_value(&before, arms), Some(0.0));
     let repaired = post(&client, &server, &body(true)).await;
+    let after = common::metrics_text(&client, &server).await;
+    assert_eq!(common::metric_value(&after, arms), Some(1.0), "{after}");
     let mut moved = swapped(&repaired);
     moved.sort();
     assert_eq!(
