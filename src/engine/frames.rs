@@ -285,7 +285,8 @@ impl Engine {
                     visibility: p.landmarks[i].visibility,
                 })
             });
-            let (frame, joints, repair) = self.fill_repaired(&frame, [None, None], deadline).await?;
+            let (frame, joints, repair) =
+                self.fill_repaired(&frame, [None, None], deadline).await?;
             if let (0, Some((r, s))) = (k, checked.command) {
                 command = Some(self.command(
                     r,
@@ -438,7 +439,11 @@ mod tests {
 
     fn x_of(p: &Person, name: &str) -> (f32, f32) {
         let image = p.keypoints.iter().find(|k| k.name == name).map(|k| k.x);
-        let world = p.world_keypoints.iter().find(|k| k.name == name).map(|k| k.x);
+        let world = p
+            .world_keypoints
+            .iter()
+            .find(|k| k.name == name)
+            .map(|k| k.x);
         (image.unwrap_or(f32::NAN), world.unwrap_or(f32::NAN))
     }
 

@@ -7,7 +7,7 @@
 
 use crate::common;
 use crate::teleop_support::{
-    at_home, config, config_as, has, keypoints, open, patient, robot, started, Stream,
+    at_home, check_limits, config, config_as, has, keypoints, open, patient, robot, started, Stream,
 };
 
 use std::time::{Duration, Instant};
@@ -389,58 +389,6 @@ async fn idle_sessions_end_long_fields_are_refused_and_a_non_reader_is_let_go() 
         "ended although its client keeps the stream open"
     );
     drop(deaf);
-}
-
-/// Positions, velocities, accelerations and jerks from the sent stream (positions and
-/// their execution times), against the robot's limits: worst ratios (position: 1 if any
-/// is outside). Once the robot has been stopped (watchdog, e-stop) the acceleration bound
-/// is the larger of the acceleration and the stop deceleration, as the governor's own
-/// property test has it: a stop brakes harder, and what follows ramps back down by jerk.
-fn check_limits(name: &str, commands: &[pb::JointCommand]) -> (f64, f64, f64, f64) {
-    let r = robot(name);
-    let (mut worst_v, mut worst_a, mut worst_p, mut worst_j) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
-    let mut previous_v: Option<Vec<f64>> = None;
-    let mut previous_a: Option<Vec<f64>> = None;
-    let mut stopped = false;
-    for w in commands.windows(2) {
-        let dt = (w[1].execute_at_us as f64 - w[0].execute_at_us as f64) * 1e-6;
-        assert!(dt > 0.0, "execution times strictly increase");
-        assert_eq!(
-            (w[1].execute_at_us - w[0].execute_at_us) % 10_000,
-            0,
-            "whole control periods apart"
-        );
-        let v: Vec<f64> = w[0]
-            .positions
-            .iter()
-            .zip(&w[1].positions)
-            .map(|(a, b)| (b - a) / dt)
-            .collect();
-        for (i, j) in r.model.joints.iter().enumerate() {
-            let q = w[1].positions[i];
-            assert!(q.is_finite());
-            worst_p = worst_p.max(if q < j.lower || q > j.upper { 1.0 } else { 0.0 });
-            worst_v = worst_v.max(v[i].abs() / j.velocity);
-        }
-        stopped |= has(&w[1], "watchdog") || has(&w[1], "estop");
-        if let Some(pv) = &previous_v {
-            let a: Vec<f64> = v.iter().zip(pv).map(|(v, pv)| (v - pv) / dt).collect();
-            for i in 0..a.len() {
-                let amax = if stopped {
-                    r.config.acceleration[i].max(r.stop_deceleration[i])
-                } else {
-                    r.config.acceleration[i]
-                };
-                worst_a = worst_a.max(a[i].abs() / amax);
-                if let Some(pa) = &previous_a {
-                    worst_j = worst_j.max(((a[i] - pa[i]) / dt).abs() / r.jerk[i]);
-                }
-            }
-            previous_a = Some(a);
-        }
-        previous_v = Some(v);
-    }
-    (worst_p, worst_v, worst_a, worst_j)
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -40,6 +40,7 @@ mod retarget_cases;
 mod security_cost;
 mod slow_clients;
 mod slow_grpc;
+mod teleop_fill_safety;
 mod teleop_lane;
 mod teleop_support;
 mod tls;
