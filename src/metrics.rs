@@ -190,7 +190,7 @@ impl Metrics {
             ik_sides: IntCounterVec::new(
                 Opts::new(
                     "posebridge_ik_sides_total",
-                    "Frames whose left/right labels were exchanged before the fill (shoulders, arms, both), or left alone though an exchange was likelier (ambiguous).",
+                    "Frames whose left/right labels were exchanged before the fill (shoulders, arms, both, or the whole body: mirror), or left alone though an exchange was likelier (ambiguous).",
                 ),
                 &["verdict"],
             )
@@ -337,7 +337,7 @@ impl Metrics {
         for source in crate::ik::fill::JointSource::FILLED {
             m.ik_fills.with_label_values(&[source.as_str()]);
         }
-        for verdict in ["shoulders", "arms", "both", "ambiguous"] {
+        for verdict in ["shoulders", "arms", "both", "mirror", "ambiguous"] {
             m.ik_sides.with_label_values(&[verdict]);
         }
         for stage in STAGES {

@@ -453,6 +453,7 @@ mod tests {
         let arms = Repair {
             shoulders: false,
             arms: true,
+            body: false,
         };
         let shown = person(&relabelled(&p, arms), 1, 1, Vec::new());
         // BlazePose: 13/14 the elbows, 21/22 the thumbs, 11/12 the shoulders.

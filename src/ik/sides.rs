@@ -55,12 +55,30 @@ pub struct Repair {
     pub shoulders: bool,
     /// The two arms below the shoulder: elbows, wrists, and the hands' landmarks.
     pub arms: bool,
+    /// The rest of the body too (hips, legs, face): with the shoulders and arms, the whole
+    /// body mirrored ([`Repair::MIRROR`]). One frame cannot tell a mirrored body from a
+    /// person facing the other way; only a stream's continuity can.
+    pub body: bool,
 }
 
 /// The left/right landmark pairs of the arms below the shoulder (elbow, wrist, pinky,
 /// index, thumb), which a detector's swap carries together.
 const ARM_PAIRS: [(usize, usize); 5] = [(13, 14), (15, 16), (17, 18), (19, 20), (21, 22)];
 const SHOULDERS: (usize, usize) = (11, 12);
+/// The rest of the body's pairs: eyes (inner, centre, outer), ears, mouth, hips, knees,
+/// ankles, heels, feet.
+const BODY_PAIRS: [(usize, usize); 10] = [
+    (1, 4),
+    (2, 5),
+    (3, 6),
+    (7, 8),
+    (9, 10),
+    (23, 24),
+    (25, 26),
+    (27, 28),
+    (29, 30),
+    (31, 32),
+];
 
 impl Repair {
     /// The four candidate repairs, the frame as labelled first.
@@ -68,24 +86,37 @@ impl Repair {
         Repair {
             shoulders: false,
             arms: false,
+            body: false,
         },
         Repair {
             shoulders: true,
             arms: false,
+            body: false,
         },
         Repair {
             shoulders: false,
             arms: true,
+            body: false,
         },
         Repair {
             shoulders: true,
             arms: true,
+            body: false,
         },
     ];
 
+    /// Every left/right label exchanged: the whole body mirrored. A stream's tracker
+    /// weighs it with [`Repair::ALL`]; one frame does not (it reads as a person facing the
+    /// other way, as anatomical as the labels).
+    pub const MIRROR: Repair = Repair {
+        shoulders: true,
+        arms: true,
+        body: true,
+    };
+
     /// Whether any label is exchanged.
     pub fn any(self) -> bool {
-        self.shoulders || self.arms
+        self.shoulders || self.arms || self.body
     }
 
     /// The frame with this repair's labels exchanged.
@@ -126,21 +157,23 @@ impl Repair {
 
     /// The metric label of a repair that exchanged something.
     pub fn as_str(self) -> Option<&'static str> {
-        match (self.shoulders, self.arms) {
-            (false, false) => None,
-            (true, false) => Some("shoulders"),
-            (false, true) => Some("arms"),
-            (true, true) => Some("both"),
+        match (self.shoulders, self.arms, self.body) {
+            (false, false, false) => None,
+            (true, false, false) => Some("shoulders"),
+            (false, true, false) => Some("arms"),
+            (true, true, false) => Some("both"),
+            (_, _, true) => Some("mirror"),
         }
     }
 
     /// The landmark index pairs this repair exchanges.
     fn pairs(self) -> impl Iterator<Item = (usize, usize)> {
         let arms = if self.arms { &ARM_PAIRS[..] } else { &[] };
+        let body = if self.body { &BODY_PAIRS[..] } else { &[] };
         self.shoulders
             .then_some(SHOULDERS)
             .into_iter()
-            .chain(arms.iter().copied())
+            .chain(arms.iter().chain(body).copied())
     }
 }
 
@@ -173,6 +206,7 @@ impl Decision {
         repair: Repair {
             shoulders: false,
             arms: false,
+            body: false,
         },
         evidence_nats: 0.0,
         ambiguous: false,
@@ -293,7 +327,9 @@ fn motion(previous: &Frame, frame: &Frame, dt_s: f32, threshold: f32) -> f32 {
     total
 }
 
-fn decide(scores: [f32; 4]) -> Decision {
+/// The best of `candidates` (the labels as given first) by `scores`, applied if it beats
+/// the labels by [`MARGIN_NATS`].
+fn decide(candidates: &[Repair], scores: &[f32]) -> Decision {
     let (best, top) =
         scores
             .iter()
@@ -312,7 +348,7 @@ fn decide(scores: [f32; 4]) -> Decision {
     }
     Decision {
         repair: if evidence > MARGIN_NATS {
-            Repair::ALL[best]
+            candidates[best]
         } else {
             Repair::default()
         },
@@ -325,8 +361,19 @@ fn decide(scores: [f32; 4]) -> Decision {
 /// evidence is clear. `given` are the request's bones, left then right (by their true
 /// side: they stay with the side they name).
 pub fn detect(frame: &Frame, threshold: f32, given: [Option<ArmBones>; 2]) -> Decision {
-    decide(Repair::ALL.map(|r| anatomy(&r.apply(frame), threshold, given)))
+    let scores = Repair::ALL.map(|r| anatomy(&r.apply(frame), threshold, given));
+    decide(&Repair::ALL, &scores)
 }
+
+/// What a stream's tracker weighs: the four readings of one frame, and the whole body
+/// mirrored, which only continuity tells from the labels.
+const STREAM_CANDIDATES: [Repair; 5] = [
+    Repair::ALL[0],
+    Repair::ALL[1],
+    Repair::ALL[2],
+    Repair::ALL[3],
+    Repair::MIRROR,
+];
 
 /// A stream's detector: each frame also weighed against the previous one as it was
 /// repaired, so that a sudden exchange of the arms between two frames is seen as one.
@@ -353,14 +400,23 @@ impl SideTracker {
         let previous = self
             .previous
             .filter(|(_, at)| !stale && (0.0..=MOTION_MAX_GAP_S).contains(&(now_s - at)));
-        let scores = Repair::ALL.map(|r| {
-            let f = r.apply(frame);
-            let continuity = previous
-                .as_ref()
-                .map_or(0.0, |(p, at)| motion(p, &f, (now_s - at) as f32, threshold));
-            anatomy(&f, threshold, given) + continuity
-        });
-        let decision = decide(scores);
+        // A mirrored body is as anatomical as its labels: only continuity can weigh it.
+        let candidates = if previous.is_some() {
+            &STREAM_CANDIDATES[..]
+        } else {
+            &STREAM_CANDIDATES[..4]
+        };
+        let scores: Vec<f32> = candidates
+            .iter()
+            .map(|r| {
+                let f = r.apply(frame);
+                let continuity = previous
+                    .as_ref()
+                    .map_or(0.0, |(p, at)| motion(p, &f, (now_s - at) as f32, threshold));
+                anatomy(&f, threshold, given) + continuity
+            })
+            .collect();
+        let decision = decide(candidates, &scores);
         self.previous = Some((decision.repair.apply(frame), now_s));
         self.repaired_since = match (decision.repair.any(), self.repaired_since) {
             (true, Some(since)) => Some(since),

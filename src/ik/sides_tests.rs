@@ -48,6 +48,7 @@ fn occlude(mut f: Frame, i: usize, by: Point) -> Frame {
 const NONE: Repair = Repair {
     shoulders: false,
     arms: false,
+    body: false,
 };
 
 #[test]
@@ -73,6 +74,7 @@ fn a_swapped_frame_with_an_occluded_elbow_and_given_bones_is_repaired() {
     let arms = Repair {
         shoulders: false,
         arms: true,
+        body: false,
     };
     let bones = Some(ArmBones {
         upper_arm: 0.31,
@@ -113,6 +115,7 @@ fn elbows_by_the_midline_are_ambiguous_and_left_alone() {
     let arms = Repair {
         shoulders: false,
         arms: true,
+        body: false,
     };
     for f in [folded, arms.apply(&folded)] {
         let d = detect(&f, 0.5, [None; 2]);
@@ -149,6 +152,7 @@ fn a_stream_sees_a_sudden_exchange_that_one_frame_cannot() {
     let arms = Repair {
         shoulders: false,
         arms: true,
+        body: false,
     };
     let mut tracker = SideTracker::default();
     for k in 0..12 {
@@ -171,11 +175,49 @@ fn a_repair_names_the_labels_it_moved() {
     let r = Repair {
         shoulders: true,
         arms: false,
+        body: false,
     };
     assert!(r.moved(11) && r.moved(12) && !r.moved(13) && !r.moved(23));
     let a = Repair {
         shoulders: false,
         arms: true,
+        body: false,
     };
     assert!(!a.moved(11) && a.moved(14) && a.moved(16) && a.moved(21) && !a.moved(24));
+}
+
+#[test]
+fn a_whole_body_mirror_in_a_stream_is_repaired_whole_and_one_frame_cannot_tell() {
+    let mirror = |mut f: Frame| {
+        for (l, r) in [(11, 12), (13, 14), (15, 16), (23, 24)] {
+            f.swap(l, r);
+        }
+        f
+    };
+    // The detector mirrors every label, hips too, for 10 frames (a third of a second).
+    let mut tracker = SideTracker::default();
+    for k in 0..25 {
+        let t = k as f32 / 30.0;
+        let mirrored = (5..15).contains(&k);
+        let f = if mirrored {
+            mirror(hanging())
+        } else {
+            hanging()
+        };
+        let d = tracker.observe(&f, 0.5, [None; 2], f64::from(t));
+        let expected = if mirrored { Repair::MIRROR } else { NONE };
+        assert_eq!(d.repair, expected, "frame {k}: {d:?}");
+        assert_eq!(d.repair.as_str(), mirrored.then_some("mirror"));
+        // Alone, a mirrored body reads as a person facing the other way.
+        assert_eq!(detect(&f, 0.5, [None; 2]).repair, NONE, "frame {k}");
+    }
+    // A stream that starts mirrored has nothing to weigh it against.
+    let mut fresh = SideTracker::default();
+    assert_eq!(
+        fresh
+            .observe(&mirror(hanging()), 0.5, [None; 2], 0.0)
+            .repair,
+        NONE
+    );
+    assert!(Repair::MIRROR.moved(23) && Repair::MIRROR.moved(8) && !Repair::MIRROR.moved(0));
 }
