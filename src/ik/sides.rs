@@ -134,13 +134,16 @@ impl Repair {
     /// ```
     /// use posebridge::ik::sides::Repair;
     /// let mut names: Vec<usize> = (0..33).collect();
-    /// Repair { shoulders: true, arms: false }.relabel(&mut names);
+    /// Repair { shoulders: true, arms: false, body: false }.relabel(&mut names);
     /// assert_eq!((names[11], names[12], names[13]), (12, 11, 13));
-    /// Repair { shoulders: false, arms: true }.relabel(&mut names);
+    /// Repair { shoulders: false, arms: true, body: false }.relabel(&mut names);
     /// assert_eq!((names[13], names[14], names[21], names[22]), (14, 13, 22, 21));
     /// let mut short = vec![0, 1];
     /// Repair::ALL[3].relabel(&mut short); // nothing to exchange below index 11
     /// assert_eq!(short, [0, 1]);
+    /// let mut face: Vec<usize> = (0..33).collect();
+    /// Repair::MIRROR.relabel(&mut face); // the whole body: eyes and hips too
+    /// assert_eq!((face[0], face[1], face[4], face[23]), (0, 4, 1, 24));
     /// ```
     pub fn relabel<T>(self, items: &mut [T]) {
         for (l, r) in self.pairs() {
