@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use posebridge::config::Config;
-use posebridge::ik::eval::{evaluate, evaluate_with, reliability, Calibration, Dataset};
+use posebridge::ik::eval::{evaluate_with, reliability, Calibration, Dataset, Report};
 use posebridge::ik::expected_error::ErrorMap;
 use posebridge::ik::sides_eval::{flips_from_tags, repaired, Confusion, Mode};
 use posebridge::runtime::session::{Model, SessionOptions};
@@ -29,16 +29,87 @@ fn sets_in(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
     Ok(sets)
 }
 
-/// Runs the evaluation on each directory (one table per generator), then throughput; with
-/// `calibrate`, fits [`ErrorMap::SERVED`]'s knots on that set instead and prints them.
+/// The three networks, loaded once.
+struct Nets {
+    thesis: Model,
+    ours: Model,
+    seq: Model,
+}
+
+impl Nets {
+    /// Every method on `data`, the served fills' expected errors mapped by `errors`.
+    fn evaluate(
+        &mut self,
+        data: &Dataset,
+        threshold: f32,
+        errors: &ErrorMap,
+    ) -> (Report, Calibration) {
+        let run =
+            |m: &mut Model, x: &[f32]| m.run(x).map(|mut o| o.remove(0).data).unwrap_or_default();
+        let (thesis, ours, seq) = (&mut self.thesis, &mut self.ours, &mut self.seq);
+        evaluate_with(
+            data,
+            threshold,
+            errors,
+            &mut |x| run(thesis, x),
+            &mut |x| run(ours, x),
+            &mut |x| run(seq, x),
+        )
+    }
+
+    /// The set with each served path's swap repair ([`MODES`]'s order): each path's
+    /// evaluation, its (expected, observed) pairs in one [`Calibration`], and the repair's
+    /// confusion against `flips`.
+    fn served(
+        &mut self,
+        data: &Dataset,
+        threshold: f32,
+        errors: &ErrorMap,
+        flips: Option<&[Vec<bool>]>,
+    ) -> anyhow::Result<([Report; 3], Calibration, Vec<(Mode, Confusion)>)> {
+        let (mut reports, mut pooled, mut confusion) =
+            (Vec::new(), Calibration::default(), Vec::new());
+        for mode in MODES {
+            let (set, c) = repaired(data, threshold, mode, flips);
+            confusion.push((mode, c));
+            let (report, pairs) = self.evaluate(&set, threshold, errors);
+            match mode {
+                Mode::Single { bones: false } => pooled.single_default = pairs.single_default,
+                Mode::Single { bones: true } => {
+                    pooled.single_default_known_bones = pairs.single_default_known_bones
+                }
+                Mode::Stream => pooled.sequence_default = pairs.sequence_default,
+            }
+            reports.push(report);
+        }
+        let reports = <[_; 3]>::try_from(reports).map_err(|_| anyhow::anyhow!("three modes"))?;
+        Ok((reports, pooled, confusion))
+    }
+}
+
+/// What `posebridge ik-eval` prints.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Task {
+    /// Every method's table and the reliability tables per generator, then throughput.
+    Tables,
+    /// Fit the served map's knots on one set and print them.
+    Calibrate,
+    /// Choose [`posebridge::ik::expected_error::OUT_OF_DISTRIBUTION_MARGIN`] on tuning sets.
+    TuneMargin,
+    /// Only the swap detector's confusion (no networks).
+    SidesOnly,
+}
+
+/// Runs `task` on the directories (one generator each); `Calibrate` on the one set in
+/// `calibrate`, which fits [`ErrorMap::SERVED`]'s knots there and prints them.
 pub fn run(
     dirs: &[PathBuf],
     threshold: f32,
     calibrate: Option<&Path>,
-    sides_only: bool,
+    task: Task,
     config: &Config,
 ) -> anyhow::Result<()> {
-    if sides_only {
+    if task == Task::SidesOnly {
         for generator in dirs {
             println!("\n## {}: left/right swaps\n", generator.display());
             let mut rows = Vec::new();
@@ -59,23 +130,14 @@ pub fn run(
     let manifest = Manifest::load(&dir)?;
     let options = SessionOptions::default();
     let load = |name| Model::load(&env, &dir, &manifest, name, &["elbow"], &options);
-    let (mut thesis, mut ours, mut seq) = (
-        load("ik_mlp_thesis")?,
-        load("ik_mlp_posebridge")?,
-        load("ik_mlp_posebridge_seq")?,
-    );
-    if let Some(path) = calibrate {
+    let mut nets = Nets {
+        thesis: load("ik_mlp_thesis")?,
+        ours: load("ik_mlp_posebridge")?,
+        seq: load("ik_mlp_posebridge_seq")?,
+    };
+    if let (Task::Calibrate, Some(path)) = (task, calibrate) {
         let data = load_set(path)?;
-        let run =
-            |m: &mut Model, x: &[f32]| m.run(x).map(|mut o| o.remove(0).data).unwrap_or_default();
-        let (_, raw) = evaluate_with(
-            &data,
-            threshold,
-            &ErrorMap::IDENTITY,
-            &mut |x| run(&mut thesis, x),
-            &mut |x| run(&mut ours, x),
-            &mut |x| run(&mut seq, x),
-        );
+        let (_, raw) = nets.evaluate(&data, threshold, &ErrorMap::IDENTITY);
         println!("\n## {} (raw expected errors)\n", path.display());
         print_reliability(&raw);
         let given: Vec<(f64, f64)> = [&raw.single_default_known_bones, &raw.sequence_default]
@@ -101,6 +163,20 @@ pub fn run(
         }
         return Ok(());
     }
+    if task == Task::TuneMargin {
+        let mut generators = Vec::new();
+        for generator in dirs {
+            let mut pooled = Calibration::default();
+            for path in sets_in(generator)? {
+                // Tuning sets carry no flips record that matters here: only the pairs.
+                let (_, c, _) =
+                    nets.served(&load_set(&path)?, threshold, &ErrorMap::FITTED, None)?;
+                pool(&mut pooled, c);
+            }
+            generators.push((generator.display().to_string(), pooled));
+        }
+        return tune_margin(&generators);
+    }
     for generator in dirs {
         let sets = sets_in(generator)?;
         if sets.is_empty() {
@@ -112,35 +188,14 @@ pub fn run(
         let mut confusion = Vec::new();
         for path in &sets {
             let data = load_set(path)?;
-            let run = |m: &mut Model, x: &[f32]| {
-                m.run(x).map(|mut o| o.remove(0).data).unwrap_or_default()
-            };
             let flips = load_flips(path, &data)?;
-            let mut eval = |d: &Dataset| {
-                evaluate(
-                    d,
-                    threshold,
-                    &mut |x| run(&mut thesis, x),
-                    &mut |x| run(&mut ours, x),
-                    &mut |x| run(&mut seq, x),
-                )
-            };
-            let (plain, _) = eval(&data);
+            let (plain, _) = nets.evaluate(&data, threshold, &ErrorMap::SERVED);
             // The same set with the swap repair of each served path: single frames without
             // and with the true bones, and streams.
-            let mut variants = Vec::new();
-            for mode in MODES {
-                let (set, c) = repaired(&data, threshold, mode, flips.as_deref());
-                confusion.push((set_name(path), mode, c));
-                variants.push(eval(&set));
-            }
-            let [(single, cs), (known, ck), (stream, ct)] =
-                <[_; 3]>::try_from(variants).map_err(|_| anyhow::anyhow!("three modes"))?;
-            pooled.single_default.extend(cs.single_default);
-            pooled
-                .single_default_known_bones
-                .extend(ck.single_default_known_bones);
-            pooled.sequence_default.extend(ct.sequence_default);
+            let ([single, known, stream], c, modes) =
+                nets.served(&data, threshold, &ErrorMap::SERVED, flips.as_deref())?;
+            confusion.extend(modes.into_iter().map(|(m, c)| (set_name(path), m, c)));
+            pool(&mut pooled, c);
             let rows = with_repair(
                 serde_json::to_value(plain)?,
                 &serde_json::to_value(single)?,
@@ -156,7 +211,70 @@ pub fn run(
         print_confusion(&confusion);
     }
     fixture_swaps(threshold)?;
-    throughput(&mut thesis, &mut ours, &mut seq);
+    throughput(&mut nets.thesis, &mut nets.ours, &mut nets.seq);
+    Ok(())
+}
+
+fn pool(into: &mut Calibration, c: Calibration) {
+    into.single_default.extend(c.single_default);
+    into.single_default_known_bones
+        .extend(c.single_default_known_bones);
+    into.sequence_default.extend(c.sequence_default);
+}
+
+/// The worst decile's |observed / expected − 1| of `pairs` with the expected errors
+/// times `margin`.
+fn worst_decile(pairs: &[(f64, f64)], margin: f64) -> f64 {
+    let scaled: Vec<(f64, f64)> = pairs.iter().map(|&(e, o)| (e * margin, o)).collect();
+    reliability(&scaled)
+        .iter()
+        .map(|d| (d.observed_mm / d.expected_mm.max(1e-9) - 1.0).abs())
+        .fold(0.0, f64::max)
+}
+
+/// The margin in 1.00…2.50 (steps of 0.01) whose worst decile over every generator and
+/// served fill is smallest, with each fill's worst decile at 1 and at that margin.
+fn tune_margin(generators: &[(String, Calibration)]) -> anyhow::Result<()> {
+    let fills = |c: &Calibration| {
+        [
+            ("single_default", c.single_default.clone()),
+            (
+                "single_default_known_bones",
+                c.single_default_known_bones.clone(),
+            ),
+            ("sequence_default", c.sequence_default.clone()),
+        ]
+    };
+    let all: Vec<(String, &str, Vec<(f64, f64)>)> = generators
+        .iter()
+        .flat_map(|(g, c)| fills(c).map(|(f, p)| (g.clone(), f, p)))
+        .filter(|(_, _, p)| p.len() >= 10)
+        .collect();
+    let worst = |m: f64| {
+        all.iter()
+            .map(|(_, _, p)| worst_decile(p, m))
+            .fold(0.0, f64::max)
+    };
+    let best = (100..=250)
+        .map(|i| f64::from(i) / 100.0)
+        .min_by(|a, b| worst(*a).total_cmp(&worst(*b)))
+        .context("no margin")?;
+    println!("\nworst decile |observed / expected − 1| by margin on the expected error");
+    println!("| set | fill | elbows | margin 1 | margin {best:.2} |");
+    println!("|---|---|---|---|---|");
+    for (g, f, p) in &all {
+        println!(
+            "| {g} | {f} | {} | {:.0} % | {:.0} % |",
+            p.len(),
+            worst_decile(p, 1.0) * 100.0,
+            worst_decile(p, best) * 100.0
+        );
+    }
+    println!(
+        "\nbest margin {best:.2}: worst {:.0} % (1.00: {:.0} %)",
+        worst(best) * 100.0,
+        worst(1.0) * 100.0
+    );
     Ok(())
 }
 

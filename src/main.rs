@@ -90,6 +90,11 @@ enum Command {
         /// choosing its margin on tuning data.
         #[arg(long)]
         sides_only: bool,
+        /// Choose the expected error's out-of-distribution margin on tuning sets (the
+        /// directories: the calibration slice and the second generator's tuning seed) and
+        /// print the worst decile per fill (docs/ik.md).
+        #[arg(long)]
+        tune_margin: bool,
         #[command(flatten)]
         common: CommonArgs,
     },
@@ -403,9 +408,16 @@ fn main() {
                 threshold,
                 calibrate,
                 sides_only,
+                tune_margin,
                 common,
             } => common.config().and_then(|config| {
-                ik_eval::run(&sets, threshold, calibrate.as_deref(), sides_only, &config)
+                let task = match (sides_only, tune_margin, calibrate.is_some()) {
+                    (true, _, _) => ik_eval::Task::SidesOnly,
+                    (false, true, _) => ik_eval::Task::TuneMargin,
+                    (false, false, true) => ik_eval::Task::Calibrate,
+                    (false, false, false) => ik_eval::Task::Tables,
+                };
+                ik_eval::run(&sets, threshold, calibrate.as_deref(), task, &config)
             }),
             Command::BenchRobot { frames, common } => bench_robot(frames, &common),
             Command::HandEval { hands, common } => hand_eval(hands, &common),

@@ -110,19 +110,38 @@ pub fn blend(prediction: &Prediction, anchor: &Anchor) -> Prediction {
     }
 }
 
+/// How many times the training generator's calibrated error a served one is: the one
+/// scalar of [`ErrorMap::SERVED`] not fitted on the training generator.
+///
+/// At every value of every one-frame feature measured (raw estimate, the network's and
+/// the anchor's errors, their distance, the circle's radius, the detection's residual
+/// off the circle and its visibility, the network's distance off the circle, a
+/// Mahalanobis novelty against the calibration slice, and a 50-nearest-neighbour
+/// regression on all of them), the second generator's elbows are about twice as far off
+/// as the training generator's (docs/ik.md, "Calibration on both generators"). No map
+/// fitted on the training generator can see that, and ±30 % on both would need the gap
+/// below 1.3 / 0.7 = 1.86. So the knots keep the training generator's figures and this
+/// factor splits the difference: chosen on tuning data only (the calibration slice and
+/// tools/ik_gen2.py's seed 5555, `posebridge ik-eval --tune-margin`) as the factor whose
+/// worst decile over both generators and the three served fills is smallest. It errs
+/// toward a larger figure in distribution, where the governor then holds more.
+pub const OUT_OF_DISTRIBUTION_MARGIN: f32 = 1.66;
+
 /// A monotone map from a blended elbow's raw expected error ([`blend`]) to the error
 /// served as `expected_error_m`, one for bones the client (or a stream's calibration)
 /// gave and one for bones from proportions: linear between knots (raw, observed) fitted
 /// on a calibration slice of the training generator (`posebridge ik-eval --calibrate`,
-/// by decile, made monotone), flat below the first knot. Beyond the last knot it grows
-/// one for one with the raw value: the slice has no elbows there to say more, and a
-/// figure shrunk by a guess would let the governor drive on a worse fill.
+/// by decile, made monotone), flat below the first knot, then times `margin`. Beyond the
+/// last knot it grows one for one with the raw value: the slice has no elbows there to
+/// say more, and a figure shrunk by a guess would let the governor drive on a worse fill.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ErrorMap {
     /// (raw, served) metres, both increasing, for bones from proportions.
     pub estimated_bones: &'static [(f32, f32)],
     /// The same for given (or calibrated) bones.
     pub given_bones: &'static [(f32, f32)],
+    /// The factor on the knots' value ([`OUT_OF_DISTRIBUTION_MARGIN`] when served).
+    pub margin: f32,
 }
 
 impl ErrorMap {
@@ -130,13 +149,22 @@ impl ErrorMap {
     pub const IDENTITY: ErrorMap = ErrorMap {
         estimated_bones: &[],
         given_bones: &[],
+        margin: 1.0,
     };
 
-    /// The served map, fitted on `.local/ik_calibration.json` (tools/ik_data.py's fourth
-    /// seed; neither generator's hold-outs) by `posebridge ik-eval --calibrate`.
-    pub const SERVED: ErrorMap = ErrorMap {
+    /// The knots fitted on `.local/ik_calibration.json` (tools/ik_data.py's fourth seed;
+    /// neither generator's hold-outs) by `posebridge ik-eval --calibrate`, without the
+    /// margin (what `--tune-margin` scales).
+    pub const FITTED: ErrorMap = ErrorMap {
         estimated_bones: &SERVED_ESTIMATED_BONES,
         given_bones: &SERVED_GIVEN_BONES,
+        margin: 1.0,
+    };
+
+    /// The served map: [`ErrorMap::FITTED`] times [`OUT_OF_DISTRIBUTION_MARGIN`].
+    pub const SERVED: ErrorMap = ErrorMap {
+        margin: OUT_OF_DISTRIBUTION_MARGIN,
+        ..ErrorMap::FITTED
     };
 
     /// The served error for a raw one.
@@ -144,13 +172,19 @@ impl ErrorMap {
     /// ```
     /// use posebridge::ik::expected_error::ErrorMap;
     /// let knots = &[(0.02, 0.03), (0.04, 0.05)];
-    /// let m = ErrorMap { estimated_bones: knots, given_bones: &[] };
+    /// let m = ErrorMap { estimated_bones: knots, given_bones: &[], margin: 1.0 };
     /// assert_eq!(m.apply(0.01, false), 0.03); // flat below
     /// assert!((m.apply(0.03, false) - 0.04).abs() < 1e-6); // linear between
     /// assert!((m.apply(0.08, false) - 0.09).abs() < 1e-6); // one for one beyond
     /// assert_eq!(m.apply(0.07, true), 0.07); // no knots: as it is
+    /// let wide = ErrorMap { margin: 2.0, ..m };
+    /// assert!((wide.apply(0.03, false) - 0.08).abs() < 1e-6); // then times the margin
     /// ```
     pub fn apply(&self, raw: f32, given_bones: bool) -> f32 {
+        self.knots(raw, given_bones) * self.margin
+    }
+
+    fn knots(&self, raw: f32, given_bones: bool) -> f32 {
         let knots = if given_bones {
             self.given_bones
         } else {
@@ -280,5 +314,14 @@ mod tests {
             last = (e, g);
         }
         assert!(m.apply(0.0, false) >= SERVED_ESTIMATED_BONES[0].1);
+        // The margin only widens the fitted figure, never shrinks it.
+        for i in 0..400 {
+            let raw = i as f32 * 0.001;
+            for given in [false, true] {
+                let (fitted, served) = (ErrorMap::FITTED.apply(raw, given), m.apply(raw, given));
+                assert!((served - OUT_OF_DISTRIBUTION_MARGIN * fitted).abs() < 1e-6);
+                assert!(served >= fitted, "{raw}");
+            }
+        }
     }
 }
