@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 use posebridge::config::Config;
 use posebridge::ik::eval::{evaluate_with, reliability, Calibration, Dataset, Report};
-use posebridge::ik::expected_error::ErrorMap;
+use posebridge::ik::expected_error::{ErrorMap, OUT_OF_DISTRIBUTION_MARGIN};
 use posebridge::ik::sides_eval::{flips_from_tags, repaired, Confusion, Mode};
 use posebridge::runtime::session::{Model, SessionOptions};
 use posebridge::runtime::{library, manifest::Manifest};
@@ -139,7 +139,7 @@ pub fn run(
         let data = load_set(path)?;
         let (_, raw) = nets.evaluate(&data, threshold, &ErrorMap::IDENTITY);
         println!("\n## {} (raw expected errors)\n", path.display());
-        print_reliability(&raw);
+        print_reliability(&raw, None);
         let given: Vec<(f64, f64)> = [&raw.single_default_known_bones, &raw.sequence_default]
             .into_iter()
             .flatten()
@@ -206,7 +206,7 @@ pub fn run(
         }
         println!("\n## {}\n", generator.display());
         print_scores(&reports)?;
-        print_reliability(&pooled);
+        print_reliability(&pooled, Some(config.ik.max_expected_error_m));
         println!("\nleft/right swaps (src/ik/sides.rs), frames");
         print_confusion(&confusion);
     }
@@ -452,8 +452,9 @@ fn print_scores(reports: &[(String, serde_json::Value)]) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Expected against observed error by decile of `expected_error_m`, all sets pooled.
-fn print_reliability(c: &Calibration) {
+/// Expected against observed error by decile of `expected_error_m`, all sets pooled;
+/// with the governor's bound, what it holds and what it drives.
+fn print_reliability(c: &Calibration, bound_m: Option<f32>) {
     let fills = [
         ("single_default", &c.single_default),
         ("single_default_known_bones", &c.single_default_known_bones),
@@ -488,6 +489,33 @@ fn print_reliability(c: &Calibration) {
         "| worst \\|observed / expected − 1\\| | {} |",
         worst.join(" | ")
     );
+    if let Some(bound) = bound_m.map(f64::from) {
+        // Held: the governor's `uncertain_fill` (expected_error_m above the bound).
+        let cells: Vec<String> = fills
+            .iter()
+            .map(|(_, p)| {
+                let (held, driven): (Vec<_>, Vec<_>) = p.iter().partition(|(e, _)| *e > bound);
+                let mean = |v: &[&(f64, f64)]| {
+                    v.iter().map(|(_, o)| o).sum::<f64>() / v.len().max(1) as f64 * 1e3
+                };
+                let margin = f64::from(OUT_OF_DISTRIBUTION_MARGIN);
+                let before = p.iter().filter(|(e, _)| *e > bound * margin).count();
+                let share = |n: usize| n as f64 * 100.0 / p.len().max(1) as f64;
+                format!(
+                    "{:.0} % ({:.0} / {:.0} mm); without the margin {:.0} %",
+                    share(held.len()),
+                    mean(&held),
+                    mean(&driven),
+                    share(before)
+                )
+            })
+            .collect();
+        println!(
+            "| held (expected > {:.0} mm): share (observed held / driven) | {} |",
+            bound * 1e3,
+            cells.join(" | ")
+        );
+    }
 }
 
 /// Frames per second of each fill method, in process, on one thread, side by side.

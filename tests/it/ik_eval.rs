@@ -208,28 +208,50 @@ fn in_distribution_the_served_fills_stay_within_their_measured_errors() {
     }
 }
 
+/// The served fills' (expected, observed) pairs of a generator's sets, each fill on the
+/// set with its own path's swap repair, as `posebridge ik-eval` pools them.
 fn pooled(generator: &str, sets: [&str; 2]) -> Calibration {
+    use posebridge::ik::sides_eval::Mode;
     let mut pooled = Calibration::default();
     for set in sets {
-        let (_, c) = evaluation(generator, set);
+        let (_, c) = evaluation_of(&repaired_set(generator, set, Mode::Single { bones: false }).0);
         pooled.single_default.extend(c.single_default);
+        let (_, c) = evaluation_of(&repaired_set(generator, set, Mode::Single { bones: true }).0);
         pooled
             .single_default_known_bones
             .extend(c.single_default_known_bones);
+        let (_, c) = evaluation_of(&repaired_set(generator, set, Mode::Stream).0);
         pooled.sequence_default.extend(c.sequence_default);
     }
     pooled
 }
 
-/// On the training generator every decile's observed error is within ±35 % of its mean
-/// `expected_error_m` (issue 17 asks ±30 %: met for the single-frame and stream fills,
-/// 32 % for the single frame with bones; docs/ik.md). On the other generator the estimate
-/// is 1.6–3.2 times too small (at most 3.5 × here), but it still ranks: the top two
-/// deciles' errors are well above the bottom half's.
+/// The worst decile's |observed / expected − 1|.
+fn worst_decile(pairs: &[(f64, f64)]) -> f64 {
+    reliability(pairs)
+        .iter()
+        .map(|d| (d.observed_mm / d.expected_mm - 1.0).abs())
+        .fold(0.0, f64::max)
+}
+
+/// Issue 17 asks every decile within ±30 % of its mean `expected_error_m` on both
+/// generators; that is met only for the single frame with bones on `ik2` (25 %,
+/// docs/ik.md). The second generator's elbows are about twice as far off as the first's
+/// at every value of every one-frame feature, so the served map is the first generator's
+/// fit times a margin chosen on tuning data (`OUT_OF_DISTRIBUTION_MARGIN`). What holds on
+/// the hold-outs: every decile within ±55 % on both (50 / 53 / 48 % and 43 / 25 / 37 %);
+/// the margin more than halves the worst decile over both generators; and out of
+/// distribution the estimate still ranks.
 #[test]
-fn expected_error_is_calibrated_in_distribution_and_ranks_out_of_it() {
+fn expected_error_is_within_55_percent_on_both_generators_and_ranks_out_of_distribution() {
+    use posebridge::ik::expected_error::OUT_OF_DISTRIBUTION_MARGIN;
     let c = pooled("ik", ["holdout_subject", "holdout_motion"]);
     let ood = pooled("ik2", ["holdout_single", "holdout_seq"]);
+    let without_margin = |pairs: &[(f64, f64)]| -> Vec<(f64, f64)> {
+        let m = f64::from(OUT_OF_DISTRIBUTION_MARGIN);
+        pairs.iter().map(|&(e, o)| (e / m, o)).collect()
+    };
+    let (mut worst, mut worst_unscaled) = (0.0f64, 0.0f64);
     for (fill, pairs, other) in [
         ("single", &c.single_default, &ood.single_default),
         (
@@ -239,26 +261,23 @@ fn expected_error_is_calibrated_in_distribution_and_ranks_out_of_it() {
         ),
         ("stream", &c.sequence_default, &ood.sequence_default),
     ] {
-        let deciles = reliability(pairs);
-        assert_eq!(deciles.len(), 10, "{fill}");
-        for (k, d) in deciles.iter().enumerate() {
-            let ratio = d.observed_mm / d.expected_mm;
-            assert!(
-                (0.65..=1.35).contains(&ratio),
-                "{fill} decile {}: expected {:.0} mm, observed {:.0} mm",
-                k + 1,
-                d.expected_mm,
-                d.observed_mm
-            );
+        for (generator, p) in [("ik", pairs), ("ik2", other)] {
+            let deciles = reliability(p);
+            assert_eq!(deciles.len(), 10, "{generator} {fill}");
+            for (k, d) in deciles.iter().enumerate() {
+                let ratio = d.observed_mm / d.expected_mm;
+                assert!(
+                    (0.45..=1.55).contains(&ratio),
+                    "{generator} {fill} decile {}: expected {:.0} mm, observed {:.0} mm",
+                    k + 1,
+                    d.expected_mm,
+                    d.observed_mm
+                );
+            }
+            worst = worst.max(worst_decile(p));
+            worst_unscaled = worst_unscaled.max(worst_decile(&without_margin(p)));
         }
         let o = reliability(other);
-        assert_eq!(o.len(), 10, "{fill}");
-        for d in &o {
-            assert!(
-                d.observed_mm <= 3.5 * d.expected_mm,
-                "{fill}: out of distribution {d:?}"
-            );
-        }
         let mean = |d: &[posebridge::ik::eval::Decile]| {
             d.iter().map(|d| d.observed_mm).sum::<f64>() / d.len() as f64
         };
@@ -268,6 +287,13 @@ fn expected_error_is_calibrated_in_distribution_and_ranks_out_of_it() {
             "{fill}: {top:.0} vs {bottom:.0} mm: {o:?}"
         );
     }
+    // The one fill that meets issue 17's ±30 % out of distribution.
+    let with_bones = worst_decile(&ood.single_default_known_bones);
+    assert!(with_bones <= 0.30, "ik2 with bones: {with_bones:.2}");
+    assert!(
+        worst < 0.5 * worst_unscaled,
+        "worst decile {worst:.2} with the margin, {worst_unscaled:.2} without"
+    );
 }
 
 /// A generator's set with the swap repair of one served path, and its confusion.
