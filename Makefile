@@ -5,7 +5,7 @@ CARGO ?= cargo
 PYTHON ?= python3
 BIN := target/release/posebridge
 
-.PHONY: setup console-vendor console-check console-venv console-test-deps bench-console grpc-venv ros2-venv deploy-venv schemathesis-venv schemathesis openapi verify-deploy build run test lint bench bench-dct bench-teleop bench-mediapipe bench-compare models fixtures ik-data ik-data2 ik-train ik-calibrate ik-eval clean
+.PHONY: setup console-vendor console-check console-venv console-test-deps bench-console grpc-venv ros2-venv deploy-venv schemathesis-venv schemathesis openapi verify-deploy build run test lint bench bench-dct bench-teleop bench-mediapipe bench-compare models fixtures ik-data ik-data2 ik-train ik-calibrate ik-tune-margin ik-eval clean
 
 ## Install the runtimes into .local/ (ONNX Runtime and OpenVINO, from their PyPI wheels)
 ## and, from Debian's packages when missing, nasm (for libjpeg-turbo's SIMD decoder) and
@@ -183,6 +183,12 @@ ik-train: tools/.venv-train/.done
 ## knots go into src/ik/expected_error.rs (SERVED_KNOTS).
 ik-calibrate: build
 	$(BIN) ik-eval --calibrate .local/ik_calibration.json
+
+## Choose the expected error's out-of-distribution margin (OUT_OF_DISTRIBUTION_MARGIN in
+## src/ik/expected_error.rs) on tuning data only: the calibration slice (make ik-data) and
+## the second generator's tuning seed (make ik-data2).
+ik-tune-margin: build
+	$(BIN) ik-eval --tune-margin .local/ik_calibration.json .local/ik2_tune
 
 ## Score every occlusion-fill method on the hold-out sets (docs/ik.md).
 ik-eval: build
