@@ -66,7 +66,7 @@ impl Nets {
         threshold: f32,
         errors: &ErrorMap,
         flips: Option<&[Vec<bool>]>,
-    ) -> anyhow::Result<([Report; 3], Calibration, Vec<(Mode, Confusion)>)> {
+    ) -> anyhow::Result<Served> {
         let (mut reports, mut pooled, mut confusion) =
             (Vec::new(), Calibration::default(), Vec::new());
         for mode in MODES {
@@ -83,9 +83,26 @@ impl Nets {
             reports.push(report);
         }
         let reports = <[_; 3]>::try_from(reports).map_err(|_| anyhow::anyhow!("three modes"))?;
-        Ok((reports, pooled, confusion))
+        Ok(Served {
+            reports,
+            pooled,
+            confusion,
+        })
     }
 }
+
+/// One set's served paths, each on its own swap repair ([`Nets::served`]).
+struct Served {
+    /// Every method's scores, per path in [`MODES`]'s order.
+    reports: [Report; 3],
+    /// Each path's (expected, observed) pairs.
+    pooled: Calibration,
+    /// The repair's confusion, per path.
+    confusion: Vec<(Mode, Confusion)>,
+}
+
+/// (expected, observed) metres of one served fill.
+type Pairs = Vec<(f64, f64)>;
 
 /// What `posebridge ik-eval` prints.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -168,10 +185,9 @@ pub fn run(
         for generator in dirs {
             let mut pooled = Calibration::default();
             for path in sets_in(generator)? {
-                // Tuning sets carry no flips record that matters here: only the pairs.
-                let (_, c, _) =
-                    nets.served(&load_set(&path)?, threshold, &ErrorMap::FITTED, None)?;
-                pool(&mut pooled, c);
+                // The generator's flips record only scores the repair, not the pairs.
+                let served = nets.served(&load_set(&path)?, threshold, &ErrorMap::FITTED, None)?;
+                pool(&mut pooled, served.pooled);
             }
             generators.push((generator.display().to_string(), pooled));
         }
@@ -192,10 +208,13 @@ pub fn run(
             let (plain, _) = nets.evaluate(&data, threshold, &ErrorMap::SERVED);
             // The same set with the swap repair of each served path: single frames without
             // and with the true bones, and streams.
-            let ([single, known, stream], c, modes) =
-                nets.served(&data, threshold, &ErrorMap::SERVED, flips.as_deref())?;
+            let Served {
+                reports: [single, known, stream],
+                pooled: pairs,
+                confusion: modes,
+            } = nets.served(&data, threshold, &ErrorMap::SERVED, flips.as_deref())?;
             confusion.extend(modes.into_iter().map(|(m, c)| (set_name(path), m, c)));
-            pool(&mut pooled, c);
+            pool(&mut pooled, pairs);
             let rows = with_repair(
                 serde_json::to_value(plain)?,
                 &serde_json::to_value(single)?,
@@ -245,7 +264,7 @@ fn tune_margin(generators: &[(String, Calibration)]) -> anyhow::Result<()> {
             ("sequence_default", c.sequence_default.clone()),
         ]
     };
-    let all: Vec<(String, &str, Vec<(f64, f64)>)> = generators
+    let all: Vec<(String, &str, Pairs)> = generators
         .iter()
         .flat_map(|(g, c)| fills(c).map(|(f, p)| (g.clone(), f, p)))
         .filter(|(_, _, p)| p.len() >= 10)
