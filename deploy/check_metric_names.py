@@ -30,22 +30,33 @@ def exprs_of_rules(r):
 
 
 def names(expr):
-    # Drop label matchers and strings, then take identifiers not followed by "(".
-    bare = re.sub(r"\{[^}]*\}", "", expr)
+    """The series an expression names, and the labels its by/without clauses group on."""
+    grouped = [
+        label.strip()
+        for clause in re.findall(r"\b(?:by|without)\s*\(([^)]*)\)", expr)
+        for label in clause.split(",")
+        if label.strip()
+    ]
+    # Drop grouping clauses, label matchers, strings and ranges, then take identifiers not
+    # followed by "(".
+    bare = re.sub(r"\b(?:by|without)\s*\([^)]*\)", "", expr)
+    bare = re.sub(r"\{[^}]*\}", "", bare)
     bare = re.sub(r'"[^"]*"', "", bare)
     bare = re.sub(r"\[[^\]]*\]", "", bare)
+    series = []
     for m in re.finditer(r"\b([a-zA-Z_:][a-zA-Z0-9_:]*)\b(\s*\()?", bare):
         name, call = m.group(1), m.group(2)
         if call or name in FUNCTIONS or re.fullmatch(r"\d+[a-z]*", name):
             continue
-        if bare[max(0, m.start() - 3):m.start()].strip().endswith(("by (", "by(")):
-            continue
-        yield name
+        series.append(name)
+    return series, grouped
 
 
 def main():
     scrape, files = sys.argv[1], sys.argv[2:]
     present = set()
+    # Labels Prometheus attaches to every scraped series.
+    labels = {"instance", "job"}
     for line in open(scrape):
         if line.startswith("# TYPE "):
             _, _, name, kind = line.split()[:4]
@@ -54,6 +65,7 @@ def main():
                 present.update({name + "_bucket", name + "_sum", name + "_count"})
         elif line and not line.startswith("#"):
             present.add(re.split(r"[{ ]", line, 1)[0])
+            labels.update(re.findall(r'[{,]([a-zA-Z_][a-zA-Z0-9_]*)="', line))
     missing, seen = [], set()
     for f in files:
         if f.endswith(".json"):
@@ -63,21 +75,21 @@ def main():
         if not exprs:
             sys.exit(f"{f}: no expressions found")
         for e in exprs:
-            for n in names(e):
-                # Label names inside by(...) clauses are skipped above; the rest are series.
+            series, grouped = names(e)
+            for n in series:
                 if n in BUILTIN:
                     continue
                 seen.add(n)
                 if n not in present:
-                    missing.append((f, n))
-    labels = {"route", "status", "method", "code", "stage", "model", "reason", "kind",
-              "tracked", "source", "instance", "version", "job"}
-    missing = [(f, n) for f, n in missing if n not in labels]
+                    missing.append((f, f"{n} is not in /metrics"))
+            for label in grouped:
+                if label not in labels:
+                    missing.append((f, f"label {label} is on no series in /metrics"))
     if missing:
-        for f, n in missing:
-            print(f"{f}: {n} is not in /metrics", file=sys.stderr)
+        for f, what in missing:
+            print(f"{f}: {what}", file=sys.stderr)
         sys.exit(1)
-    print(f"{len(seen - labels)} metric names checked, all present")
+    print(f"{len(seen)} metric names checked, all present, and every grouping label exists")
 
 
 if __name__ == "__main__":
