@@ -511,28 +511,7 @@ async fn a_left_right_swap_in_a_stream_is_flagged_on_each_command_it_lasts() {
     // Both arms: the right one (which so101 follows) reaching, the left one hanging; with
     // `swap`, the detector has exchanged the arms' labels.
     let both = |swap: bool, t: u64| {
-        let mut k = right_arm(-0.3);
-        let left = |name: &str, x, y, z| pb::Keypoint3 {
-            name: name.to_string(),
-            x,
-            y,
-            z,
-            visibility: None,
-        };
-        k.push(left("left_elbow", 0.21, -0.19, 0.0));
-        k.push(left("left_wrist", 0.21, -0.09, -0.23));
-        if swap {
-            for p in &mut k {
-                let other = match p.name.as_str() {
-                    "left_elbow" => "right_elbow",
-                    "right_elbow" => "left_elbow",
-                    "left_wrist" => "right_wrist",
-                    "right_wrist" => "left_wrist",
-                    n => n,
-                };
-                p.name = other.to_string();
-            }
-        }
+        let k = with_left_arm(right_arm(-0.3), swap);
         pb::TeleopRequest {
             msg: Some(Msg::Keypoints(pb::KeypointsInput {
                 keypoints: k,

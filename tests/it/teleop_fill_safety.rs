@@ -52,26 +52,7 @@ fn input(phase: Phase, i: u64, k: usize) -> pb::TeleopRequest {
                 let (y, z) = (p.y + 0.5, p.z);
                 (p.y, p.z) = (y * c + z * s - 0.5, z * c - y * s);
             }
-            let left = |name: &str, x, y, z| pb::Keypoint3 {
-                name: name.to_string(),
-                x,
-                y,
-                z,
-                visibility: None,
-            };
-            arm.push(left("left_elbow", 0.21, -0.19, 0.0));
-            arm.push(left("left_wrist", 0.21, -0.09, -0.23));
-            for p in &mut arm {
-                let other = match p.name.as_str() {
-                    "left_elbow" => "right_elbow",
-                    "right_elbow" => "left_elbow",
-                    "left_wrist" => "right_wrist",
-                    "right_wrist" => "left_wrist",
-                    n => n,
-                };
-                p.name = other.to_string();
-            }
-            arm
+            with_left_arm(arm, true)
         }
     };
     pb::TeleopRequest {

@@ -17,6 +17,34 @@ pub fn right_arm(wrist_x: f32) -> Vec<pb::Keypoint3> {
     common::pb_right_arm(wrist_x)
 }
 
+/// `arm` (from [`right_arm`]) with the left arm added, hanging, elbow bent forward; with
+/// `swap`, the elbows' and wrists' labels exchanged, as a detector does when it confuses
+/// the arms.
+pub fn with_left_arm(mut arm: Vec<pb::Keypoint3>, swap: bool) -> Vec<pb::Keypoint3> {
+    let left = |name: &str, x, y, z| pb::Keypoint3 {
+        name: name.to_string(),
+        x,
+        y,
+        z,
+        visibility: None,
+    };
+    arm.push(left("left_elbow", 0.21, -0.19, 0.0));
+    arm.push(left("left_wrist", 0.21, -0.09, -0.23));
+    if swap {
+        for p in &mut arm {
+            let other = match p.name.as_str() {
+                "left_elbow" => "right_elbow",
+                "right_elbow" => "left_elbow",
+                "left_wrist" => "right_wrist",
+                "right_wrist" => "left_wrist",
+                n => n,
+            };
+            p.name = other.to_string();
+        }
+    }
+    arm
+}
+
 /// The robot's definition, as the server loads it.
 pub fn robot(name: &str) -> posebridge::robot::registry::Robot {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("robots");
