@@ -102,7 +102,7 @@ struct Served {
 }
 
 /// (expected, observed) metres of one served fill.
-type Pairs = Vec<(f64, f64)>;
+type Pairs<'a> = &'a [(f64, f64)];
 
 /// What `posebridge ik-eval` prints.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -234,6 +234,15 @@ pub fn run(
     Ok(())
 }
 
+/// The three served fills' (expected, observed) pairs, by name.
+fn served_fills(c: &Calibration) -> [(&'static str, Pairs<'_>); 3] {
+    [
+        ("single_default", &c.single_default),
+        ("single_default_known_bones", &c.single_default_known_bones),
+        ("sequence_default", &c.sequence_default),
+    ]
+}
+
 fn pool(into: &mut Calibration, c: Calibration) {
     into.single_default.extend(c.single_default);
     into.single_default_known_bones
@@ -254,19 +263,9 @@ fn worst_decile(pairs: &[(f64, f64)], margin: f64) -> f64 {
 /// The margin in 1.00…2.50 (steps of 0.01) whose worst decile over every generator and
 /// served fill is smallest, with each fill's worst decile at 1 and at that margin.
 fn tune_margin(generators: &[(String, Calibration)]) -> anyhow::Result<()> {
-    let fills = |c: &Calibration| {
-        [
-            ("single_default", c.single_default.clone()),
-            (
-                "single_default_known_bones",
-                c.single_default_known_bones.clone(),
-            ),
-            ("sequence_default", c.sequence_default.clone()),
-        ]
-    };
-    let all: Vec<(String, &str, Pairs)> = generators
+    let all: Vec<(&str, &str, Pairs)> = generators
         .iter()
-        .flat_map(|(g, c)| fills(c).map(|(f, p)| (g.clone(), f, p)))
+        .flat_map(|(g, c)| served_fills(c).map(|(f, p)| (g.as_str(), f, p)))
         .filter(|(_, _, p)| p.len() >= 10)
         .collect();
     let worst = |m: f64| {
@@ -474,11 +473,7 @@ fn print_scores(reports: &[(String, serde_json::Value)]) -> anyhow::Result<()> {
 /// Expected against observed error by decile of `expected_error_m`, all sets pooled;
 /// with the governor's bound, what it holds and what it drives.
 fn print_reliability(c: &Calibration, bound_m: Option<f32>) {
-    let fills = [
-        ("single_default", &c.single_default),
-        ("single_default_known_bones", &c.single_default_known_bones),
-        ("sequence_default", &c.sequence_default),
-    ];
+    let fills = served_fills(c);
     let tables: Vec<_> = fills.iter().map(|(_, p)| reliability(p)).collect();
     println!("\nreliability: expected / observed elbow error (mm) by decile of expected_error_m");
     println!("| decile | {} |", fills.map(|(n, _)| n).join(" | "));
@@ -494,15 +489,9 @@ fn print_reliability(c: &Calibration, bound_m: Option<f32>) {
             .collect();
         println!("| {} | {} |", k + 1, cells.join(" | "));
     }
-    let worst: Vec<String> = tables
+    let worst: Vec<String> = fills
         .iter()
-        .map(|t| {
-            let w = t
-                .iter()
-                .map(|d| (d.observed_mm / d.expected_mm.max(1e-9) - 1.0).abs())
-                .fold(0.0, f64::max);
-            format!("{:.0} %", w * 100.0)
-        })
+        .map(|(_, p)| format!("{:.0} %", worst_decile(p, 1.0) * 100.0))
         .collect();
     println!(
         "| worst \\|observed / expected − 1\\| | {} |",

@@ -274,11 +274,11 @@ impl Engine {
         let deadline = started + self.config.request_timeout();
         let image = Arc::new(image);
         let decode_time = started.elapsed();
-        let (people, t) = self.pose.estimate(image.clone(), deadline).await?;
+        let (mut people, t) = self.pose.estimate(image.clone(), deadline).await?;
         let ik_started = Instant::now();
         let mut out = Vec::with_capacity(people.len());
         let mut command = None;
-        for (k, p) in people.iter().enumerate() {
+        for (k, p) in people.iter_mut().enumerate() {
             let frame: Frame = std::array::from_fn(|i| {
                 Some(Observed {
                     position: Point::from(p.world[i]),
@@ -297,7 +297,8 @@ impl Engine {
                     checked.previous_joints.as_deref(),
                 )?);
             }
-            out.push(person(&relabelled(p, repair), width, height, joints));
+            relabel(p, repair);
+            out.push(person(p, width, height, joints));
         }
         // Nobody in view: the robot holds, decelerating from its previous command.
         if let (None, Some((r, s))) = (&command, checked.command) {
@@ -374,16 +375,14 @@ impl Engine {
     }
 }
 
-/// A person: the landmarks scaled from normalised coordinates to pixels, and named.
-/// A person's landmarks under a left/right repair's labels, so that its image keypoints,
-/// world keypoints and joints name each joint alike.
-pub fn relabelled(p: &PoseLandmarks, repair: Repair) -> PoseLandmarks {
-    let mut p = p.clone();
+/// Puts a person's landmarks under a left/right repair's labels, so that its image
+/// keypoints, world keypoints and joints name each joint alike.
+pub fn relabel(p: &mut PoseLandmarks, repair: Repair) {
     repair.relabel(&mut p.landmarks);
     repair.relabel(&mut p.world);
-    p
 }
 
+/// A person: the landmarks scaled from normalised coordinates to pixels, and named.
 pub fn person(p: &PoseLandmarks, width: u32, height: u32, joints: Vec<Joint>) -> Person {
     let (w, h) = (width as f32, height as f32);
     Person {
@@ -455,15 +454,20 @@ mod tests {
             arms: true,
             body: false,
         };
-        let shown = person(&relabelled(&p, arms), 1, 1, Vec::new());
+        let relabelled = |repair| {
+            let mut q = p.clone();
+            relabel(&mut q, repair);
+            q
+        };
+        let shown = person(&relabelled(arms), 1, 1, Vec::new());
         // BlazePose: 13/14 the elbows, 21/22 the thumbs, 11/12 the shoulders.
         assert_eq!(x_of(&shown, "left_elbow"), (14.0, 14.0));
         assert_eq!(x_of(&shown, "right_thumb"), (21.0, 21.0));
         assert_eq!(x_of(&shown, "left_shoulder"), (11.0, 11.0));
-        let both = person(&relabelled(&p, Repair::ALL[3]), 1, 1, Vec::new());
+        let both = person(&relabelled(Repair::ALL[3]), 1, 1, Vec::new());
         assert_eq!(x_of(&both, "left_shoulder"), (12.0, 12.0));
         assert_eq!(x_of(&both, "left_hip"), (23.0, 23.0));
         // No repair: as the model gave them.
-        assert_eq!(relabelled(&p, Repair::default()), p);
+        assert_eq!(relabelled(Repair::default()), p);
     }
 }

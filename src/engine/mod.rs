@@ -18,7 +18,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 pub use error::EngineError;
-pub use frames::{person, relabelled, FrameAnalysis, FrameOptions, Keypoint, Person, StageTimings};
+pub use frames::{person, relabel, FrameAnalysis, FrameOptions, Keypoint, Person, StageTimings};
 pub use hands::{hand, Hand, HandKeypoint, HandSource, HandSpec};
 pub use keypoints::{IkTimings, KeypointsResult, WorldKeypoint};
 pub use lane::{StreamSlot, LANE_SUFFIX};

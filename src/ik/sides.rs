@@ -409,17 +409,15 @@ impl SideTracker {
         } else {
             &STREAM_CANDIDATES[..4]
         };
-        let scores: Vec<f32> = candidates
-            .iter()
-            .map(|r| {
-                let f = r.apply(frame);
-                let continuity = previous
-                    .as_ref()
-                    .map_or(0.0, |(p, at)| motion(p, &f, (now_s - at) as f32, threshold));
-                anatomy(&f, threshold, given) + continuity
-            })
-            .collect();
-        let decision = decide(candidates, &scores);
+        let mut scores = [0.0; STREAM_CANDIDATES.len()];
+        for (score, r) in scores.iter_mut().zip(candidates) {
+            let f = r.apply(frame);
+            let continuity = previous
+                .as_ref()
+                .map_or(0.0, |(p, at)| motion(p, &f, (now_s - at) as f32, threshold));
+            *score = anatomy(&f, threshold, given) + continuity;
+        }
+        let decision = decide(candidates, &scores[..candidates.len()]);
         self.previous = Some((decision.repair.apply(frame), now_s));
         self.repaired_since = match (decision.repair.any(), self.repaired_since) {
             (true, Some(since)) => Some(since),

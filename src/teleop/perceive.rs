@@ -10,7 +10,7 @@ use crate::engine::{Engine, EngineError, StreamSlot};
 use crate::ik::bones::ArmBones;
 use crate::ik::fill::{Frame, Joint, Observed};
 use crate::ik::history::ArmHistory;
-use crate::ik::sides::{mark, Repair, SideTracker};
+use crate::ik::sides::{mark, SideTracker};
 use crate::ik::Point;
 use crate::pose::landmarks::PoseLandmarks;
 use crate::pose::pipeline::PosePipeline;
@@ -213,7 +213,6 @@ impl Perceiver {
             .map(|l| now.saturating_duration_since(l).as_secs_f64());
         t.last_input = Some(now);
         let t0 = Instant::now();
-        let mut repair = Repair::default();
         let arm = match frame {
             Some(raw) => {
                 let t_s = now.saturating_duration_since(t.started).as_secs_f64();
@@ -222,7 +221,9 @@ impl Perceiver {
                 let calibrated = [t.arms[0].bones(), t.arms[1].bones()];
                 let sides = t.sides.observe(&raw, threshold, calibrated, t_s);
                 engine.count_sides(&sides);
-                repair = sides.repair;
+                if let Some((_, Some(person))) = seen.as_mut() {
+                    crate::engine::relabel(person, sides.repair);
+                }
                 let mut frame = sides.repair.apply(&raw);
                 smooth(t, &self.settings, &mut frame, dt_input);
                 let history = [Side::Left, Side::Right]
@@ -253,9 +254,8 @@ impl Perceiver {
             width: seen.as_ref().map_or(0, |s| s.0.width),
             height: seen.as_ref().map_or(0, |s| s.0.height),
             person: seen.as_ref().and_then(|(image, person)| {
-                let p = crate::engine::relabelled(person.as_ref()?, repair);
                 Some(crate::engine::person(
-                    &p,
+                    person.as_ref()?,
                     image.width,
                     image.height,
                     joints.clone(),
